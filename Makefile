@@ -1,0 +1,32 @@
+# Two commands on a fresh machine: `make run` and `make test` (see README).
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+.PHONY: run test demo venv sample clean
+
+venv: $(STAMP)
+
+# Re-install whenever pyproject.toml changes; editable so the sources are the code that runs.
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+run: $(STAMP)
+	$(VENV)/bin/stylemotion-app projects/folk_dance.smproj
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+demo: $(STAMP)
+	$(PY) -m stylemotion.demo out
+
+# Regenerate the bundled synthetic sample (resources/samples/folk_dance.bvh).
+sample: $(STAMP)
+	$(VENV)/bin/stylemotion sample folk-dance -o resources/samples/folk_dance.bvh
+
+clean:
+	rm -rf $(VENV) out .pytest_cache

@@ -1,0 +1,5 @@
+import sys
+
+from stylemotion.cli import main
+
+sys.exit(main())

@@ -1,0 +1,33 @@
+"""Test configuration: headless Qt and MuJoCo, and the shared real captures."""
+from __future__ import annotations
+
+import ctypes.util
+import os
+from pathlib import Path
+
+import pytest
+
+# Set before anything imports Qt or MuJoCo: the suite always runs headless.
+os.environ["QT_QPA_PLATFORM"] = "offscreen"
+if "MUJOCO_GL" not in os.environ:
+    os.environ["MUJOCO_GL"] = "egl" if ctypes.util.find_library("EGL") else "osmesa"
+os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED_CAPTURES = ROOT.parent / "shared" / "captures"
+BANDAI = SHARED_CAPTURES / "bandai"
+C3D_DIR = SHARED_CAPTURES / "c3d"
+BANDAI_DANCE = BANDAI / "dataset-1_dance-short_normal_001.bvh"
+
+
+def need_shared(path: Path) -> Path:
+    """Skip the calling test, with the reason, when a shared capture is missing."""
+    if not path.exists():
+        pytest.skip(f"real capture {path} not present (the ../shared/captures folder "
+                    "sits beside the project in CI and on developer machines)")
+    return path
+
+
+@pytest.fixture
+def bandai_dance() -> Path:
+    return need_shared(BANDAI_DANCE)
