@@ -1,0 +1,87 @@
+"""The CSV motion contract (fixed; later formats add to it, this one does not change).
+
+Header: time,base_x,base_y,base_z,base_qw,base_qx,base_qy,base_qz, then one column per
+actuated URDF joint named exactly as in the URDF. SI units, radians, z-up world,
+uniform time step (default 120 Hz).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from stylemotion.errors import StylemotionError
+from stylemotion.export.atomic import atomic_write
+from stylemotion.motion import RobotMotion
+
+BASE_COLUMNS = ("time", "base_x", "base_y", "base_z", "base_qw", "base_qx", "base_qy", "base_qz")
+
+
+def resample(motion: RobotMotion, rate_hz: float) -> RobotMotion:
+    """The motion on another uniform time base (linear in joints and position,
+    normalised-linear in the quaternion, which is exact enough at >= 30 Hz)."""
+    if abs(rate_hz - motion.rate_hz) < 1e-9:
+        return motion
+    if rate_hz <= 0:
+        raise StylemotionError(f"the export rate must be positive, not {rate_hz} Hz")
+    t_src = motion.times
+    n_out = int(np.floor(motion.duration_s * rate_hz + 1e-9)) + 1
+    t = np.arange(n_out) / rate_hz
+
+    def interp(values):
+        return np.stack([np.interp(t, t_src, values[:, k]) for k in range(values.shape[1])], 1)
+
+    quat = motion.base_quat.copy()
+    # Keep consecutive quaternions in one hemisphere before interpolating.
+    flips = np.cumprod(np.where(np.sum(quat[1:] * quat[:-1], axis=1) < 0, -1.0, 1.0))
+    quat[1:] *= flips[:, None]
+    quat = interp(quat)
+    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+    return RobotMotion(rate_hz=rate_hz, base_pos=interp(motion.base_pos), base_quat=quat,
+                       joint_names=motion.joint_names, q=interp(motion.q),
+                       faults=list(motion.faults), metadata=dict(motion.metadata))
+
+
+def write_csv(motion: RobotMotion, path, rate_hz: float | None = None) -> Path:
+    """Write the CSV contract atomically; ``rate_hz`` resamples (default: the motion's)."""
+    if rate_hz is not None:
+        motion = resample(motion, rate_hz)
+    path = Path(path)
+    table = np.column_stack([motion.times, motion.base_pos, motion.base_quat, motion.q])
+    header = ",".join(BASE_COLUMNS + motion.joint_names)
+    with atomic_write(path, "w", newline="\n") as handle:
+        handle.write(header + "\n")
+        # 9 significant digits keep radians to 1e-8 and metres to 1e-8 m.
+        np.savetxt(handle, table, delimiter=",", fmt="%.9g")
+    return path
+
+
+def read_csv(path) -> RobotMotion:
+    """Read a CSV motion file and check it against the contract."""
+    path = Path(path)
+    try:
+        with open(path, encoding="utf-8") as handle:
+            header = handle.readline().strip().split(",")
+    except (OSError, UnicodeDecodeError) as error:
+        raise StylemotionError(f"cannot read the motion file: {error}", path=path) from error
+    if tuple(header[:len(BASE_COLUMNS)]) != BASE_COLUMNS:
+        raise StylemotionError(
+            "not a Stylemotion motion CSV: the header must start with " + ",".join(BASE_COLUMNS),
+            path=path, where="line 1")
+    try:
+        table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    except ValueError as error:
+        raise StylemotionError(f"a row is not a list of numbers ({error})", path=path) from error
+    if table.shape[1] != len(header):
+        raise StylemotionError("rows and header have different column counts", path=path)
+    if len(table) < 2:
+        raise StylemotionError("the motion has fewer than two frames", path=path)
+    if not np.all(np.isfinite(table)):
+        bad = int(np.argwhere(~np.isfinite(table))[0, 0])
+        raise StylemotionError("non-finite value", path=path, where=f"line {bad + 2}")
+    dt = np.diff(table[:, 0])
+    if np.any(dt <= 0) or np.ptp(dt) > 1e-6 * max(1.0, np.mean(dt)) + 1e-7:
+        raise StylemotionError("the time column is not a uniform increasing time base",
+                               path=path)
+    return RobotMotion(rate_hz=round(1.0 / float(np.mean(dt)), 6), base_pos=table[:, 1:4],
+                       base_quat=table[:, 4:8], joint_names=tuple(header[8:]), q=table[:, 8:])
