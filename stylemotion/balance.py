@@ -1,0 +1,310 @@
+"""Balance: the ZMP of a motion, support polygons, and the horizontal-waist ZMP filter.
+
+* ``zmp_from_motion``: the ZMP the multibody dynamics of a motion demand (pinocchio's
+  centroidal momentum rate; the floor is z = 0). This is the figure every check uses.
+* ``desired_zmp``: where the ZMP should be: under the stance foot while a foot swings,
+  moving to the next support foot during STANDs (THESIS-NOTES §D).
+* ``initial_waist``: Algorithm 3.1 of the thesis, the horizontal waist start point.
+* ``compensate_waist``: Nishiwaki et al.'s iterative ZMP compensation. We use it rather
+  than a preview controller because the whole trajectory is known off-line (and per
+  segment on-line), so the exact whole-body ZMP error can be measured after each pass
+  and removed with one banded solve of the cart-table relation; two or three passes
+  converge, and the boundary states stay exactly where the segment grafting needs them.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+from scipy.linalg import solve_banded
+
+from stylemotion.defaults import GRAVITY
+from stylemotion.motion import Fault, RobotMotion
+
+
+# --------------------------------------------------------------------------- ZMP
+
+
+def zmp_from_motion(motion: RobotMotion, robot, com_out: list | None = None) -> np.ndarray:
+    """(F, 2) ZMP on the floor z = 0 from the whole-body dynamics of ``motion``.
+
+    Velocities and accelerations come from central differences of the configuration
+    (pinocchio.difference, so the free-flyer is handled on SE(3)). The contact wrench
+    about the CoM is the rate of change of centroidal momentum minus gravity; the ZMP
+    is the floor point where its horizontal moment vanishes.
+    """
+    import pinocchio as pin
+
+    model, data = robot.model, robot.data
+    n = motion.n_frames
+    dt = motion.dt
+    qs = [robot.configuration(motion.base_pos[i], motion.base_quat[i], motion.q[i])
+          for i in range(n)]
+    if n < 3:
+        vs = [np.zeros(model.nv)] * n
+        accs = [np.zeros(model.nv)] * n
+    else:
+        vs = []
+        for i in range(n):
+            a, b = max(i - 1, 0), min(i + 1, n - 1)
+            vs.append(pin.difference(model, qs[a], qs[b]) / ((b - a) * dt))
+        accs = []
+        for i in range(n):
+            a, b = max(i - 1, 0), min(i + 1, n - 1)
+            accs.append((vs[b] - vs[a]) / ((b - a) * dt))
+    mass = sum(inertia.mass for inertia in model.inertias)
+    gravity = np.array([0.0, 0.0, -GRAVITY])
+    zmp = np.empty((n, 2))
+    coms = np.empty((n, 3))
+    for i in range(n):
+        dh = pin.computeCentroidalMomentumTimeVariation(model, data, qs[i], vs[i], accs[i])
+        c = data.com[0].copy()
+        force = dh.linear - mass * gravity          # contact force needed
+        moment = dh.angular                          # contact moment about the CoM
+        fz = max(force[2], 1e-6 * mass * GRAVITY)    # a flight phase has no ZMP
+        zmp[i, 0] = c[0] - (moment[1] + c[2] * force[0]) / fz
+        zmp[i, 1] = c[1] + (moment[0] - c[2] * force[1]) / fz
+        coms[i] = c
+    if com_out is not None:
+        com_out.append(coms)
+    return zmp
+
+
+# ----------------------------------------------------------------- support polygon
+
+
+def convex_hull_2d(points: np.ndarray) -> np.ndarray:
+    """Counter-clockwise hull of 2-D points (Andrew's monotone chain).
+
+    Hand-written because scipy's Qhull refuses the degenerate and tiny inputs a support
+    polygon produces every frame, and this is called per frame on 4-8 points."""
+    pts = np.unique(np.round(np.asarray(points, float), 12), axis=0)
+    if len(pts) <= 2:
+        return pts
+    pts = pts[np.lexsort((pts[:, 1], pts[:, 0]))]
+
+    def cross(o, a, b):
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower, upper = [], []
+    for p in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
+            lower.pop()
+        lower.append(p)
+    for p in pts[::-1]:
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
+            upper.pop()
+        upper.append(p)
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def polygon_margin(point: np.ndarray, polygon: np.ndarray) -> float:
+    """Signed distance from ``point`` to the polygon's boundary: > 0 inside."""
+    point = np.asarray(point, float)
+    if len(polygon) == 0:
+        return -np.inf
+    if len(polygon) == 1:
+        return -float(np.linalg.norm(point - polygon[0]))
+    if len(polygon) == 2:
+        a, b = polygon
+        t = np.clip(np.dot(point - a, b - a) / max(np.dot(b - a, b - a), 1e-18), 0, 1)
+        return -float(np.linalg.norm(point - (a + t * (b - a))))
+    distances = []
+    inside = True
+    for k in range(len(polygon)):
+        a, b = polygon[k], polygon[(k + 1) % len(polygon)]
+        edge = b - a
+        normal = np.array([edge[1], -edge[0]]) / max(np.linalg.norm(edge), 1e-18)
+        side = np.dot(point - a, normal)   # > 0 outside for a counter-clockwise polygon
+        if side > 0:
+            inside = False
+        t = np.clip(np.dot(point - a, edge) / max(np.dot(edge, edge), 1e-18), 0, 1)
+        distances.append(np.linalg.norm(point - (a + t * edge)))
+    d = float(min(distances))
+    return d if inside else -d
+
+
+@dataclass
+class SupportTrack:
+    """Which feet touch the floor at each frame and their sole corners.
+
+    contact (F, 2) bool for (left, right); corners (F, 2, 4, 3) world sole corners."""
+    contact: np.ndarray
+    corners: np.ndarray
+
+    def polygon(self, frame: int) -> np.ndarray:
+        pts = [self.corners[frame, s, :, :2] for s in (0, 1) if self.contact[frame, s]]
+        if not pts:
+            return np.zeros((0, 2))
+        return convex_hull_2d(np.concatenate(pts))
+
+
+def support_track(motion: RobotMotion, robot, height_tol: float = 0.005,
+                  contact: np.ndarray | None = None) -> SupportTrack:
+    """Sole corners per frame; feet in contact from ``contact`` or, failing that, from
+    the motion's metadata, or from sole height (all corners within ``height_tol``)."""
+    n = motion.n_frames
+    corners = np.empty((n, 2, 4, 3))
+    for i in range(n):
+        qfull = robot.configuration(motion.base_pos[i], motion.base_quat[i], motion.q[i])
+        corners[i, 0] = robot.sole_corners(qfull, "left")
+        corners[i, 1] = robot.sole_corners(qfull, "right")
+    if contact is None and "contact" in motion.metadata:
+        contact = np.asarray(motion.metadata["contact"], bool)
+    if contact is None:
+        contact = np.all(corners[..., 2] < height_tol, axis=2)
+    return SupportTrack(contact=np.asarray(contact, bool), corners=corners)
+
+
+def zmp_margins(zmp: np.ndarray, support: SupportTrack) -> np.ndarray:
+    """(F,) signed distance of the ZMP to the support polygon edge (> 0 inside)."""
+    return np.array([polygon_margin(zmp[i], support.polygon(i)) for i in range(len(zmp))])
+
+
+class ZmpLimit:
+    """The balance bound as a limit object: the ZMP stays inside the support polygon of
+    the feet in contact, with ``tolerance_m`` of slack (the issue's 1 cm)."""
+
+    kind = "zmp"
+
+    def __init__(self, tolerance_m: float = 0.01):
+        self.tolerance_m = tolerance_m
+
+    def margins(self, motion: RobotMotion, robot) -> np.ndarray:
+        zmp = motion.metadata.get("zmp_measured")
+        if zmp is None:
+            zmp = zmp_from_motion(motion, robot)
+        return zmp_margins(np.asarray(zmp)[:, :2], support_track(motion, robot))
+
+    def find_faults(self, motion: RobotMotion, robot, margins: np.ndarray | None = None):
+        if margins is None:
+            margins = self.margins(motion, robot)
+        bad = margins < -self.tolerance_m
+        faults = []
+        for start, end in _runs(bad):
+            worst = float(margins[start:end].min())
+            faults.append(Fault(kind="zmp", start_frame=start, end_frame=end - 1,
+                                subject="support polygon", value=-worst,
+                                bound=self.tolerance_m, fixed=False,
+                                note=f"ZMP {-worst * 100:.1f} cm outside the support polygon"))
+        return faults
+
+
+def _runs(mask: np.ndarray):
+    """(start, end) index pairs of the True runs of a boolean array."""
+    padded = np.concatenate([[False], np.asarray(mask, bool), [False]])
+    edges = np.flatnonzero(padded[1:] != padded[:-1])
+    return list(zip(edges[::2], edges[1::2]))
+
+
+# ----------------------------------------------------------------- desired ZMP
+
+
+def desired_zmp(times: np.ndarray, left_xy: np.ndarray, right_xy: np.ndarray,
+                swing: np.ndarray) -> np.ndarray:
+    """(F, 2) desired ZMP.
+
+    swing (F,) int: 0 both feet down, 1 left foot swinging, 2 right foot swinging. While
+    a foot swings the ZMP sits under the stance foot; during a STAND it travels smoothly
+    (eq. 3.14's quintic) from the previous stance foot to the next one; before the first
+    and after the last STEP it rests between the feet."""
+    n = len(times)
+    swing = np.asarray(swing, int)
+    centre = 0.5 * (left_xy + right_xy)
+    # The stance foot of each frame, -1 where both feet are down.
+    stance = np.full(n, -1)
+    stance[swing == 1] = 1      # left swings, right supports
+    stance[swing == 2] = 0      # right swings, left supports
+    target = np.where(stance[:, None] == 0, left_xy, np.where(stance[:, None] == 1, right_xy,
+                                                               centre))
+    out = target.copy()
+    feet = (left_xy, right_xy)
+    for start, end in _runs(stance < 0):
+        before = stance[start - 1] if start > 0 else -1
+        after = stance[end] if end < n else -1
+        a = feet[before][start:end] if before >= 0 else centre[start:end]
+        b = feet[after][start:end] if after >= 0 else centre[start:end]
+        u = np.linspace(0.0, 1.0, end - start + 2)[1:-1]
+        blend = 6 * u ** 5 - 15 * u ** 4 + 10 * u ** 3
+        out[start:end] = a + blend[:, None] * (b - a)
+    return out
+
+
+# ------------------------------------------------------- Algorithm 3.1 and the filter
+
+
+def initial_waist(times: np.ndarray, left_xy: np.ndarray, right_xy: np.ndarray,
+                  steps: list[tuple[float, float, str]], weight: float = 0.8) -> np.ndarray:
+    """Algorithm 3.1: the initial horizontal waist trajectory (F, 2).
+
+    steps: (start_s, mid_s, swinging foot "left"|"right") per STEP. A cubic through the
+    feet midpoint at the start, a point weighted ``weight`` toward the support foot (as
+    it was at the STEP's start) at each STEP's mid time, and the midpoint at the end."""
+    t_last = float(times[-1])
+    knots_t = [float(times[0])]
+    knots_p = [0.5 * (left_xy[0] + right_xy[0])]
+
+    def at(track, t):
+        return np.array([np.interp(t, times, track[:, k]) for k in range(2)])
+
+    for start_s, mid_s, foot in steps:
+        if not (knots_t[-1] + 1e-6 < mid_s < t_last - 1e-6):
+            continue
+        support, other = (right_xy, left_xy) if foot == "left" else (left_xy, right_xy)
+        knots_t.append(float(mid_s))
+        knots_p.append(at(support, start_s) * weight + at(other, start_s) * (1 - weight))
+    knots_t.append(t_last)
+    knots_p.append(0.5 * (left_xy[-1] + right_xy[-1]))
+    if len(knots_t) < 2 or knots_t[-1] <= knots_t[0]:
+        return np.repeat(knots_p[:1], len(times), axis=0)
+    spline = CubicSpline(knots_t, np.array(knots_p), bc_type="clamped")
+    return spline(times)
+
+
+def cart_table_correction(zmp_error: np.ndarray, com_height: float, dt: float,
+                          fix_start: bool = True, fix_end: bool = True) -> np.ndarray:
+    """Waist shift dx (F, k) whose cart-table ZMP change equals ``zmp_error``.
+
+    Solves dx_i - (z/g)(dx_{i+1} - 2 dx_i + dx_{i-1}) / dt^2 = e_i (Nishiwaki et al.'s
+    tridiagonal system) with dx = 0 at the fixed ends, so the boundary states of a
+    segment do not move."""
+    e = np.asarray(zmp_error, float)
+    n = e.shape[0]
+    c = com_height / GRAVITY / dt ** 2
+    banded = np.zeros((3, n))
+    banded[0, 1:] = -c
+    banded[1, :] = 1 + 2 * c
+    banded[2, :-1] = -c
+    rhs = e.copy()
+    if fix_start:
+        banded[1, 0], banded[0, 1] = 1.0, 0.0
+        rhs[0] = 0.0
+    else:   # free end: zero acceleration at the boundary
+        banded[1, 0], banded[0, 1] = 1 + c, -c
+    if fix_end:
+        banded[1, -1], banded[2, -2] = 1.0, 0.0
+        rhs[-1] = 0.0
+    else:
+        banded[1, -1], banded[2, -2] = 1 + c, -c
+    return solve_banded((1, 1), banded, rhs)
+
+
+def compensate_waist(waist_xy: np.ndarray, zmp_of, desired: np.ndarray, com_height: float,
+                     dt: float, iterations: int = 3, tol_m: float = 0.002,
+                     fix_start: bool = True, fix_end: bool = True):
+    """Nishiwaki's iterative ZMP compensation of the horizontal waist trajectory.
+
+    zmp_of(waist_xy) -> (F, 2): the whole-body ZMP of the motion rebuilt with that waist
+    (the caller re-solves the legs). Returns (waist_xy, zmp, history of RMS errors)."""
+    waist = np.asarray(waist_xy, float).copy()
+    zmp = zmp_of(waist)
+    history = [float(np.sqrt(np.mean(np.sum((zmp - desired) ** 2, axis=1))))]
+    for _ in range(iterations):
+        if history[-1] < tol_m:
+            break
+        waist = waist + cart_table_correction(desired - zmp, com_height, dt,
+                                              fix_start=fix_start, fix_end=fix_end)
+        zmp = zmp_of(waist)
+        history.append(float(np.sqrt(np.mean(np.sum((zmp - desired) ** 2, axis=1)))))
+    return waist, zmp, history
