@@ -1,0 +1,1022 @@
+"""Beats: the musical time grid that keyposes snap to and tempo changes follow.
+
+A :class:`Beats` is an increasing array of beat times (seconds) plus the bar structure.
+It comes from one of four sources:
+
+- ``from_tempo`` / ``from_tempo_map``: a tempo (or a piecewise-constant tempo map) and an
+  offset given by the user;
+- ``from_list``: a beat list (text, CSV or JSON file, or an array);
+- ``from_motion``: the dominant period of a capture's whole-body speed, phased so that
+  beats sit on the speed minima (dancers stop at keyposes on the beat);
+- ``from_audio``: beat tracking on a music file with librosa, following a changing tempo.
+
+``synth_clicks`` writes the project's own test audio (clicks or a drum pattern with a
+known, possibly changing tempo) and returns the true beat times.
+
+A tempo map is a list of ``(time_s, bpm)`` pairs: from ``time_s`` on the tempo is
+``bpm`` until the next pair. Beats follow the integrated tempo (as in a MIDI/DAW tempo
+map), so a change may fall between two beats; the beat interval that straddles it is
+part one tempo, part the other.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from stylemotion.errors import StylemotionError
+
+SOURCES = ("tempo", "list", "motion", "audio")
+
+# Audio container suffixes libsndfile (through soundfile) reads and writes itself;
+# anything else goes through audioread, which needs ffmpeg (or GStreamer) installed.
+SOUNDFILE_SUFFIXES = {".wav": ("WAV", "PCM_16"), ".flac": ("FLAC", "PCM_16"),
+                      ".ogg": ("OGG", "VORBIS"), ".mp3": ("MP3", "MPEG_LAYER_III"),
+                      ".aiff": ("AIFF", "PCM_16"), ".aif": ("AIFF", "PCM_16")}
+
+_AUDIO_SR = 22050
+
+
+# --------------------------------------------------------------------------- Beats
+
+
+@dataclass
+class Beats:
+    """Beat times in seconds (strictly increasing, at least two) and the bar structure.
+
+    ``first_downbeat`` is the index in ``times_s`` of the first bar's beat 1; beats
+    before it are a pick-up (anacrusis). ``metadata`` is JSON-ready (how the beats
+    were found: the estimator's figures, the file they came from).
+    """
+    times_s: np.ndarray
+    source: str
+    beats_per_bar: int = 4
+    first_downbeat: int = 0
+    metadata: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        times = np.asarray(self.times_s, dtype=float).reshape(-1)
+        _check_times(times, where="beats")
+        self.times_s = times
+        if self.source not in SOURCES:
+            raise StylemotionError(
+                f"unknown beat source {self.source!r}; use one of {', '.join(SOURCES)}",
+                where="beats")
+        if int(self.beats_per_bar) < 1:
+            raise StylemotionError(
+                f"beats per bar must be at least 1 (got {self.beats_per_bar})", where="beats")
+        self.beats_per_bar = int(self.beats_per_bar)
+        self.first_downbeat = int(self.first_downbeat)
+        if not 0 <= self.first_downbeat < len(times):
+            raise StylemotionError(
+                f"first downbeat index {self.first_downbeat} is outside the "
+                f"{len(times)} beats", where="beats")
+
+    def __len__(self) -> int:
+        return len(self.times_s)
+
+    @property
+    def intervals_s(self) -> np.ndarray:
+        return np.diff(self.times_s)
+
+    @property
+    def tempo_bpm(self) -> float:
+        """The median tempo (robust to a few missed or extra beats)."""
+        return float(60.0 / np.median(self.intervals_s))
+
+    def tempo_map(self, tolerance: float | None = None) -> list[tuple[float, float]]:
+        """Piecewise-constant tempo: ``(time_s, bpm)`` where the tempo changes.
+
+        The beats are split into runs of constant tempo by optimal segmentation (each
+        run a straight line beat-time vs beat-index, one penalty per change, the noise
+        level estimated from the beats' own jitter; ``tolerance`` is a floor on that
+        noise in seconds, 1 ms by default: the
+        timing precision of a detected or typed beat). A change between two runs is placed where
+        their lines meet, so a change that falls between beats is located inside the
+        beat interval that straddles it. The first entry is at the first beat.
+        """
+        return [(t, b) for t, b, _, _ in self._segments(tolerance)]
+
+    def tempo_at(self, t) -> np.ndarray | float:
+        """Tempo (BPM) of the tempo map at time(s) ``t``."""
+        tm = self.tempo_map()
+        starts = np.array([s for s, _ in tm])
+        bpms = np.array([b for _, b in tm])
+        idx = np.clip(np.searchsorted(starts, np.asarray(t, float), side="right") - 1,
+                      0, len(tm) - 1)
+        out = bpms[idx]
+        return float(out) if np.ndim(out) == 0 else out
+
+    def _segments(self, tolerance: float | None = None):
+        """(change_time, bpm, first_beat_index, last_beat_index) per constant-tempo run."""
+        t = self.times_s
+        runs = _segment_beats(t, noise_floor_s=1e-3 if tolerance is None else tolerance)
+        lines = []
+        for i, j in runs:
+            k = np.arange(i, j + 1, dtype=float)
+            period, intercept = _line_fit(k, t[i:j + 1])
+            lines.append((period, intercept))
+        out = []
+        for n, ((i, j), (period, intercept)) in enumerate(zip(runs, lines)):
+            if n == 0:
+                start = float(t[0])
+            else:
+                p0, c0 = lines[n - 1]
+                lo, hi = float(t[runs[n - 1][1]]), float(t[i])
+                if abs(period - p0) > 1e-12:
+                    k_cross = (c0 - intercept) / (period - p0)
+                    start = float(np.clip(intercept + period * k_cross, lo, hi))
+                else:  # same tempo, phase jump (a missed or extra beat): change at the beat
+                    start = hi
+                # Exact beat when the change sits on one (within float rounding).
+                if abs(start - hi) < 1e-9:
+                    start = hi
+            out.append((start, float(60.0 / period), i, j))
+        return out
+
+    def nearest(self, t):
+        """Index and time of the beat nearest to each time in ``t`` (scalar or array)."""
+        ta = np.asarray(t, dtype=float)
+        times = self.times_s
+        right = np.clip(np.searchsorted(times, ta), 1, len(times) - 1)
+        left = right - 1
+        pick = np.where(np.abs(times[right] - ta) < np.abs(ta - times[left]), right, left)
+        if ta.ndim == 0:
+            return int(pick), float(times[pick])
+        return pick.astype(int), times[pick]
+
+    def is_downbeat(self, index) -> bool:
+        """True when beat ``index`` is beat 1 of a bar (pick-up beats count backwards)."""
+        return (int(index) - self.first_downbeat) % self.beats_per_bar == 0
+
+    def downbeats_s(self) -> np.ndarray:
+        return self.times_s[self.first_downbeat::self.beats_per_bar]
+
+    def to_dict(self) -> dict:
+        """JSON-ready; ``tempo_bpm`` and ``tempo_map`` are derived, for readers."""
+        return {
+            "source": self.source,
+            "tempo_bpm": self.tempo_bpm,
+            "tempo_map": [[t, b] for t, b in self.tempo_map()],
+            "beats_per_bar": self.beats_per_bar,
+            "first_downbeat": self.first_downbeat,
+            "times_s": [float(x) for x in self.times_s],
+            "metadata": _jsonable(self.metadata),
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "Beats":
+        if not isinstance(data, dict) or "times_s" not in data:
+            raise StylemotionError("a beats object needs a 'times_s' list", where="beats")
+        return cls(times_s=np.asarray(data["times_s"], dtype=float),
+                   source=data.get("source", "list"),
+                   beats_per_bar=int(data.get("beats_per_bar", 4)),
+                   first_downbeat=int(data.get("first_downbeat", 0)),
+                   metadata=dict(data.get("metadata", {})))
+
+
+def _check_times(times: np.ndarray, *, path=None, where="beats") -> None:
+    if times.size == 0:
+        raise StylemotionError("the beat list is empty; give at least two beat times "
+                               "in seconds", path=path, where=where)
+    if not np.all(np.isfinite(times)):
+        bad = int(np.flatnonzero(~np.isfinite(times))[0])
+        raise StylemotionError(f"beat {bad + 1} is not a finite number", path=path, where=where)
+    if times.size < 2:
+        raise StylemotionError("only one beat time; give at least two so the tempo is "
+                               "defined", path=path, where=where)
+    steps = np.diff(times)
+    if np.any(steps <= 0):
+        bad = int(np.flatnonzero(steps <= 0)[0])
+        raise StylemotionError(
+            f"beat times must increase: beat {bad + 2} ({times[bad + 1]:g} s) does not come "
+            f"after beat {bad + 1} ({times[bad]:g} s); sort the list and remove duplicates",
+            path=path, where=where)
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _line_fit(k: np.ndarray, t: np.ndarray) -> tuple[float, float]:
+    """Least-squares ``t = intercept + period * k``."""
+    km = k.mean()
+    tm = t.mean()
+    dk = k - km
+    period = float(np.dot(dk, t - tm) / np.dot(dk, dk))
+    return period, float(tm - period * km)
+
+
+def _segment_beats(t: np.ndarray, noise_floor_s: float = 1e-4) -> list[tuple[int, int]]:
+    """Optimal partition of beats into constant-tempo runs ``[(first, last), ...]``.
+
+    Each run (≥ 2 beats) is fitted by a line time-vs-index; cost = squared residuals /
+    noise² + a BIC-like penalty per run. Dynamic programming over the run ends
+    (vectorised over the starts with cumulative sums), O(n²) numbers, fine for songs.
+    """
+    n = len(t)
+    if n <= 3:
+        return [(0, n - 1)]
+    # Noise: second differences of a constant-tempo run are pure jitter (variance 6σ²).
+    d2 = np.diff(t, 2)
+    mad = np.median(np.abs(d2 - np.median(d2)))
+    sigma = max(1.4826 * mad / math.sqrt(6.0), noise_floor_s)
+    penalty = 6.0 * math.log(n)  # in units of sigma²: a change costs ~3 parameters
+    tc = t - t[0]
+    k = np.arange(n, dtype=float)
+    # Cumulative sums with a leading zero: S[j] = sum over beats < j.
+    S1 = np.concatenate([[0.0], np.cumsum(np.ones(n))])
+    Sk = np.concatenate([[0.0], np.cumsum(k)])
+    Skk = np.concatenate([[0.0], np.cumsum(k * k)])
+    St = np.concatenate([[0.0], np.cumsum(tc)])
+    Stt = np.concatenate([[0.0], np.cumsum(tc * tc)])
+    Skt = np.concatenate([[0.0], np.cumsum(k * tc)])
+    best = np.full(n + 1, np.inf)   # best[j]: cost of beats [0, j)
+    best[0] = 0.0
+    prev = np.zeros(n + 1, dtype=int)
+    for j in range(2, n + 1):       # a run covers beats [i, j), i <= j - 2
+        i = np.arange(0, j - 1)
+        m = S1[j] - S1[i]
+        sk = Sk[j] - Sk[i]
+        skk = Skk[j] - Skk[i]
+        st = St[j] - St[i]
+        stt = Stt[j] - Stt[i]
+        skt = Skt[j] - Skt[i]
+        vkk = skk - sk * sk / m
+        vkt = skt - sk * st / m
+        vtt = stt - st * st / m
+        sse = np.maximum(vtt - np.where(vkk > 0, vkt * vkt / np.where(vkk > 0, vkk, 1), 0), 0)
+        total = best[i] + sse / sigma ** 2 + penalty
+        # A run must start where the previous ended (or at 0); a single beat left alone
+        # cannot be a run, so best[1] stays inf and is never chosen.
+        a = int(np.argmin(total))
+        best[j] = total[a]
+        prev[j] = i[a]
+    runs = []
+    j = n
+    while j > 0:
+        i = prev[j]
+        runs.append((int(i), int(j - 1)))
+        j = i
+    return runs[::-1]
+
+
+# --------------------------------------------------------------------------- tempo, list
+
+
+def _check_bpm(bpm: float, where: str) -> float:
+    try:
+        value = float(bpm)
+    except (TypeError, ValueError):
+        raise StylemotionError(f"tempo {bpm!r} is not a number of beats per minute",
+                               where=where) from None
+    if not math.isfinite(value) or value <= 0:
+        raise StylemotionError(f"tempo must be a positive number of beats per minute "
+                               f"(got {bpm})", where=where)
+    return value
+
+
+def from_tempo(bpm: float, offset_s: float, duration_s: float, beats_per_bar: int = 4) -> Beats:
+    """A constant tempo: beats at ``offset_s + k * 60 / bpm`` up to ``duration_s``."""
+    return from_tempo_map([(float(offset_s), bpm)], duration_s, offset_s,
+                          beats_per_bar=beats_per_bar)
+
+
+def from_tempo_map(segments: Sequence[tuple[float, float]], duration_s: float,
+                   offset_s: float = 0.0, beats_per_bar: int = 4) -> Beats:
+    """Beats of a piecewise-constant tempo map ``[(time_s, bpm), ...]``.
+
+    The first beat is at ``offset_s`` (and a downbeat); the tempo before the first
+    segment's time is the first segment's. Beats are where the integrated tempo
+    reaches a whole beat, up to and including ``duration_s``.
+    """
+    where = "tempo map"
+    if not segments:
+        raise StylemotionError("the tempo map is empty; give at least one time:bpm pair",
+                               where=where)
+    seg = []
+    for item in segments:
+        try:
+            ts, b = item
+            ts = float(ts)
+        except (TypeError, ValueError):
+            raise StylemotionError(f"tempo map entry {item!r} is not a (time_s, bpm) pair",
+                                   where=where) from None
+        seg.append((ts, _check_bpm(b, where)))
+    times = [s for s, _ in seg]
+    if any(b <= a for a, b in zip(times, times[1:])):
+        raise StylemotionError("tempo map times must increase", where=where)
+    offset_s = float(offset_s)
+    duration_s = float(duration_s)
+    if not math.isfinite(duration_s) or duration_s <= offset_s:
+        raise StylemotionError(f"duration {duration_s:g} s must be after the first beat "
+                               f"({offset_s:g} s)", where=where)
+    # Segments that matter from the offset on; each as (start time, bpm).
+    active = [(offset_s, seg[0][1])]
+    for ts, b in seg:
+        if ts <= offset_s:
+            active[0] = (offset_s, b)
+        else:
+            active.append((ts, b))
+    out = []
+    phase0 = 0.0   # beats elapsed at the segment's start
+    for n, (ts, b) in enumerate(active):
+        end = active[n + 1][0] if n + 1 < len(active) else duration_s
+        end = min(end, duration_s)
+        if end < ts:
+            break
+        period = 60.0 / b
+        k0 = math.ceil(phase0 - 1e-9)
+        k_end = phase0 + (end - ts) / period
+        last = math.floor(k_end + 1e-9)
+        ks = np.arange(k0, last + 1)
+        bt = ts + (ks - phase0) * period
+        if n + 1 < len(active):    # the next segment owns a beat exactly at its start
+            bt = bt[bt < end - 1e-9]
+        out.append(bt)
+        phase0 = k_end
+    beats = np.concatenate(out) if out else np.zeros(0)
+    beats = beats[beats <= duration_s + 1e-9]
+    return Beats(beats, "tempo", beats_per_bar=beats_per_bar, first_downbeat=0,
+                 metadata={"tempo_map_given": [[a, b] for a, b in seg], "offset_s": offset_s})
+
+
+def parse_tempo_map(text: str) -> list[tuple[float, float]]:
+    """``"0:100,20:120"`` (time_s:bpm pairs) → ``[(0.0, 100.0), (20.0, 120.0)]``."""
+    pairs = []
+    for part in text.replace(";", ",").split(","):
+        part = part.strip()
+        if not part:
+            continue
+        if ":" not in part:
+            raise StylemotionError(f"tempo map entry {part!r} is not time:bpm "
+                                   "(e.g. \"0:100,20:120\")", where="tempo map")
+        a, b = part.split(":", 1)
+        try:
+            pairs.append((float(a), float(b)))
+        except ValueError:
+            raise StylemotionError(f"tempo map entry {part!r} is not two numbers time:bpm",
+                                   where="tempo map") from None
+        _check_bpm(pairs[-1][1], "tempo map")
+    if not pairs:
+        raise StylemotionError("the tempo map is empty; give time:bpm pairs like "
+                               "\"0:100,20:120\"", where="tempo map")
+    return pairs
+
+
+def from_list(path_or_times, beats_per_bar: int = 4, first_downbeat: int = 0) -> Beats:
+    """Beats from a list of times in seconds: an array, or a file.
+
+    Files: ``.json`` (a list of numbers, an object with ``times_s``/``beats_s``/``beats``,
+    or a saved :meth:`Beats.to_dict`); ``.csv`` (the column named time/times_s/beat…,
+    else the first column; a header row is skipped); any other text: times one per line
+    or comma/space/tab separated (an Audacity label track works: its first column), with
+    ``#`` comments. Times must increase.
+    """
+    if isinstance(path_or_times, (str, Path)):
+        path = Path(path_or_times)
+        if not path.exists():
+            raise StylemotionError("beat list file not found; check the path", path=path)
+        try:
+            text = path.read_text(encoding="utf-8-sig")
+        except (OSError, UnicodeDecodeError) as error:
+            raise StylemotionError(f"cannot read the beat list ({error}); it must be a "
+                                   "text, CSV or JSON file", path=path) from None
+        suffix = path.suffix.lower()
+        if suffix == ".json":
+            beats = _beats_from_json(text, path)
+            if beats is not None:
+                return beats
+            times = _times_from_json(text, path)
+        elif suffix == ".csv":
+            times = _times_from_csv(text, path)
+        else:
+            times = _times_from_text(text, path)
+        _check_times(times, path=path, where="beat list")
+        return Beats(times, "list", beats_per_bar=beats_per_bar, first_downbeat=first_downbeat,
+                     metadata={"path": str(path)})
+    try:
+        times = np.asarray(list(path_or_times) if not isinstance(path_or_times, np.ndarray)
+                           else path_or_times, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise StylemotionError("a beat list must be numbers (seconds) or a file path",
+                               where="beat list") from None
+    _check_times(times, where="beat list")
+    return Beats(times, "list", beats_per_bar=beats_per_bar, first_downbeat=first_downbeat)
+
+
+def _beats_from_json(text: str, path: Path) -> Beats | None:
+    data = _load_json(text, path)
+    if isinstance(data, dict) and "times_s" in data and "source" in data:
+        try:
+            return Beats.from_dict(data)
+        except StylemotionError as error:
+            raise StylemotionError(error.message, path=path, where="beat list") from None
+    return None
+
+
+def _load_json(text: str, path: Path):
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as error:
+        raise StylemotionError(f"not valid JSON ({error.msg}, line {error.lineno})",
+                               path=path, where="beat list") from None
+
+
+def _times_from_json(text: str, path: Path) -> np.ndarray:
+    data = _load_json(text, path)
+    if isinstance(data, dict):
+        for key in ("times_s", "beats_s", "beats", "times"):
+            if key in data:
+                data = data[key]
+                break
+        else:
+            raise StylemotionError("JSON object has no 'times_s', 'beats_s' or 'beats' list",
+                                   path=path, where="beat list")
+    if isinstance(data, list) and data and isinstance(data[0], dict):
+        data = [d.get("time_s", d.get("time")) for d in data]
+    try:
+        return np.asarray(data, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise StylemotionError("the JSON beat list must hold numbers (seconds)",
+                               path=path, where="beat list") from None
+
+
+def _times_from_csv(text: str, path: Path) -> np.ndarray:
+    rows = [r for r in csv.reader(io.StringIO(text))
+            if r and not r[0].lstrip().startswith("#") and any(c.strip() for c in r)]
+    if not rows:
+        return np.zeros(0)
+    col = 0
+    start = 0
+    if not _is_number(rows[0][0]):
+        header = [h.strip().lower() for h in rows[0]]
+        start = 1
+        for c, name in enumerate(header):
+            if name.startswith("time") or name.startswith("beat") or name in ("t", "s"):
+                col = c
+                break
+    values = []
+    for n, row in enumerate(rows[start:], start=start + 1):
+        cell = row[col].strip() if col < len(row) else ""
+        if not _is_number(cell):
+            raise StylemotionError(f"row {n}: {cell!r} is not a time in seconds",
+                                   path=path, where="beat list")
+        values.append(float(cell))
+    return np.asarray(values, dtype=float)
+
+
+def _times_from_text(text: str, path: Path) -> np.ndarray:
+    values = []
+    for n, line in enumerate(text.splitlines(), start=1):
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        if "\t" in line:   # label track: start, end, label — the start is the beat
+            fields = [line.split("\t")[0]]
+        else:
+            fields = [f for f in line.replace(",", " ").replace(";", " ").split() if f]
+        for f in fields:
+            if not _is_number(f):
+                raise StylemotionError(f"line {n}: {f!r} is not a time in seconds",
+                                       path=path, where="beat list")
+            values.append(float(f))
+    return np.asarray(values, dtype=float)
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+        return True
+    except ValueError:
+        return False
+
+
+# --------------------------------------------------------------------------- motion
+
+
+def from_motion(speed: np.ndarray, rate_hz: float, bpm_range=(50, 180),
+                beats_per_bar: int = 4, prior_bpm: float = 100.0) -> Beats:
+    """Beats from a whole-body speed signal (e.g. mean joint speed norm), at ``rate_hz``.
+
+    Dancers stop at keyposes on the beat, once per beat or every other beat, so the
+    speed has deep minima every *stop period* S. Step 1 finds S: candidates are the
+    autocorrelation peaks of the speed for periods from one fastest beat to two slowest
+    beats of ``bpm_range``; S is the shortest candidate whose grid puts every point on a
+    deep minimum (checked by folding the speed over two candidate periods: both phases
+    must be near the bottom of the folded profile). A half-beat sub-structure (shallow
+    dips between stops) is thereby not taken for the stop period, and a dance that
+    stops every beat is not read at a multiple of its period.
+
+    Step 2, the octave: the beat period is S (a stop on every beat) or S/2 (a stop on
+    every other beat). Only those in ``bpm_range`` count; when both do, the tempo
+    nearer ``prior_bpm`` on a log scale wins (the motion alone cannot tell a stop on
+    every beat at 65 BPM from a stop on every other beat at 130 BPM: give
+    ``bpm_range`` to settle it; with the default prior the switch is at a stop every
+    0.85 s, i.e. ~71 stops a minute). Step 3: period and phase are refined by a robust
+    line fit through the actual speed minima, so the beats (a constant-tempo grid over
+    the signal) sit on the stops; with a stop every other beat, stops are on the even
+    beats (``metadata["first_stop_beat"]``, taken as the first downbeat).
+    ``metadata["clean_stop_pattern"]`` is False when no candidate had deep minima on
+    every beat (free dance): the tempo is then the strongest periodicity, a weaker guess.
+    """
+    from scipy import ndimage, signal
+
+    where = "tempo from motion"
+    x = np.asarray(speed, dtype=float).reshape(-1)
+    rate_hz = float(rate_hz)
+    if not math.isfinite(rate_hz) or rate_hz <= 0:
+        raise StylemotionError(f"frame rate must be positive (got {rate_hz})", where=where)
+    try:
+        lo_bpm, hi_bpm = (float(v) for v in bpm_range)
+    except (TypeError, ValueError):
+        raise StylemotionError(f"tempo range {bpm_range!r} must be two BPM values",
+                               where=where) from None
+    if not 0 < lo_bpm < hi_bpm:
+        raise StylemotionError(f"tempo range {bpm_range} must be two increasing positive "
+                               "BPM values", where=where)
+    prior_bpm = _check_bpm(prior_bpm, where)
+    good = np.isfinite(x)
+    if good.sum() < 2:
+        raise StylemotionError("the speed signal is empty", where=where)
+    if not good.all():   # gaps (lost markers): interpolate so the period survives
+        idx = np.arange(len(x))
+        x = np.interp(idx, idx[good], x[good])
+    n = len(x)
+    lag_min = 60.0 / hi_bpm * rate_hz          # fastest beat
+    beat_lag_max = 60.0 / lo_bpm * rate_hz     # slowest beat
+    if n < 3 * beat_lag_max:
+        raise StylemotionError(
+            f"the motion is too short ({n / rate_hz:.1f} s) to find a tempo down to "
+            f"{lo_bpm:g} BPM; it needs at least {3 * beat_lag_max / rate_hz:.1f} s "
+            "(or give the tempo and offset, or a beat list)", where=where)
+    if np.ptp(x) <= 1e-12 * max(1.0, np.abs(x).max()):
+        raise StylemotionError("the motion has constant speed: no beat to find; give the "
+                               "tempo and offset or a beat list", where=where)
+    # Light smoothing against mocap jitter: well below the fastest beat period.
+    xs = ndimage.gaussian_filter1d(x, sigma=max(1.0, lag_min / 16.0), mode="nearest")
+    xc = xs - xs.mean()
+    nfft = 1 << int(math.ceil(math.log2(2 * n)))
+    spec = np.fft.rfft(xc, nfft)
+    acf = np.fft.irfft(spec * np.conj(spec), nfft)[:n]
+    acf = acf / (acf[0] * (n - np.arange(n)) / n)    # unbiased, normalised
+    # Stop periods up to two slowest beats, but with at least 2.5 periods in the signal.
+    hi_lag = min(n - 2, int(math.ceil(min(2 * beat_lag_max, n / 2.5))) + 1)
+    lo_lag = max(1, int(math.floor(lag_min)))
+    peaks, _ = signal.find_peaks(acf[: hi_lag + 2])
+    peaks = peaks[(peaks >= lo_lag) & (peaks <= hi_lag)]
+    if len(peaks) == 0:
+        raise StylemotionError(
+            f"no periodic stop pattern between {lo_bpm:g} and {hi_bpm:g} BPM in the "
+            "motion; give the tempo and offset or a beat list", where=where)
+    heights = acf[peaks]
+    top = heights.max()
+    cands = sorted(float(_parabolic_peak(acf, p)) for p, h in zip(peaks, heights)
+                   if h >= 0.5 * top and h > 0)
+    chosen = None
+    tried = []
+    for lag in cands:
+        ok, phase, depth = _minima_consistent(xs, lag)
+        tried.append({"stops_per_min": 60.0 * rate_hz / lag, "consistent": bool(ok),
+                      "depth": float(depth)})
+        if ok:
+            chosen = (lag, phase)
+            break
+    clean = chosen is not None
+    if chosen is None:   # no clean stop pattern: the strongest periodicity
+        lag = float(_parabolic_peak(acf, int(peaks[np.argmax(heights)])))
+        chosen = (lag, _minima_consistent(xs, lag)[1])
+    lag, phase = chosen
+    stop_s, stop_offset_s, minima = _refine_on_minima(xs, rate_hz, lag, phase)
+    # The octave: a stop on every beat, or on every other beat.
+    options = [m for m in (1, 2) if lo_bpm <= 60.0 * m / stop_s <= hi_bpm]
+    if not options:   # (the stop period lies in range by construction; be safe)
+        options = [1 if 60.0 / stop_s >= lo_bpm else 2]
+    every = min(options, key=lambda m: abs(math.log(60.0 * m / stop_s / prior_bpm)))
+    period_s = stop_s / every
+    duration_s = (n - 1) / rate_hz
+    k0 = math.ceil(-stop_offset_s / period_s - 1e-9)
+    k1 = math.floor((duration_s - stop_offset_s) / period_s + 1e-9)
+    times = stop_offset_s + np.arange(k0, k1 + 1) * period_s
+    keep = (times >= -1e-9) & (times <= duration_s + 1e-9)
+    on_stop = (np.arange(k0, k1 + 1) % every == 0)[keep]
+    times = times[keep]
+    # With a stop every other beat, the stops are on beats 1 and 3 of the bar (the
+    # strong beats) more often than on 2 and 4: guess the first stop is a downbeat.
+    first_stop = int(np.argmax(on_stop)) if on_stop.any() else 0
+    return Beats(times, "motion", beats_per_bar=beats_per_bar,
+                 first_downbeat=first_stop if every == 2 else 0,
+                 metadata={"rate_hz": rate_hz, "bpm_range": [lo_bpm, hi_bpm],
+                           "prior_bpm": prior_bpm, "candidates": tried,
+                           "clean_stop_pattern": clean,
+                           "stop_period_s": stop_s, "stops_every_beats": every,
+                           "first_stop_beat": first_stop,
+                           "minima_s": [float(m) for m in minima]})
+
+
+def _parabolic_peak(y: np.ndarray, i: int) -> float:
+    if 0 < i < len(y) - 1:
+        a, b, c = y[i - 1], y[i], y[i + 1]
+        den = a - 2 * b + c
+        if den < 0:
+            return i + 0.5 * (a - c) / den
+    return float(i)
+
+
+def _fold(x: np.ndarray, period: float, bins: int) -> np.ndarray:
+    """Mean of ``x`` at each phase bin of ``period`` (frames, fractional)."""
+    phase = (np.arange(len(x)) % period) / period
+    b = np.minimum((phase * bins).astype(int), bins - 1)
+    sums = np.bincount(b, weights=x, minlength=bins)
+    counts = np.maximum(np.bincount(b, minlength=bins), 1)
+    return sums / counts
+
+
+def _minima_consistent(xs: np.ndarray, lag: float) -> tuple[bool, float, float]:
+    """Do beats every ``lag`` frames all sit on deep speed minima?
+
+    Fold over two periods: the beat phase (the profile's minimum) and the phase one
+    period later must both be near the bottom (depth ≥ 0.85 of the profile's range).
+    Returns (consistent, beat phase in frames, the shallower depth).
+    """
+    bins = max(8, min(64, int(2 * lag / 2)))
+    prof2 = _fold(xs, 2 * lag, 2 * bins)
+    lo, hi = prof2.min(), prof2.max()
+    if hi - lo <= 0:
+        return False, 0.0, 0.0
+    # Beat phase from the single-period fold (the two halves averaged).
+    prof1 = 0.5 * (prof2[:bins] + prof2[bins:])
+    b = int(np.argmin(prof1))
+    d1 = (hi - prof2[b]) / (hi - lo)
+    d2 = (hi - prof2[b + bins]) / (hi - lo)
+    depth = min(d1, d2)
+    return depth >= 0.85, (b + 0.5) / bins * lag, depth
+
+
+def _refine_on_minima(xs: np.ndarray, rate_hz: float, lag: float, phase: float):
+    """Line fit (robust) through the speed minima near each beat of the coarse grid.
+
+    The speed is smoothed in proportion to the period (a dancer's stop is a broad,
+    flat minimum; its centre is what counts) and each minimum is the vertex of a
+    least-squares parabola over ±1/6 period around the lowest sample."""
+    from scipy import ndimage
+
+    n = len(xs)
+    xs = ndimage.gaussian_filter1d(xs, sigma=max(1.0, lag / 14.0), mode="nearest")
+    half = max(2, int(round(lag / 4)))
+    fit = max(2, int(round(lag / 6)))
+    centers = np.arange(phase, n, lag)
+    mins = []
+    ks = []
+    for k, c in enumerate(centers):
+        c = int(round(c))
+        a, b = max(0, c - half), min(n, c + half + 1)
+        if b - a < 3:
+            continue
+        j = a + int(np.argmin(xs[a:b]))
+        if j - fit < 0 or j + fit >= n:
+            continue   # a stop cut by the ends of the capture
+        u = np.arange(-fit, fit + 1, dtype=float)
+        c2, c1, _ = np.polyfit(u, xs[j - fit: j + fit + 1], 2)
+        if c2 <= 0:
+            continue   # no minimum here (the dancer did not stop on this beat)
+        vertex = -c1 / (2 * c2)
+        if abs(vertex) > fit:
+            continue
+        mins.append(j + vertex)
+        ks.append(k)
+    if len(mins) < 3:
+        return lag / rate_hz, phase / rate_hz, []
+    ks = np.asarray(ks, float)
+    ms = np.asarray(mins, float)
+    keep = np.ones(len(ks), bool)
+    for _ in range(5):   # drop beats whose minimum is far off the line (missed stops)
+        period, intercept = _line_fit(ks[keep], ms[keep])
+        resid = ms - (intercept + period * ks)
+        scale = max(1.4826 * np.median(np.abs(resid[keep])), 0.5)
+        new = np.abs(resid) <= 3 * scale
+        if new.sum() < 3 or np.array_equal(new, keep):
+            break
+        keep = new
+    period, intercept = _line_fit(ks[keep], ms[keep])
+    return period / rate_hz, intercept / rate_hz, ms[keep] / rate_hz
+
+
+# --------------------------------------------------------------------------- audio
+
+
+def load_audio(path, sr: int = _AUDIO_SR) -> tuple[np.ndarray, int]:
+    """Mono float audio resampled to ``sr``; StylemotionError when it cannot be read."""
+    path = Path(path)
+    if not path.exists():
+        raise StylemotionError("audio file not found; check the path", path=path)
+    if path.is_dir():
+        raise StylemotionError("is a folder, not an audio file", path=path)
+    import warnings
+
+    import librosa
+
+    try:
+        with warnings.catch_warnings():
+            # librosa warns when it falls back to audioread; the error below says why.
+            warnings.simplefilter("ignore")
+            y, sr_out = librosa.load(str(path), sr=sr, mono=True)
+    except Exception as error:  # soundfile, audioread and decoder errors all land here
+        hint = ("WAV, FLAC, OGG/Vorbis and MP3 are read directly; other formats "
+                "(M4A/AAC, WMA, OPUS in some builds) need ffmpeg installed")
+        detail = f"{type(error).__name__}: {error}" if str(error) else type(error).__name__
+        raise StylemotionError(f"cannot read audio ({detail}); {hint}", path=path) from None
+    if y.size == 0:
+        raise StylemotionError("the audio file has no samples", path=path)
+    return y.astype(np.float32), int(sr_out)
+
+
+def from_audio(path, bpm_hint: float | None = None, beats_per_bar: int = 4,
+               progress=None) -> Beats:
+    """Beats and a (changing) tempo from a music file, by librosa.
+
+    Formats: WAV, FLAC, OGG/Vorbis, AIFF and MP3 are decoded by libsndfile (through
+    soundfile, libsndfile ≥ 1.1 for MP3) with no extra software; anything else (M4A/AAC,
+    WMA, …) falls back to audioread and needs ffmpeg on the PATH.
+
+    Method: onset strength (librosa.onset.onset_strength); a local tempo per frame from
+    the tempogram (librosa.feature.tempo with ``aggregate=None``, a prior centred on
+    ``bpm_hint`` or 120 BPM); dynamic-programming beat tracking that follows that
+    time-varying tempo (librosa.beat.beat_track with a per-frame ``bpm`` array); a
+    second pass with the tempo map measured from the first pass's beats, which locates
+    a tempo step sharply; finally each beat is moved to the onset peak nearest it on a
+    fine (2.9 ms) onset envelope. The bar's first beat is the beat phase with the
+    strongest low-frequency onsets (kick / accent). ``progress(fraction)`` is called
+    between stages.
+    """
+    import librosa
+
+    def report(f):
+        if progress is not None:
+            progress(f)
+
+    path = Path(path)
+    y, sr = load_audio(path)
+    duration_s = len(y) / sr
+    if duration_s < 3.0:
+        raise StylemotionError(f"the audio is only {duration_s:.1f} s long; beat tracking "
+                               "needs at least 3 s", path=path)
+    if float(np.max(np.abs(y))) < 1e-4:
+        raise StylemotionError("the audio is silent: no beat to find", path=path)
+    start_bpm = 120.0 if bpm_hint is None else _check_bpm(bpm_hint, "tempo hint")
+    report(0.05)
+    hop = 256
+    oenv = librosa.onset.onset_strength(y=y, sr=sr, hop_length=hop)
+    report(0.3)
+    if float(oenv.max()) <= 0:
+        raise StylemotionError("no onsets in the audio: no beat to find", path=path)
+    # Pass 1: local tempo (a 6 s tempogram window, shorter than librosa's 8 s, so a
+    # tempo step shows quickly; a 2 s median filter removes brief octave flips).
+    local = librosa.feature.tempo(onset_envelope=oenv, sr=sr, hop_length=hop,
+                                  start_bpm=start_bpm, std_bpm=1.0, ac_size=6.0,
+                                  max_tempo=320.0, aggregate=None)
+    local = _median_smooth(np.asarray(local, float).reshape(-1), int(round(2.0 * sr / hop)))
+    _, frames = librosa.beat.beat_track(onset_envelope=oenv, sr=sr, hop_length=hop,
+                                        bpm=local, tightness=100, trim=False, units="frames")
+    report(0.55)
+    fine_hop = 64
+    fine = librosa.onset.onset_strength(y=y, sr=sr, hop_length=fine_hop, n_fft=512,
+                                        n_mels=64, fmax=sr / 2)
+    times = _refine_to_onsets(librosa.frames_to_time(frames, sr=sr, hop_length=hop),
+                              fine, sr / fine_hop)
+    times = _trim_and_extend(times, fine, sr / fine_hop, duration_s)
+    passes = 1
+    if len(times) >= 4:
+        # Pass 2: the tempo map measured from pass 1 as the per-frame tempo.
+        first = Beats(times, "audio")
+        frame_t = librosa.frames_to_time(np.arange(len(oenv)), sr=sr, hop_length=hop)
+        bpm2 = np.asarray(first.tempo_at(frame_t), float)
+        _, frames2 = librosa.beat.beat_track(onset_envelope=oenv, sr=sr, hop_length=hop,
+                                             bpm=bpm2, tightness=400, trim=False,
+                                             units="frames")
+        times2 = _refine_to_onsets(librosa.frames_to_time(frames2, sr=sr, hop_length=hop),
+                                   fine, sr / fine_hop)
+        times2 = _trim_and_extend(times2, fine, sr / fine_hop, duration_s)
+        if len(times2) >= 4:
+            times = times2
+            passes = 2
+    report(0.9)
+    times = np.unique(np.round(times, 6))
+    if len(times) < 2:
+        raise StylemotionError("no regular beat found in the audio", path=path)
+    downbeat = _first_downbeat(y, sr, times, beats_per_bar)
+    report(1.0)
+    return Beats(times, "audio", beats_per_bar=beats_per_bar, first_downbeat=downbeat,
+                 metadata={"path": str(path), "duration_s": duration_s, "sr": sr,
+                           "passes": passes, "bpm_hint": bpm_hint})
+
+
+def _median_smooth(x: np.ndarray, width: int) -> np.ndarray:
+    from scipy import ndimage
+    width = max(1, width | 1)
+    return ndimage.median_filter(x, size=width, mode="nearest")
+
+
+def _refine_to_onsets(times: np.ndarray, fine: np.ndarray, fine_rate: float) -> np.ndarray:
+    """Move each beat to the strongest onset peak within ±min(60 ms, 15 % of a beat)."""
+    if len(times) < 2:
+        return times
+    ibi = np.diff(times)
+    ibi = np.concatenate([[ibi[0]], np.minimum(ibi[:-1], ibi[1:]), [ibi[-1]]]) \
+        if len(ibi) > 1 else np.array([ibi[0], ibi[0]])
+    out = times.copy()
+    n = len(fine)
+    for i, t in enumerate(times):
+        w = min(0.06, 0.15 * ibi[i])
+        a = max(0, int(math.floor((t - w) * fine_rate)))
+        b = min(n, int(math.ceil((t + w) * fine_rate)) + 1)
+        if b - a < 3:
+            continue
+        j = a + int(np.argmax(fine[a:b]))
+        if fine[j] <= 0:
+            continue
+        out[i] = (j + _parabolic_peak(fine, j) - j) / fine_rate
+    return out
+
+
+def _onset_strength_at(times: np.ndarray, fine: np.ndarray, fine_rate: float) -> np.ndarray:
+    idx = np.clip(np.round(np.asarray(times) * fine_rate).astype(int), 0, len(fine) - 1)
+    return np.array([fine[max(0, i - 2): i + 3].max() for i in idx])
+
+
+def _trim_and_extend(times: np.ndarray, fine: np.ndarray, fine_rate: float,
+                     duration_s: float) -> np.ndarray:
+    """Tidy the ends, where the tracker is weakest.
+
+    Leading/trailing beats with no onset (silence before or after the music, or the
+    noise floor starting) are dropped; then the grid is extended by one interval at a
+    time while an onset peak of beat strength sits where the next beat should be (the
+    DP tracker tends to miss the last beat)."""
+    if len(times) < 3:
+        return times
+    strength = _onset_strength_at(times, fine, fine_rate)
+    level = 0.3 * float(np.median(strength))
+    keep = np.flatnonzero(strength > level)
+    if len(keep) >= 2:
+        times = times[keep[0]: keep[-1] + 1]
+    # A first/last interval far off its neighbour is a stray detection.
+    while len(times) >= 4 and abs(math.log((times[1] - times[0]) / (times[2] - times[1]))) > 0.15:
+        times = times[1:]
+    while len(times) >= 4 and abs(math.log((times[-1] - times[-2]) / (times[-2] - times[-3]))) > 0.15:
+        times = times[:-1]
+    out = list(times)
+    for direction in (1, -1):
+        for _ in range(8):
+            if len(out) < 3:
+                break
+            if direction == 1:
+                step = out[-1] - out[-2]
+                guess = out[-1] + step
+            else:
+                step = out[1] - out[0]
+                guess = out[0] - step
+            if guess < 0 or guess > duration_s - 0.02:
+                break
+            t = _refine_to_onsets(np.array([guess - step, guess, guess + step]), fine,
+                                  fine_rate)[1]
+            if _onset_strength_at(np.array([t]), fine, fine_rate)[0] <= level \
+                    or abs(t - guess) > 0.1 * step:
+                break
+            if direction == 1:
+                out.append(float(t))
+            else:
+                out.insert(0, float(t))
+    return np.asarray(out)
+
+
+def _first_downbeat(y: np.ndarray, sr: int, times: np.ndarray, beats_per_bar: int) -> int:
+    """Index (< beats_per_bar) of the first beat 1: the phase with the most bass energy."""
+    if beats_per_bar <= 1 or len(times) < 2 * beats_per_bar:
+        return 0
+    from scipy import signal
+    sos = signal.butter(4, 200.0, "low", fs=sr, output="sos")
+    low = signal.sosfilt(sos, y)
+    win = int(0.1 * sr)
+    energy = np.array([float(np.sum(low[max(0, int(t * sr)): int(t * sr) + win] ** 2))
+                       for t in times])
+    scores = [np.mean(energy[p::beats_per_bar]) for p in range(beats_per_bar)]
+    return int(np.argmax(scores))
+
+
+# --------------------------------------------------------------------------- synthesis
+
+
+def synth_clicks(path, tempo_map: Sequence[tuple[float, float]], duration_s: float,
+                 sr: int = _AUDIO_SR, kind: str = "click", seed: int = 0,
+                 offset_s: float | None = None, beats_per_bar: int = 4) -> np.ndarray:
+    """Write the project's test audio with a known (changing) tempo; return the beats.
+
+    ``kind="click"``: a short tone burst per beat, higher and louder on the downbeat.
+    ``kind="drums"``: kick on beats 1 and 3, snare on 2 and 4, closed hi-hat on every
+    eighth note, accent on the downbeat. Beats follow :func:`from_tempo_map` from
+    ``offset_s`` (default: the first tempo-map time). The file format follows the
+    suffix (.wav, .flac, .ogg, .mp3, .aiff), written with soundfile. A quiet noise
+    floor (seeded) keeps it from being digitally perfect.
+    """
+    if kind not in ("click", "drums"):
+        raise StylemotionError(f"unknown sound {kind!r}; use 'click' or 'drums'",
+                               where="synth")
+    path = Path(path)
+    fmt = SOUNDFILE_SUFFIXES.get(path.suffix.lower())
+    if fmt is None:
+        raise StylemotionError(f"cannot write {path.suffix or 'files without a suffix'}; use "
+                               ".wav, .flac, .ogg, .mp3 or .aiff", path=path)
+    if not tempo_map:
+        raise StylemotionError("the tempo map is empty", where="synth")
+    start = float(tempo_map[0][0]) if offset_s is None else float(offset_s)
+    beats = from_tempo_map(tempo_map, duration_s, start, beats_per_bar=beats_per_bar).times_s
+    beats = beats[beats < duration_s - 0.05]
+    rng = np.random.default_rng(seed)
+    n = int(round(duration_s * sr))
+    out = np.zeros(n + sr, dtype=np.float64)   # spare second for tails
+    if kind == "click":
+        for k, t in enumerate(beats):
+            down = k % beats_per_bar == 0
+            _add(out, t, sr, _click(sr, 1600.0 if down else 1000.0), 1.0 if down else 0.6)
+    else:
+        ibi = np.diff(np.concatenate([beats, [beats[-1] + (beats[-1] - beats[-2])
+                                              if len(beats) > 1 else 0.5]]))
+        kick, snare, hat = _kick(sr), _snare(sr, rng), _hat(sr, rng)
+        for k, t in enumerate(beats):
+            pos = k % beats_per_bar
+            if pos % 2 == 0:
+                _add(out, t, sr, kick, 1.0 if pos == 0 else 0.75)
+            else:
+                _add(out, t, sr, snare, 0.6)
+            _add(out, t, sr, hat, 0.22 if pos == 0 else 0.18)
+            _add(out, t + ibi[k] / 2, sr, hat, 0.12)    # the off-beat eighth
+    out = out[:n]
+    out += rng.normal(0.0, 1e-3, n)
+    out *= 0.9 / max(np.max(np.abs(out)), 1e-9)
+    import soundfile as sf
+    fmt_name, subtype = fmt
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        sf.write(str(path), out.astype(np.float32), sr, format=fmt_name, subtype=subtype)
+    except Exception as error:
+        raise StylemotionError(f"cannot write audio ({error})", path=path) from None
+    return beats
+
+
+def _add(out: np.ndarray, t: float, sr: int, sound: np.ndarray, gain: float) -> None:
+    # Fractional-sample start kept by a linear split, so beat times are exact to < 1 sample.
+    pos = t * sr
+    i = int(math.floor(pos))
+    frac = pos - i
+    m = min(len(sound), len(out) - i - 1)
+    if m <= 0 or i < 0:
+        return
+    out[i:i + m] += gain * (1 - frac) * sound[:m]
+    out[i + 1:i + 1 + m] += gain * frac * sound[:m]
+
+
+def _click(sr: int, freq: float) -> np.ndarray:
+    t = np.arange(int(0.03 * sr)) / sr
+    return np.sin(2 * np.pi * freq * t) * np.exp(-t / 0.006)
+
+
+def _kick(sr: int) -> np.ndarray:
+    t = np.arange(int(0.25 * sr)) / sr
+    f = 50.0 + 100.0 * np.exp(-t / 0.03)       # pitch drop 150 → 50 Hz
+    ph = 2 * np.pi * np.cumsum(f) / sr
+    body = np.sin(ph) * np.exp(-t / 0.09)
+    click = np.exp(-t / 0.002) * 0.5           # beater attack
+    return body + click
+
+
+def _snare(sr: int, rng: np.random.Generator) -> np.ndarray:
+    from scipy import signal
+    t = np.arange(int(0.18 * sr)) / sr
+    noise = rng.normal(0.0, 1.0, len(t))
+    sos = signal.butter(2, [1500.0, 6000.0], "band", fs=sr, output="sos")
+    noise = signal.sosfilt(sos, noise)
+    tone = np.sin(2 * np.pi * 190.0 * t) * np.exp(-t / 0.04)
+    return 0.9 * noise / np.max(np.abs(noise)) * np.exp(-t / 0.05) + 0.6 * tone
+
+
+def _hat(sr: int, rng: np.random.Generator) -> np.ndarray:
+    from scipy import signal
+    t = np.arange(int(0.05 * sr)) / sr
+    noise = rng.normal(0.0, 1.0, len(t))
+    sos = signal.butter(2, 7000.0, "high", fs=sr, output="sos")
+    noise = signal.sosfilt(sos, noise)
+    return noise / np.max(np.abs(noise)) * np.exp(-t / 0.012)

@@ -1,0 +1,419 @@
+"""Beats: tempo / list / motion / audio sources, tempo maps, the synthesised test audio.
+
+Figures asserted (issue 4 item 3, issue 6 item 3):
+- tempo, tempo-map, list and dict round trips are exact;
+- from_motion on synthetic stop-on-the-beat speed signals (noise, half-beat
+  sub-structure, timing jitter): tempo within 2 %, every beat within 2 frames at 120 Hz;
+  on the sample folk dance: the truth tempo within 2 %;
+- from_audio on the project's clicks and drums, WAV/FLAC/OGG/MP3, constant tempi 90,
+  120, 150, a tempo step and a ramp: tempo within 2 %, >= 95 % of beats (after the
+  first two) within 30 ms, tempo changes located within one beat.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import soundfile as sf
+
+from stylemotion import beats as B
+from stylemotion.errors import StylemotionError
+
+RATE = 120.0
+
+
+# ------------------------------------------------------------------ tempo, tempo map
+
+def test_from_tempo_is_exact_grid():
+    b = B.from_tempo(120.0, 0.25, 30.0)
+    k = np.arange(len(b))
+    assert len(b) == 60                      # 0.25 .. 29.75
+    assert np.array_equal(b.times_s, 0.25 + k * 0.5)
+    assert b.tempo_bpm == pytest.approx(120.0, rel=1e-12)
+    assert b.tempo_map() == [(0.25, pytest.approx(120.0, rel=1e-12))]
+    assert b.source == "tempo" and b.first_downbeat == 0
+
+
+@pytest.mark.parametrize("segments,offset", [
+    ([(0.0, 100.0), (18.0, 120.0), (30.0, 90.0)], 0.0),       # changes on beats
+    ([(0.5, 87.0), (12.3, 131.0), (25.05, 104.0)], 0.5),       # changes between beats
+])
+def test_tempo_map_round_trip(segments, offset):
+    b = B.from_tempo_map(segments, 45.0, offset)
+    tm = b.tempo_map()
+    assert len(tm) == len(segments)
+    np.testing.assert_allclose([t for t, _ in tm], [t for t, _ in segments], atol=1e-9)
+    np.testing.assert_allclose([v for _, v in tm], [v for _, v in segments], rtol=1e-9)
+    # A beat interval straddling a change is part one tempo, part the other.
+    for (t0, b0), (t1, b1) in zip(segments, segments[1:]):
+        i = int(np.searchsorted(b.times_s, t1)) - 1
+        d = b.times_s[i + 1] - b.times_s[i]
+        expected = (t1 - b.times_s[i]) + (1 - (t1 - b.times_s[i]) * b0 / 60) * 60 / b1
+        assert d == pytest.approx(expected, abs=1e-9)
+
+
+def test_tempo_map_exact_on_a_beat_and_tempo_at():
+    b = B.from_tempo_map([(0.0, 100.0), (18.0, 120.0)], 30.0, 0.0)
+    assert 18.0 in b.times_s
+    assert b.tempo_map() == [(0.0, pytest.approx(100.0)), (18.0, pytest.approx(120.0))]
+    np.testing.assert_allclose(b.tempo_at([1.0, 17.99, 18.0, 29.0]), [100, 100, 120, 120])
+
+
+def test_tempo_map_on_jittered_beats():
+    rng = np.random.default_rng(3)
+    const = B.from_tempo(110.0, 0.4, 60.0).times_s + rng.normal(0, 0.003, 110)
+    tm = B.from_list(const).tempo_map()
+    assert len(tm) == 1 and tm[0][1] == pytest.approx(110.0, rel=0.002)
+    step = B.from_tempo_map([(0.0, 96.0), (21.7, 115.0)], 45.0).times_s
+    step = step + rng.normal(0, 0.003, len(step))
+    tm = B.from_list(step).tempo_map()
+    assert len(tm) == 2
+    assert abs(tm[1][0] - 21.7) < 60 / 115.0
+    assert tm[0][1] == pytest.approx(96.0, rel=0.01) and tm[1][1] == pytest.approx(115.0, rel=0.01)
+
+
+def test_dict_round_trip_exact():
+    b = B.from_tempo_map([(0.0, 97.3), (11.1, 123.4)], 25.0, 0.0, beats_per_bar=3)
+    b.first_downbeat = 2
+    b2 = B.Beats.from_dict(json.loads(json.dumps(b.to_dict())))
+    assert np.array_equal(b2.times_s, b.times_s)
+    assert (b2.source, b2.beats_per_bar, b2.first_downbeat) == ("tempo", 3, 2)
+    assert b2.tempo_map() == b.tempo_map()
+    assert b2.metadata == json.loads(json.dumps(b.metadata))
+
+
+def test_nearest_vectorised_and_downbeats():
+    b = B.Beats(np.array([0.1, 0.6, 1.0, 1.7, 2.2, 2.5]), "list", beats_per_bar=3,
+                first_downbeat=1)
+    t = np.random.default_rng(0).uniform(-1, 4, 200)
+    idx, times = b.nearest(t)
+    brute = np.argmin(np.abs(b.times_s[None, :] - t[:, None]), axis=1)
+    assert np.array_equal(idx, brute) and np.array_equal(times, b.times_s[brute])
+    assert b.nearest(1.3) == (2, 1.0)
+    assert [b.is_downbeat(i) for i in range(6)] == [False, True, False, False, True, False]
+    assert b.is_downbeat(-2) is True
+    assert np.array_equal(b.downbeats_s(), [0.6, 2.2])
+
+
+# ------------------------------------------------------------------ lists
+
+def test_from_list_formats(tmp_path):
+    times = [0.5, 1.0, 1.52, 2.01, 2.5]
+    (tmp_path / "a.txt").write_text("# beats\n0.5\n1.0, 1.52  # two\n\n2.01 2.5\n")
+    (tmp_path / "b.csv").write_text("label,time_s\nx,0.5\ny,1.0\nz,1.52\nw,2.01\nv,2.5\n")
+    (tmp_path / "c.json").write_text(json.dumps(times))
+    (tmp_path / "d.json").write_text(json.dumps({"beats_s": times}))
+    (tmp_path / "e.txt").write_text("".join(f"{t}\t{t}\tbeat\n" for t in times))
+    saved = B.from_list(times, beats_per_bar=3, first_downbeat=1)
+    (tmp_path / "f.json").write_text(json.dumps(saved.to_dict()))
+    for name in ("a.txt", "b.csv", "c.json", "d.json", "e.txt", "f.json"):
+        b = B.from_list(tmp_path / name)
+        assert np.array_equal(b.times_s, times), name
+    f = B.from_list(tmp_path / "f.json")
+    assert (f.beats_per_bar, f.first_downbeat) == (3, 1)
+    assert B.from_list(str(tmp_path / "a.txt")).source == "list"
+
+
+@pytest.mark.parametrize("content,words", [
+    ("", "empty"),
+    ("# nothing\n", "empty"),
+    ("1.0\n0.5\n", "increase"),
+    ("0.5\n0.5\n", "increase"),
+    ("0.5\nabc\n", "line 2"),
+    ("0.5\n", "at least two"),
+])
+def test_from_list_errors(tmp_path, content, words):
+    path = tmp_path / "beats.txt"
+    path.write_text(content)
+    with pytest.raises(StylemotionError, match=words) as info:
+        B.from_list(path)
+    assert info.value.path == str(path)
+
+
+def test_errors_for_tempo_and_files(tmp_path):
+    for bad in (0, -90, float("nan"), "fast"):
+        with pytest.raises(StylemotionError, match="tempo"):
+            B.from_tempo(bad, 0.0, 10.0)
+    with pytest.raises(StylemotionError, match="empty"):
+        B.from_tempo_map([], 10.0)
+    with pytest.raises(StylemotionError, match="increase"):
+        B.from_tempo_map([(5, 100), (2, 120)], 10.0)
+    with pytest.raises(StylemotionError, match="not found"):
+        B.from_list(tmp_path / "missing.txt")
+    with pytest.raises(StylemotionError, match="not found"):
+        B.from_audio(tmp_path / "missing.wav")
+    junk = tmp_path / "junk.wav"
+    junk.write_bytes(b"not audio at all" * 100)
+    with pytest.raises(StylemotionError, match="cannot read audio.*ffmpeg"):
+        B.from_audio(junk)
+    silent = tmp_path / "silent.wav"
+    sf.write(silent, np.zeros(22050 * 5, np.float32), 22050)
+    with pytest.raises(StylemotionError, match="silent"):
+        B.from_audio(silent)
+    short = tmp_path / "short.wav"
+    sf.write(short, np.ones(22050, np.float32) * 0.1, 22050)
+    with pytest.raises(StylemotionError, match="at least 3 s"):
+        B.from_audio(short)
+    with pytest.raises(StylemotionError, match="increase"):
+        B.Beats(np.array([0.0, 1.0, 1.0]), "list")
+    with pytest.raises(StylemotionError, match="suffix|use .wav"):
+        B.synth_clicks(tmp_path / "x.xyz", [(0, 100)], 5.0)
+
+
+# ------------------------------------------------------------------ motion
+
+def _stop_signal(bpm, seed, shape, dur=30.0, off=0.37, noise=0.05):
+    """Whole-body-speed-like signal stopping on every beat; half-beat sub-structure."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(dur * RATE)) / RATE
+    truth = off + np.arange(-3, 400) * 60.0 / bpm
+    if shape == "cos":      # smooth, with a shallow dip at each half beat
+        ph = ((t - off) * bpm / 60.0) % 1.0
+        s = np.sin(np.pi * ph) ** 2 * (1 - 0.5 * np.exp(-((ph - 0.5) / 0.1) ** 2))
+    else:                   # holds, uneven effort, two bumps per beat, timing jitter
+        jt = truth + rng.normal(0, 0.008, len(truth))
+        amps = rng.uniform(0.6, 1.4, len(truth))
+        s = np.zeros_like(t)
+        for k in range(len(jt) - 1):
+            a, d = jt[k], jt[k + 1] - jt[k]
+            h = 0.1 * d
+            m = (t > a + h) & (t < a + d - h)
+            u = (t[m] - a - h) / (d - 2 * h)
+            s[m] += amps[k] * np.sin(np.pi * u) ** 2 * (1 - 0.6 * np.exp(-((u - 0.5) / 0.12) ** 2))
+    s = s + noise * rng.normal(size=len(t)) + 0.05
+    truth = truth[(truth >= 0) & (truth <= t[-1])]
+    return s, truth
+
+
+def _motion_figures(b, truth):
+    _, near = b.nearest(truth)
+    return abs(b.tempo_bpm / (60.0 / np.median(np.diff(truth))) - 1), \
+        np.abs(near - truth).max() * RATE
+
+
+@pytest.mark.parametrize("bpm", [75, 90, 105, 120, 140])
+@pytest.mark.parametrize("shape", ["cos", "bumps"])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_from_motion_stops_on_every_beat(bpm, shape, seed):
+    s, truth = _stop_signal(bpm, seed, shape)
+    b = B.from_motion(s, RATE)
+    rel, err_frames = _motion_figures(b, truth)
+    assert rel < 0.02
+    assert err_frames <= 2.0
+    assert len(b) == len(truth)
+    assert b.source == "motion" and b.metadata["stops_every_beats"] == 1
+    assert b.metadata["clean_stop_pattern"]
+
+
+@pytest.mark.parametrize("bpm", [60, 67])
+def test_from_motion_slow_dance_needs_the_range(bpm):
+    # A stop every beat at 60 BPM looks exactly like a stop every other beat at
+    # 120 BPM; the default prior (100 BPM) reads the latter, a range settles it.
+    s, truth = _stop_signal(bpm, 0, "bumps")
+    default = B.from_motion(s, RATE)
+    assert default.tempo_bpm == pytest.approx(2 * bpm, rel=0.02)
+    assert default.metadata["stops_every_beats"] == 2
+    b = B.from_motion(s, RATE, bpm_range=(40, 100))
+    rel, err_frames = _motion_figures(b, truth)
+    assert rel < 0.02 and err_frames <= 2.0
+
+
+@pytest.mark.parametrize("bpm", [80, 100, 130])
+def test_from_motion_strong_half_beat_structure(bpm):
+    # Autocorrelation peaks at half a beat; the half-beat dips are 20 % of the way
+    # up, not stops: the beat is the full period.
+    t = np.arange(int(25 * RATE)) / RATE
+    ph = (t - 0.21) * bpm / 60.0
+    s = 0.2 * np.sin(np.pi * ph) ** 2 + 0.8 * np.sin(2 * np.pi * ph) ** 2
+    s = s + 0.05 * np.random.default_rng(1).normal(size=len(t))
+    truth = 0.21 + np.arange(0, 200) * 60.0 / bpm
+    truth = truth[truth <= t[-1]]
+    b = B.from_motion(s, RATE)
+    rel, err_frames = _motion_figures(b, truth)
+    assert rel < 0.02 and err_frames <= 2.0
+
+
+def test_from_motion_errors():
+    with pytest.raises(StylemotionError, match="too short"):
+        B.from_motion(np.random.default_rng(0).random(200), RATE)
+    with pytest.raises(StylemotionError, match="constant speed"):
+        B.from_motion(np.ones(3000), RATE)
+    with pytest.raises(StylemotionError, match="frame rate"):
+        B.from_motion(np.ones(3000), 0.0)
+
+
+def _folk_dance():
+    try:
+        from stylemotion.samples import folk_dance, whole_body_speed
+    except ImportError:
+        pytest.skip("stylemotion.samples.folk_dance is not available yet")
+    return folk_dance, whole_body_speed
+
+
+@pytest.mark.parametrize("bpm,seed", [(60, 0), (85, 1), (100, 2), (120, 0), (140, 1)])
+def test_from_motion_on_the_folk_dance(bpm, seed):
+    folk_dance, _ = _folk_dance()
+    sample = folk_dance(bpm, 4, seed)
+    cap = sample.capture
+    # Whole-body speed: mean over joints of the joint speed norms.
+    speed = np.linalg.norm(np.gradient(cap.positions, 1.0 / cap.rate_hz, axis=0), axis=2).mean(1)
+    b = B.from_motion(speed, cap.rate_hz)
+    assert b.tempo_bpm == pytest.approx(sample.truth.bpm, rel=0.02)
+    # The folk dance stops on every other beat; those stops are beats here.
+    assert b.metadata["stops_every_beats"] == 2 and b.metadata["clean_stop_pattern"]
+    stops = np.asarray(sample.truth.keypose_times_s)
+    idx, near = b.nearest(stops)
+    assert np.median(np.abs(near - stops)) * cap.rate_hz <= 2.0
+    assert np.all((idx - b.metadata["first_stop_beat"]) % 2 == 0)   # stops on even beats
+
+
+# ------------------------------------------------------------------ synthesised audio
+
+def test_synth_events_at_the_true_times(tmp_path):
+    path = tmp_path / "clicks.flac"
+    truth = B.synth_clicks(path, [(0.0, 100.0), (10.2, 125.0)], 20.0, offset_s=0.5)
+    expected = B.from_tempo_map([(0.0, 100.0), (10.2, 125.0)], 20.0, 0.5).times_s
+    assert np.array_equal(truth, expected[expected < 19.95])
+    y, sr = sf.read(path)
+    assert sr == 22050 and len(y) == 20 * 22050
+    # Each click starts within a sample of its beat time (first sample above 5 % peak).
+    loud = np.abs(y) > 0.05 * np.abs(y).max()
+    starts = []
+    for t in truth:
+        i = int(t * sr) - 20
+        starts.append((i + int(np.argmax(loud[i:i + 200]))) / sr)
+    assert np.abs(np.asarray(starts) - truth).max() < 2.0 / sr
+
+
+@pytest.fixture(scope="module")
+def audio_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("beats_audio")
+
+
+def _beat_figures(det, truth):
+    """(fraction of truth beats after the first two matched within 30 ms, the same
+    for detected beats, i.e. recall and precision)."""
+    _, near = det.nearest(truth[2:])
+    recall = np.mean(np.abs(near - truth[2:]) <= 0.030)
+    inside = det.times_s[(det.times_s > truth[1] + 0.1) & (det.times_s < truth[-1] - 0.1)]
+    dist = np.abs(inside[:, None] - truth[None, :]).min(axis=1)
+    return recall, np.mean(dist <= 0.030)
+
+
+CONSTANT = [("click", 90, "wav"), ("click", 120, "flac"), ("click", 150, "ogg"),
+            ("drums", 90, "ogg"), ("drums", 120, "wav"), ("drums", 150, "flac"),
+            ("drums", 104, "mp3")]
+
+
+@pytest.mark.parametrize("kind,bpm,ext", CONSTANT)
+def test_from_audio_constant_tempo(audio_dir, kind, bpm, ext):
+    path = audio_dir / f"{kind}_{bpm}.{ext}"
+    truth = B.synth_clicks(path, [(0.0, bpm)], 24.0, kind=kind, offset_s=0.4, seed=bpm)
+    det = B.from_audio(path)
+    assert det.source == "audio"
+    assert det.tempo_bpm == pytest.approx(bpm, rel=0.02)
+    tm = det.tempo_map()
+    assert len(tm) == 1 and tm[0][1] == pytest.approx(bpm, rel=0.02)
+    recall, precision = _beat_figures(det, truth)
+    assert recall >= 0.95 and precision >= 0.95
+    # The accent (louder click / stronger kick) marks beat 1 of the bar.
+    idx, near = det.nearest(truth)
+    ok = np.abs(near - truth) <= 0.03
+    down_truth = (np.arange(len(truth)) % 4 == 0)[ok]
+    down_det = np.array([det.is_downbeat(i) for i in idx[ok]])
+    assert np.array_equal(down_det, down_truth)
+
+
+CHANGING = [
+    ("click", [(0.0, 100.0), (15.3, 120.0)], "wav"),
+    ("drums", [(0.0, 100.0), (15.3, 120.0)], "flac"),
+    ("drums", [(0.0, 128.0), (14.1, 106.0)], "ogg"),
+    ("click", [(0.0, 92.0), (11.0, 110.0), (21.3, 96.0)], "mp3"),
+]
+
+
+@pytest.mark.parametrize("kind,segments,ext", CHANGING)
+def test_from_audio_tempo_steps(audio_dir, kind, segments, ext):
+    path = audio_dir / f"{kind}_step_{len(segments)}_{segments[0][1]:g}.{ext}"
+    truth = B.synth_clicks(path, segments, 30.0, kind=kind, offset_s=0.45)
+    det = B.from_audio(path)
+    tm = det.tempo_map()
+    assert len(tm) == len(segments)
+    for (t_true, bpm_true), (t_det, bpm_det), prev in zip(segments[1:], tm[1:], segments):
+        assert abs(t_det - t_true) < 60.0 / max(bpm_true, prev[1])      # within one beat
+    for (_, bpm_true), (_, bpm_det) in zip(segments, tm):
+        assert bpm_det == pytest.approx(bpm_true, rel=0.02)
+    recall, precision = _beat_figures(det, truth)
+    assert recall >= 0.95 and precision >= 0.95
+
+
+RAMPS = [
+    ("click", 90.0, 125.0, "wav"),
+    ("drums", 124.0, 96.0, "flac"),
+]
+
+
+@pytest.mark.parametrize("kind,start_bpm,end_bpm,ext", RAMPS)
+def test_from_audio_tempo_ramp(audio_dir, kind, start_bpm, end_bpm, ext):
+    dur = 30.0
+    ramp = [(t, start_bpm + (end_bpm - start_bpm) * t / dur) for t in np.arange(0, dur, 0.25)]
+    path = audio_dir / f"{kind}_ramp.{ext}"
+    truth = B.synth_clicks(path, ramp, dur, kind=kind, offset_s=0.5)
+    det = B.from_audio(path)
+    true_bpm = 60.0 / np.diff(truth)
+    mid = 0.5 * (truth[1:] + truth[:-1])
+    rel = np.abs(det.tempo_at(mid) / true_bpm - 1)
+    assert np.mean(rel < 0.02) >= 0.95
+    assert len(det.tempo_map()) >= 3       # the map follows the ramp in steps
+    recall, precision = _beat_figures(det, truth)
+    assert recall >= 0.95 and precision >= 0.95
+
+
+def test_from_audio_bpm_hint_fast_drums(audio_dir):
+    # Kick and snare at 180 BPM are heard at half tempo without a hint.
+    path = audio_dir / "drums_180.wav"
+    truth = B.synth_clicks(path, [(0.0, 180.0)], 20.0, kind="drums", offset_s=0.5)
+    det = B.from_audio(path, bpm_hint=180)
+    assert det.tempo_bpm == pytest.approx(180, rel=0.02)
+    recall, precision = _beat_figures(det, truth)
+    assert recall >= 0.95 and precision >= 0.95
+
+
+# ------------------------------------------------------------------ CLI
+
+@pytest.fixture
+def cli(monkeypatch):
+    import stylemotion.cli as cli_module
+    monkeypatch.setattr(cli_module, "COMMAND_MODULES", ("beats",))
+    return cli_module.main
+
+
+def test_cli_synth_then_track(cli, tmp_path, capsys):
+    out = tmp_path / "test.wav"
+    rc = cli(["beats", "synth", str(out), "--tempo-map", "0:100,12.5:120",
+              "--duration", "25", "--offset", "0.5", "--json"])
+    assert rc == 0
+    written = json.loads(capsys.readouterr().out)
+    assert written["beats_s"][0] == 0.5 and out.exists()
+    assert cli(["beats", str(out), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["tempo_map"][1][0] == pytest.approx(12.5, abs=0.5)
+    assert data["tempo_map"][0][1] == pytest.approx(100, rel=0.02)
+    assert data["tempo_map"][1][1] == pytest.approx(120, rel=0.02)
+    recall, _ = _beat_figures(B.from_list(data["times_s"]), np.asarray(written["beats_s"]))
+    assert recall >= 0.95
+    assert cli(["beats", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "tempo map:" in text and "120.0" in text
+
+
+def test_cli_errors_exit_2(cli, tmp_path, capsys):
+    assert cli(["beats", str(tmp_path / "none.wav")]) == 2
+    assert "not found" in capsys.readouterr().err
+    assert cli(["beats", "synth", str(tmp_path / "x.wav"), "--tempo-map", "0:0",
+                "--duration", "5"]) == 2
+    assert cli(["beats", "synth", str(tmp_path / "x.wav"), "--tempo-map", "nonsense",
+                "--duration", "5"]) == 2
+    assert cli(["beats", "synth", str(tmp_path / "x.wav")]) == 2
+    assert "tempo-map" in capsys.readouterr().err
