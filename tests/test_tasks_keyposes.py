@@ -1,0 +1,95 @@
+"""Keyposes: detection on beats (given or estimated from the motion) and editing."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import BANDAI_DANCE, need_shared
+from stylemotion import beats as B
+from stylemotion.errors import StylemotionError
+from stylemotion.samples import folk_dance
+from stylemotion.tasks import keyposes as K
+
+TOL = 2.0 / 120.0
+CASES = [(60, 0), (75, 5), (90, 3), (100, 1), (120, 4), (140, 2)]
+
+
+@pytest.fixture(scope="module")
+def results():
+    out = {}
+    for bpm, seed in CASES:
+        s = folk_dance(bpm, 4, seed)
+        cap, truth = s.capture, s.truth
+        speed = K.body_speed(cap)
+        given = B.from_tempo(bpm, truth.beat_offset_s, cap.duration_s)
+        motion = K.resolve_beats(None, cap, speed)
+        out[bpm, seed] = (truth, K.detect_keyposes(cap, given, speed=speed),
+                          K.detect_keyposes(cap, motion, speed=speed), motion)
+    return out
+
+
+@pytest.mark.parametrize("which", ["given", "motion"])
+def test_keypose_precision_recall_on_sample(results, which):
+    found = matched = n_truth = 0
+    for case, (truth, given, motion, _) in results.items():
+        ks = given if which == "given" else motion
+        m, p, r = K.match_times([k.time_s for k in ks], truth.keypose_times_s, TOL)
+        found += len(ks)
+        matched += m
+        n_truth += len(truth.keypose_times_s)
+        assert p >= 0.94 and r >= 0.94, (case, p, r)   # at most one miss per take
+        assert all(k.source == "detected" and not k.locked for k in ks)
+    precision, recall = matched / found, matched / n_truth
+    print(f"\n{which} beats: precision {precision:.3f} recall {recall:.3f} "
+          f"over {len(results)} takes, {n_truth} keyposes")
+    assert precision >= 0.95 and recall >= 0.95
+
+
+def test_tempo_from_motion_on_sample(results):
+    for (bpm, _), (_, _, _, motion) in results.items():
+        assert abs(motion.tempo_bpm - bpm) / bpm < 0.01
+        assert motion.source == "motion"
+
+
+def test_edit_keyposes():
+    ks = [K.Keypose(1.0, "detected", False), K.Keypose(2.0, "detected", False)]
+    ks = K.add_keypose(ks, 1.5)
+    assert [k.time_s for k in ks] == [1.0, 1.5, 2.0] and ks[1].source == "manual"
+    ks = K.move_keypose(ks, 0, 0.9)
+    assert ks[0].time_s == 0.9 and ks[0].source == "manual"
+    ks = K.lock_keypose(ks, 2)
+    assert ks[2].locked
+    with pytest.raises(StylemotionError, match="locked"):
+        K.move_keypose(ks, 2, 2.5)
+    with pytest.raises(StylemotionError, match="no keypose number 9"):
+        K.remove_keypose(ks, 8)
+    ks = K.remove_keypose(ks, 1)
+    assert [k.time_s for k in ks] == [0.9, 2.0]
+    # re-detection keeps the user's keyposes, replaces the other detected ones
+    ks = ks + [K.Keypose(3.0, "detected", False)]
+    merged = K.merge_detection(ks, [K.Keypose(2.01, "detected"), K.Keypose(4.0, "detected")])
+    assert [(k.time_s, k.source) for k in merged] == [(0.9, "manual"), (2.0, "detected"),
+                                                      (4.0, "detected")]
+    assert merged[1].locked
+
+
+def test_bandai_keyposes_with_tempo_from_motion():
+    from stylemotion.capture import load
+    cap = load(need_shared(BANDAI_DANCE))
+    speed = K.body_speed(cap)
+    beats = K.resolve_beats(None, cap, speed)
+    ks = K.detect_keyposes(cap, beats, speed=speed)
+    times = np.array([k.time_s for k in ks])
+    print(f"\nBandai: tempo from motion {beats.tempo_bpm:.2f} BPM, {len(ks)} keyposes at "
+          + ", ".join(f"{t:.2f}" for t in times))
+    assert 40 <= beats.tempo_bpm <= 200
+    assert len(ks) >= 5
+    # each is a stop on a beat: within the window, and much slower than around it
+    period = 60.0 / beats.tempo_bpm
+    near = np.min(np.abs(times[:, None] - beats.times_s[None, :]), axis=1)
+    assert near.max() <= 0.15 * period + 1.5 / cap.rate_hz
+    f = np.round(times * cap.rate_hz).astype(int)
+    w = int(round(period * cap.rate_hz))
+    for i in f:
+        local = speed[max(0, i - w): i + w + 1]
+        assert speed[i] < 0.5 * local.mean()
