@@ -26,7 +26,7 @@ demo: $(STAMP)
 
 # Regenerate the bundled synthetic sample (resources/samples/folk_dance.bvh).
 sample: $(STAMP)
-	$(VENV)/bin/stylemotion sample folk-dance -o resources/samples/folk_dance.bvh
+	$(VENV)/bin/stylemotion sample folk-dance --bpm 100 --cycles 4 --seed 0 -o resources/samples/folk_dance.bvh --project projects/folk_dance.smproj
 
 clean:
 	rm -rf $(VENV) out .pytest_cache
