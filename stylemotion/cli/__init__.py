@@ -14,6 +14,9 @@ from stylemotion.errors import StylemotionError
 # Module names under stylemotion.cli, one per sub-command (or group of them).
 COMMAND_MODULES = (
     "info",
+    "analyse",
+    "beats",
+    "sample",
 )
 
 
