@@ -17,6 +17,7 @@ COMMAND_MODULES = (
     "analyse",
     "beats",
     "sample",
+    "retarget",
 )
 
 

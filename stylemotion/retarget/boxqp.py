@@ -1,0 +1,75 @@
+"""Box-constrained quadratic programme: min 1/2 x'Hx - g'x, lo <= x <= hi.
+
+Why hand-written: retargeting solves one such problem (about 38 variables) two or
+three times per frame, 7,600 frames a dance. scipy.optimize.lsq_linear(method="bvls")
+costs around a millisecond per call in Python overhead alone, which is the whole frame
+budget; no QP library is among the project's dependencies. The problems are small,
+dense and well conditioned (damped), and consecutive frames activate nearly the same
+bounds, so block principal pivoting (Judice & Pires 1994; Portugal et al. 1994) warm
+started from the previous frame's active set usually finishes in one or two linear
+solves.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def solve_box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                 active: np.ndarray | None = None, max_iter: int = 25,
+                 tol: float = 1e-12) -> tuple[np.ndarray, np.ndarray, int]:
+    """Solve the box QP. ``active`` (n,) int8 is the initial guess of bounds that bind:
+    -1 at lo, +1 at hi, 0 free (the previous frame's answer). Returns (x, active, solves).
+
+    The answer always lies in the box: if pivoting has not settled after ``max_iter``
+    solves (degenerate problems), scipy's BVLS finishes the job.
+    """
+    n = g.shape[0]
+    state = np.zeros(n, dtype=np.int8) if active is None else active.astype(np.int8).copy()
+    x = np.empty(n)
+    solves = 0
+    # Judice & Pires' safeguard: full exchanges while the number of infeasible
+    # variables falls (with a few tries of grace); otherwise exchange only the
+    # highest-index infeasible variable (Murty's rule), which cannot cycle.
+    best, grace = n + 1, 3
+    # Multipliers carry rounding in proportion to the problem's scale (stiff rows make
+    # H large): compare them with a tolerance relative to it.
+    gtol = tol + 1e-12 * (np.abs(g).max() + np.abs(H).max() * max(np.abs(lo).max(), np.abs(hi).max()))
+    for solves in range(1, max_iter + 1):
+        at_lo, at_hi = state < 0, state > 0
+        free = ~(at_lo | at_hi)
+        x[at_lo] = lo[at_lo]
+        x[at_hi] = hi[at_hi]
+        if free.any():
+            bound = ~free
+            rhs = g[free]
+            if bound.any():
+                rhs = rhs - H[np.ix_(free, bound)] @ x[bound]
+            x[free] = np.linalg.solve(H[np.ix_(free, free)], rhs)
+        grad = H @ x - g   # gradient of the objective; multipliers of the bound variables
+        below = free & (x < lo - tol)
+        above = free & (x > hi + tol)
+        # At lo the multiplier is grad >= 0 (raising x would not help); at hi grad <= 0.
+        wrong = (at_lo & (grad < -gtol)) | (at_hi & (grad > gtol))
+        bad = below | above | wrong
+        count = int(bad.sum())
+        if count == 0:
+            return x, state, solves
+        if count < best:
+            best, grace = count, 3
+        elif grace > 0:
+            grace -= 1
+        else:
+            only = np.zeros(n, dtype=bool)
+            only[np.flatnonzero(bad)[-1]] = True
+            below, above, wrong = below & only, above & only, wrong & only
+        state[below] = -1
+        state[above] = 1
+        state[wrong] = 0
+    # Not settled (degenerate pivoting): scipy's bounded-variable least squares on the
+    # Cholesky factor, slower but sure.
+    from scipy.optimize import lsq_linear
+    L = np.linalg.cholesky(H)
+    x = lsq_linear(L.T, np.linalg.solve(L, g), bounds=(lo, hi), method="bvls").x
+    np.clip(x, lo, hi, out=x)
+    state = np.where(x <= lo + tol, -1, np.where(x >= hi - tol, 1, 0)).astype(np.int8)
+    return x, state, solves

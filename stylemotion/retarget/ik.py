@@ -1,0 +1,360 @@
+"""Per-frame whole-body IK: weighted tasks, joint band and speed as box constraints.
+
+Each frame starts from the previous frame's solution and takes a few Gauss-Newton
+steps on  sum_i w_i |J_i dq - e_i|^2 + w_post |q_default - q - dq|^2 + damping |dq|^2
+subject to  max(band_lo, q_prev - v dt) <= q + dq <= min(band_hi, q_prev + v dt)
+for every joint (and a per-step trust bound), so the band and the speed bound hold
+exactly while the tasks trade off by weight.
+
+Contacts: as soon as a foot is down, one stance foot is the root — its pin is an
+equality that eliminates the base from the solve, so the base moves only through the
+speed-bounded legs; another stance foot is weighted far above the rest; the pelvis is
+soft and gives way. A capture landing waits until the robot's foot reaches the floor
+(the pin follows the foot's x, y, yaw until then). The floor is hard for every sole
+corner of a non-root foot: stiff rows added for the corners a step would leave below
+z = 0 (active set).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from stylemotion.retarget import contacts as contact_mod
+from stylemotion.retarget.boxqp import solve_box_qp
+from stylemotion.retarget.targets import rot_z, yaw_of
+
+LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+@dataclass
+class SolverSettings:
+    iterations: int = 3            # Gauss-Newton steps per frame (warm started)
+    first_frame_iterations: int = 200
+    step_tolerance: float = 1e-5   # stop a frame's iterations when max |dq| is below this
+    floor_weight: float = 1e6
+    # The base (free flyer) has no actuator, but a real robot's pelvis cannot jump
+    # either: its speed per frame is bounded (local frame, m/s and rad/s).
+    base_speed: float = 3.0
+    base_turn_rate: float = 8.0
+    # Safety margins inside the band and the speed bound so that rounding in files
+    # (9 significant digits) can never push a figure over.
+    band_margin: float = 1e-6
+    speed_margin: float = 1e-4
+    # Largest pin correction of the root foot per step, through the base: the foot
+    # settles onto its pin vertically and in tilt, but must not slide (m, m, rad).
+    root_slide: float = 0.002
+    root_correction: float = 0.003
+    root_turn: float = 0.02
+    # Largest joint step of one Gauss-Newton iteration (rad): the root foot's equality is
+    # linearised, so long steps would let it drift; the frame iterates further instead.
+    trust_step: float = 0.05
+    extra_iterations: int = 4      # more steps while the root foot is off its pin
+    root_tolerance: float = 2e-4   # ... by more than this (m)
+    floor_watch: float = 1.0       # sole corners below this height get a floor row (m)
+    land_tolerance: float = 0.005  # a landing foot is down once this close to its pin (m)
+    land_lever: float = 0.1        # metres per radian of tilt in that distance
+
+
+@dataclass
+class IKResult:
+    qfull: np.ndarray          # (F, nq)
+    band_active: np.ndarray    # (F, N) bool: joint held at the edge of its band
+    speed_active: np.ndarray   # (F, N) bool: joint moved at its speed bound
+    floor_active: np.ndarray   # (F,) bool: a sole corner had to be pulled up
+    solves: int                # linear solves of the box QP in total
+    root: np.ndarray | None = None  # (F,) int: task index of the root foot, -1 none
+    late_landing: np.ndarray | None = None  # (F,) bool: a capture contact waited for the foot
+
+
+def _repin(target, start: int, end: int, placement, runs) -> None:
+    """Pin a contact where the robot's foot is as it lands (on the floor, flat, with
+    its yaw) when the swing fell short of the performer's; the following swing carries
+    the correction and loses it by the next landing."""
+    pos = target.pos
+    old_xy = pos[start, :2].copy()
+    old_yaw = float(yaw_of(target.rot[start]))
+    new_xy = placement.translation[:2]
+    new_yaw = float(yaw_of(placement.rotation))
+    d_xy = new_xy - old_xy
+    d_yaw = (new_yaw - old_yaw + np.pi) % (2 * np.pi) - np.pi
+    if np.linalg.norm(d_xy) < 1e-4 and abs(d_yaw) < 1e-4:
+        return
+    pos[start:end + 1, :2] += d_xy
+    target.rot[start:end + 1] = rot_z(np.full(end - start + 1, d_yaw)) @ target.rot[start:end + 1]
+    later = [s for s, _ in runs if s > end]
+    stop = later[0] if later else len(pos)
+    if stop > end + 1:
+        u = (np.arange(end + 1, stop) - end) / float(stop - end)
+        pos[end + 1:stop, :2] += (1 - u)[:, None] * d_xy
+        target.rot[end + 1:stop] = rot_z((1 - u) * d_yaw) @ target.rot[end + 1:stop]
+
+
+class _Task:
+    __slots__ = ("kind", "fid", "rel_fid", "pos", "rot", "wp", "wr", "name", "scale")
+
+
+def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=None,
+          q_start: np.ndarray | None = None) -> IKResult:
+    model, data = robot.model, robot.data
+    nv, n = model.nv, robot.n_joints
+    F = len(targets.tasks[0].pos)
+    dt = 1.0 / targets.rate_hz
+
+    swing_factor = float(robot.config.get("retarget", {}).get("swing_weight_factor", 0.1))
+    tasks = []
+    for t in targets.tasks:
+        task = _Task()
+        task.kind, task.name = t.kind, t.name
+        task.fid = robot.frame_id(t.frame)
+        task.rel_fid = robot.frame_id(t.relative_to) if t.relative_to else -1
+        task.pos = t.pos if np.any(t.weight_pos > 0) else None
+        task.rot = t.rot if t.weight_rot > 0 and t.rot is not None else None
+        task.wp = np.sqrt(t.weight_pos)
+        task.wr = np.sqrt(t.weight_rot)
+        # A swinging foot gives way to the stance foot (and may fall short of a kick).
+        task.scale = None
+        if t.contact is not None:
+            task.scale = np.where(t.contact, 1.0, np.sqrt(swing_factor))
+        tasks.append(task)
+    feet = [robot.frame_id(robot.role_frame(f"{s}_foot")) for s in ("left", "right")]
+    # The root contact: a stance foot held exactly (its equality constraint eliminates
+    # the base from the solve), so the base moves only through the stance leg's
+    # speed-bounded joints and the foot cannot slide. A foot becomes root once it sits
+    # on its pin; the previous root stays while it is down; any other stance foot is a
+    # heavily weighted task.
+    foot_tasks = [i for i, t in enumerate(targets.tasks) if t.kind == "foot"]
+    contact_runs = {i: contact_mod.runs(targets.tasks[i].contact) for i in foot_tasks}
+    run_starts = {i: {s: e for s, e in runs_} for i, runs_ in contact_runs.items()}
+    current_root = -1
+    corners = robot.sole_corners_local
+    rows = sum((3 if t.pos is not None else 0) + (3 if t.rot is not None else 0) for t in tasks)
+    rows += 2 * len(corners)
+    A = np.zeros((rows, nv))
+    b = np.zeros(rows)
+    rcfg = robot.config.get("retarget", {})
+    w_post = float(rcfg.get("posture_weight", 0.02))
+    damping = float(rcfg.get("damping", 1e-4))
+    # A stance foot that is not the root: weighted so far above everything else that it
+    # holds its pin to a fraction of a millimetre (the pelvis gives way instead).
+    stance_boost = np.sqrt(float(rcfg.get("stance_weight_factor", 100.0)))
+    reg = np.full(nv, damping)
+    reg[6:] += w_post
+    diag = np.arange(nv)
+    jdiag = np.arange(n)
+    sqrt_floor = np.sqrt(settings.floor_weight)
+    corr = np.array([settings.root_slide] * 2 + [settings.root_correction]
+                    + [settings.root_turn] * 3)
+
+    half_band = 0.5 * (robot.safe_upper - robot.safe_lower)
+    mid_band = 0.5 * (robot.safe_upper + robot.safe_lower)
+    band_lo = mid_band - half_band * (1 - settings.band_margin)
+    band_hi = mid_band + half_band * (1 - settings.band_margin)
+    vdt = robot.safe_velocity * dt * (1 - settings.speed_margin)
+    lo = np.empty(nv)
+    hi = np.empty(nv)
+    base_step = np.array([settings.base_speed] * 3 + [settings.base_turn_rate] * 3) * dt
+    q_default = robot.default_q
+
+    qfull = np.empty((F, model.nq))
+    band_active = np.zeros((F, n), dtype=bool)
+    speed_active = np.zeros((F, n), dtype=bool)
+    floor_active = np.zeros(F, dtype=bool)
+    root_of = np.full(F, -1)
+    q = robot.default_configuration() if q_start is None else np.array(q_start, dtype=float)
+    # Start with the pelvis over its first target so the first solve starts close.
+    for t in targets.tasks:
+        if t.kind == "pelvis":
+            robot.kinematics(q)
+            q[:3] += t.pos[0] - data.oMf[robot.frame_id(t.frame)].translation
+    active = np.zeros(nv, dtype=np.int8)
+    total_solves = 0
+    log3 = pin.log3
+    getJ = pin.getFrameJacobian
+    computeJ = pin.computeJointJacobians
+    update = pin.updateFramePlacements
+    integrate = pin.integrate
+    oMf = data.oMf
+    step_limit = 1 if progress is None else max(1, F // 100)
+    floor_a = np.empty((2 * len(corners), nv))
+    floor_z = np.empty(2 * len(corners))
+    watch = settings.floor_watch
+    tr = settings.trust_step
+    landed = {i: True for i in foot_tasks}
+    run_end = {}
+    for i in foot_tasks:
+        run_end[i] = np.full(F, -1)
+        for s_, e_ in contact_runs[i]:
+            run_end[i][s_:e_ + 1] = e_
+    late = np.zeros(F, dtype=bool)
+
+    for k in range(F):
+        first = k == 0
+        qj_prev = q[7:].copy()
+        if first:
+            jlo, jhi = band_lo, band_hi
+        else:
+            jlo = np.maximum(band_lo, qj_prev - vdt)
+            jhi = np.minimum(band_hi, qj_prev + vdt)
+        iterations = settings.first_frame_iterations if first else settings.iterations
+        if not first:
+            # A landing counts from when the robot's foot is down, not the performer's:
+            # until then the pin follows the foot's x, y and yaw (no sideways jump) and
+            # the foot is pulled down onto it as a swing foot. The capture's contact is
+            # shortened to the robot's (the report notes the late landing).
+            pin.framesForwardKinematics(model, data, q)
+            for i in foot_tasks:
+                tt = targets.tasks[i]
+                if not tt.contact[k]:
+                    landed[i] = False
+                    continue
+                if landed[i]:
+                    continue
+                M = oMf[tasks[i].fid]
+                _repin(tt, k, int(run_end[i][k]), M, contact_runs[i])
+                gap = float(np.linalg.norm(tt.pos[k] - M.translation)) + settings.land_lever * \
+                    float(np.linalg.norm(log3(tt.rot[k] @ M.rotation.T)))
+                if gap <= settings.land_tolerance:
+                    landed[i] = True
+                else:
+                    tt.contact[k] = False
+                    tasks[i].scale[k] = np.sqrt(swing_factor)
+                    late[k] = True
+        stance = [i for i in foot_tasks if targets.tasks[i].contact[k]]
+        # Root: the previous one while it is down; else, as soon as a foot is down, the
+        # stance foot nearest its pin. Waiting for a foot to settle on its pin leaves the
+        # base free, and a free base lets speed-bounded legs drag the stance foot.
+        if current_root >= 0 and not targets.tasks[current_root].contact[k]:
+            current_root = -1
+        if current_root < 0 and not first and stance:
+            current_root = min(stance, key=lambda i: float(np.linalg.norm(
+                targets.tasks[i].pos[k] - oMf[tasks[i].fid].translation)))
+        floor_hit = False
+        base_moved = np.zeros(6)
+        it = 0
+        while True:
+            it += 1
+            computeJ(model, data, q)
+            update(model, data)
+            r = 0
+            for ti, t in enumerate(tasks):
+                M = oMf[t.fid]
+                J = getJ(model, data, t.fid, LWA)
+                if t.scale is not None:
+                    s_k = t.scale[k]
+                    if s_k == 1.0 and ti != current_root:
+                        s_k = stance_boost
+                    wp, wr = t.wp * s_k, t.wr * s_k
+                else:
+                    wp, wr = t.wp, t.wr
+                if t.pos is not None:
+                    if t.rel_fid >= 0:
+                        Mr = oMf[t.rel_fid]
+                        e = t.pos[k] - (M.translation - Mr.translation)
+                        Jp = J[:3] - getJ(model, data, t.rel_fid, LWA)[:3]
+                    else:
+                        e = t.pos[k] - M.translation
+                        Jp = J[:3]
+                    A[r:r + 3] = Jp * wp[:, None]
+                    b[r:r + 3] = e * wp
+                    r += 3
+                if t.rot is not None:
+                    A[r:r + 3] = J[3:] * wr
+                    b[r:r + 3] = log3(t.rot[k] @ M.rotation.T) * wr
+                    r += 3
+            # The floor is a hard constraint on every sole corner of a foot that is not
+            # the root (the root's pin is on the floor, flat): corners near the floor are
+            # watched; those the step would leave below z = 0 are held at z = 0 by a
+            # stiff row (active set: solve, add the corners that end below, re-solve).
+            m = 0
+            root_fid = tasks[current_root].fid if current_root >= 0 and not first else -1
+            for fid in feet:
+                if fid == root_fid:
+                    continue
+                M = oMf[fid]
+                world = corners @ M.rotation.T
+                z = world[:, 2] + M.translation[2]
+                near = np.flatnonzero(z < watch)
+                if near.size:
+                    J = getJ(model, data, fid, LWA)
+                    for c in near:
+                        rx, ry = world[c, 0], world[c, 1]
+                        floor_a[m] = J[2] + ry * J[3] - rx * J[4]
+                        floor_z[m] = z[c]
+                        m += 1
+            on = np.zeros(m, dtype=bool)
+            rt = current_root if not first else -1
+            if rt >= 0:
+                t = tasks[rt]
+                M = oMf[t.fid]
+                Jc = getJ(model, data, t.fid, LWA)
+                ec = np.concatenate([t.pos[k] - M.translation, log3(t.rot[k] @ M.rotation.T)])
+                root_off = float(np.abs(ec[:3]).max())
+                np.clip(ec, -corr, corr, out=ec)
+                # dq_base = t0 + T dq_joints keeps the root foot on its pin (to first order).
+                P = np.linalg.inv(Jc[:, :6])
+                T = -P @ Jc[:, 6:]
+                t0 = P @ ec
+            for _attempt in range(4):
+                na = int(on.sum())
+                if na:
+                    floor_hit = True
+                    A[r:r + na] = floor_a[:m][on] * sqrt_floor
+                    b[r:r + na] = -floor_z[:m][on] * sqrt_floor
+                Ar = A[:r + na]
+                br = b[:r + na]
+                if rt >= 0:
+                    Ab = Ar[:, :6]
+                    Aj = Ar[:, 6:] + Ab @ T
+                    bj = br - Ab @ t0
+                    H = Aj.T @ Aj
+                    H[jdiag, jdiag] += reg[6:]
+                    g = Aj.T @ bj + w_post * (q_default - q[7:])
+                    dqj, active_j, solves = solve_box_qp(
+                        H, g, np.maximum(jlo - q[7:], -tr), np.minimum(jhi - q[7:], tr),
+                        active[6:])
+                    active[6:] = active_j
+                    active[:6] = 0
+                    dq = np.concatenate([t0 + T @ dqj, dqj])
+                else:
+                    H = Ar.T @ Ar
+                    H[diag, diag] += reg
+                    g = Ar.T @ br
+                    g[6:] += w_post * (q_default - q[7:])
+                    if first:
+                        lo[:6], hi[:6] = -0.2, 0.2
+                    else:
+                        lo[:6] = -base_step - base_moved
+                        hi[:6] = base_step - base_moved
+                    lo[6:] = np.maximum(jlo - q[7:], -tr)
+                    hi[6:] = np.minimum(jhi - q[7:], tr)
+                    dq, active, solves = solve_box_qp(H, g, lo, hi, active)
+                total_solves += solves
+                if m == 0:
+                    break
+                new = (floor_z[:m] + floor_a[:m] @ dq < -1e-5) & ~on
+                if not new.any():
+                    break
+                on |= new
+            q = integrate(model, q, dq)
+            base_moved += dq[:6]
+            # The joints are additive (1-dof revolute): clip away float drift exactly.
+            np.clip(q[7:], jlo, jhi, out=q[7:])
+            if it >= iterations and (rt < 0 or root_off < settings.root_tolerance
+                                     or it >= iterations + settings.extra_iterations):
+                break
+            if np.abs(dq).max() < settings.step_tolerance and (rt < 0 or root_off < settings.root_tolerance):
+                break
+        qfull[k] = q
+        qj = q[7:]
+        band_active[k] = (qj <= band_lo + 1e-9) | (qj >= band_hi - 1e-9)
+        if not first:
+            speed_active[k] = np.abs(qj - qj_prev) >= vdt - 1e-9
+        floor_active[k] = floor_hit
+        root_of[k] = current_root
+        if progress is not None and (k % step_limit == 0 or k == F - 1):
+            if progress(k + 1, F) is False:
+                raise KeyboardInterrupt
+    return IKResult(qfull=qfull, band_active=band_active, speed_active=speed_active,
+                    floor_active=floor_active, solves=total_solves, root=root_of, late_landing=late)

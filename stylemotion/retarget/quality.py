@@ -1,0 +1,84 @@
+"""Figures of a retargeted motion: tracking errors, stance-foot slip, floor clearance,
+angle and speed ratios — for the report, the tests and the fault notes."""
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from stylemotion.motion import RobotMotion
+from stylemotion.robot.limits import AngleLimit, SpeedLimit
+
+
+def frame_tracks(motion: RobotMotion, robot, frames) -> tuple[np.ndarray, np.ndarray]:
+    """World positions (K,F,3) and rotations (K,F,3,3) of ``frames`` over the motion."""
+    ids = [robot.frame_id(f) for f in frames]
+    pos = np.empty((len(ids), motion.n_frames, 3))
+    rot = np.empty((len(ids), motion.n_frames, 3, 3))
+    data = robot.data
+    for k, qfull in enumerate(robot.motion_configurations(motion)):
+        pin.framesForwardKinematics(robot.model, data, qfull)
+        for i, fid in enumerate(ids):
+            pos[i, k] = data.oMf[fid].translation
+            rot[i, k] = data.oMf[fid].rotation
+    return pos, rot
+
+
+def _angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
+    """Rotation angle between (F,3,3) rotation sequences."""
+    trace = np.einsum("fij,fij->f", Ra, Rb)
+    return np.arccos(np.clip(0.5 * (trace - 1.0), -1.0, 1.0))
+
+
+def tracking_errors(motion: RobotMotion, robot, targets) -> dict[str, dict]:
+    """Per task: position error (F,) in metres and orientation error (F,) in radians."""
+    frames = sorted({t.frame for t in targets.tasks} |
+                    {t.relative_to for t in targets.tasks if t.relative_to})
+    pos, rot = frame_tracks(motion, robot, frames)
+    index = {f: i for i, f in enumerate(frames)}
+    out = {}
+    for t in targets.tasks:
+        p = pos[index[t.frame]]
+        if t.relative_to:
+            p = p - pos[index[t.relative_to]]
+        entry = {"kind": t.kind, "frame": t.frame}
+        if np.any(t.weight_pos > 0):
+            # Only the weighted axes count (the pelvis' height is tracked, its x/y loosely).
+            diff = (t.pos - p) * (t.weight_pos > 0)
+            entry["position"] = np.linalg.norm(diff, axis=1)
+            entry["position_vector"] = diff
+        if t.weight_rot > 0 and t.rot is not None:
+            entry["orientation"] = _angle(t.rot, rot[index[t.frame]])
+        out[t.name] = entry
+    return out
+
+
+def contact_slip(motion: RobotMotion, robot, contacts: dict[str, np.ndarray]) -> dict[str, float]:
+    """Largest horizontal sole speed (m/s) between consecutive frames of one contact."""
+    frames = [robot.role_frame(f"{s}_foot") for s in ("left", "right")]
+    pos, _ = frame_tracks(motion, robot, frames)
+    out = {}
+    for i, side in enumerate(("left", "right")):
+        c = np.asarray(contacts[side], dtype=bool)
+        both = c[1:] & c[:-1]
+        speed = np.linalg.norm(np.diff(pos[i, :, :2], axis=0), axis=1) * motion.rate_hz
+        out[side] = float(speed[both].max()) if both.any() else 0.0
+    return out
+
+
+def lowest_sole_point(motion: RobotMotion, robot) -> float:
+    """The lowest z (m) any sole corner reaches over the motion."""
+    frames = [robot.role_frame(f"{s}_foot") for s in ("left", "right")]
+    pos, rot = frame_tracks(motion, robot, frames)
+    z = np.einsum("kfij,cj->kfci", rot, robot.sole_corners_local)[..., 2] + pos[:, :, None, 2]
+    return float(z.min())
+
+
+def limit_ratios(motion: RobotMotion, robot) -> dict:
+    angle = AngleLimit().ratio(motion, robot)
+    speed = SpeedLimit().ratio(motion, robot)
+    ja, js = np.unravel_index(angle.argmax(), angle.shape), np.unravel_index(speed.argmax(),
+                                                                              speed.shape)
+    return {"max_angle_ratio": float(angle.max()), "max_angle_joint": robot.joint_names[ja[1]],
+            "max_angle_time_s": ja[0] / motion.rate_hz,
+            "max_speed_ratio": float(speed.max()), "max_speed_joint": robot.joint_names[js[1]],
+            "max_speed_time_s": js[0] / motion.rate_hz}

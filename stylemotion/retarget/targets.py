@@ -1,0 +1,316 @@
+"""What the robot should do, frame by frame: the performer scaled to the robot.
+
+Pelvis and feet scale by the leg-length ratio, hands and elbows by the arm-length ratio
+relative to the shoulders. Feet the capture shows on the floor are pinned for the whole
+contact (flat, at the position and yaw where the contact starts); between contacts the
+swing follows the capture, blended so that it leaves and reaches the pins smoothly.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from stylemotion.errors import StylemotionError
+from stylemotion.retarget import contacts as contact_mod
+
+KINDS = ("foot", "pelvis", "chest", "hand", "elbow", "forearm", "head")
+SIDES = ("left", "right")
+
+
+@dataclass
+class Target:
+    """One task: make ``frame`` follow ``pos`` (F,3) and/or ``rot`` (F,3,3).
+
+    ``relative_to``: a frame whose position is subtracted (hands, elbows follow the
+    shoulder-relative vector). ``weight_pos`` (3,) per world axis, ``weight_rot``.
+    """
+    name: str
+    kind: str
+    frame: str
+    pos: np.ndarray | None
+    rot: np.ndarray | None
+    weight_pos: np.ndarray
+    weight_rot: float
+    relative_to: str | None = None
+    contact: np.ndarray | None = None   # feet: (F,) bool
+    reach: float | None = None          # hands/elbows: the robot's reach from the shoulder
+
+
+@dataclass
+class Targets:
+    rate_hz: float
+    leg_scale: float
+    arm_scale: float
+    tasks: list[Target]
+    measures: dict = field(default_factory=dict)
+
+    def by_kind(self, kind: str) -> list[Target]:
+        return [t for t in self.tasks if t.kind == kind]
+
+
+def required_joints(robot) -> list[str]:
+    """Common-skeleton joints the robot's target map needs from a capture."""
+    need = {"left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle",
+            "left_toe", "right_toe"}
+    for entry in robot.config.get("retarget", {}).get("targets", []):
+        kind, joint = entry["kind"], entry["joint"]
+        side = joint.split("_")[0]
+        need.add(joint)
+        if kind in ("hand", "elbow", "forearm"):
+            need.update({f"{side}_shoulder", f"{side}_elbow", f"{side}_hand"})
+        elif kind == "pelvis":
+            need.update({"spine"})
+        elif kind == "chest":
+            need.update({"left_shoulder", "right_shoulder", "neck", "chest"})
+        elif kind == "head":
+            need.update({"left_shoulder", "right_shoulder", "neck", "head"})
+    return sorted(need)
+
+
+def check_capture(capture, robot) -> None:
+    """StylemotionError when the capture lacks (or has gaps in) joints the map needs."""
+    missing, gaps = [], []
+    for joint in required_joints(robot):
+        if joint not in capture.joint_names:
+            missing.append(joint)
+            continue
+        track = capture.joint(joint)
+        if not np.isfinite(track).any():
+            missing.append(joint)
+        elif not np.isfinite(track).all():
+            gaps.append(joint)
+    source = capture.metadata.get("source") if capture.metadata else None
+    if missing:
+        raise StylemotionError(
+            f"the capture has no track for {', '.join(missing)}, which retargeting to "
+            f"{robot.name} needs: map those joints when importing the capture", path=source)
+    if gaps:
+        raise StylemotionError(
+            f"the capture has gaps (missing frames) in {', '.join(gaps)}: fill them on import",
+            path=source)
+    if capture.n_frames < 2:
+        raise StylemotionError("the capture has fewer than two frames", path=source)
+
+
+def default_pos_of(robot, frame: str) -> np.ndarray:
+    robot.kinematics(robot.default_configuration())
+    return robot.data.oMf[robot.frame_id(frame)].translation.copy()
+
+
+def target_unit(v: np.ndarray) -> np.ndarray:
+    return _unit(v)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.maximum(n, 1e-9)
+
+
+def axes_frame(y_axis: np.ndarray, z_hint: np.ndarray) -> np.ndarray:
+    """(F,3,3) rotations with y along ``y_axis`` and z as close to ``z_hint`` as allowed."""
+    y = _unit(y_axis)
+    z = _unit(z_hint - np.sum(z_hint * y, axis=-1, keepdims=True) * y)
+    x = np.cross(y, z)
+    return np.stack([x, y, z], axis=-1)
+
+
+def rot_z(yaw: np.ndarray) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    out = np.zeros(np.shape(yaw) + (3, 3))
+    out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1] = c, -s, s, c
+    out[..., 2, 2] = 1.0
+    return out
+
+
+def rot_y(pitch: np.ndarray) -> np.ndarray:
+    c, s = np.cos(pitch), np.sin(pitch)
+    out = np.zeros(np.shape(pitch) + (3, 3))
+    out[..., 0, 0], out[..., 0, 2], out[..., 2, 0], out[..., 2, 2] = c, s, -s, c
+    out[..., 1, 1] = 1.0
+    return out
+
+
+def yaw_of(rot: np.ndarray) -> np.ndarray:
+    return np.arctan2(rot[..., 1, 0], rot[..., 0, 0])
+
+
+def upright(rot: np.ndarray) -> np.ndarray:
+    """Remove the performer's habitual tilt: the mean tilt (the rotation left once the
+    heading is taken out) over the whole capture counts as upright."""
+    tilt = np.einsum("fji,fjk->fik", rot_z(yaw_of(rot)), rot)
+    mean_tilt = Rotation.from_matrix(tilt).mean().as_matrix()
+    return rot @ mean_tilt.T
+
+
+def _unwrap_blend(values: np.ndarray, contact: np.ndarray, pinned: np.ndarray) -> np.ndarray:
+    """Per frame: ``pinned`` during contacts; in between, ``values`` shifted by an offset
+    that goes linearly from (pin - value) at lift-off to (pin - value) at landing, so
+    the track is continuous at both ends. values/pinned (F, k)."""
+    out = values.copy()
+    n = len(values)
+    out[contact] = pinned[contact]
+    for s, e in contact_mod.runs(~contact):
+        before, after = s - 1, e + 1
+        off_a = pinned[before] - values[before] if before >= 0 else None
+        off_b = pinned[after] - values[after] if after < n else None
+        if off_a is None and off_b is None:
+            continue
+        if off_a is None:
+            off_a = off_b
+        if off_b is None:
+            off_b = off_a
+        u = (np.arange(s, e + 1) - before) / float(after - before)
+        out[s:e + 1] = values[s:e + 1] + (1 - u)[:, None] * off_a + u[:, None] * off_b
+    return out
+
+
+def _chain_length(robot, frames: list[str]) -> float:
+    """Summed distances between consecutive frames with every joint at zero."""
+    import pinocchio as pin
+    q0 = pin.neutral(robot.model)
+    robot.kinematics(q0)
+    pts = [robot.data.oMf[robot.frame_id(f)].translation.copy() for f in frames]
+    return float(sum(np.linalg.norm(b - a) for a, b in zip(pts[:-1], pts[1:])))
+
+
+def performer_measures(capture, contacts: dict[str, np.ndarray],
+                       settings=contact_mod.ContactSettings()) -> dict:
+    j = capture.joint
+    leg, arm, ankle_floor, toe_floor = [], [], {}, {}
+    for side in SIDES:
+        leg.append(np.median(np.linalg.norm(j(f"{side}_hip") - j(f"{side}_knee"), axis=1))
+                   + np.median(np.linalg.norm(j(f"{side}_knee") - j(f"{side}_ankle"), axis=1)))
+        ankle_floor[side], toe_floor[side] = contact_mod.floor_levels(
+            j(f"{side}_ankle"), j(f"{side}_toe"), settings)
+        if f"{side}_shoulder" in capture.joint_names and f"{side}_hand" in capture.joint_names \
+                and np.isfinite(j(f"{side}_hand")).all():
+            arm.append(np.median(np.linalg.norm(j(f"{side}_shoulder") - j(f"{side}_elbow"), axis=1))
+                       + np.median(np.linalg.norm(j(f"{side}_elbow") - j(f"{side}_hand"), axis=1)))
+    ankle_h = float(np.mean(list(ankle_floor.values())))
+    hip_centre = 0.5 * (j("left_hip") + j("right_hip"))
+    both = contacts["left"] & contacts["right"]
+    heights = hip_centre[both, 2] if both.sum() > 0.1 * len(both) else hip_centre[:, 2]
+    return {"leg_length_m": float(np.mean(leg)) + ankle_h,
+            "arm_length_m": float(np.mean(arm)) if arm else float("nan"),
+            "ankle_floor_m": ankle_floor, "toe_floor_m": toe_floor,
+            "standing_hip_height_m": float(np.percentile(heights, 80))}
+
+
+def build(capture, robot, settings=contact_mod.ContactSettings()) -> Targets:
+    """The per-frame targets of every task in robot.toml's [[retarget.targets]]."""
+    check_capture(capture, robot)
+    rcfg = robot.config.get("retarget", {})
+    j = capture.joint
+    rate = float(capture.rate_hz)
+    n = capture.n_frames
+    contacts = {side: contact_mod.detect(j(f"{side}_ankle"), j(f"{side}_toe"), rate, settings)
+                for side in SIDES}
+    measures = performer_measures(capture, contacts, settings)
+    robot_leg = _chain_length(robot, rcfg["leg_chain"])
+    robot_arm = _chain_length(robot, rcfg["arm_chain"])
+    leg_scale = robot_leg / measures["leg_length_m"]
+    arm_scale = robot_arm / measures["arm_length_m"] if np.isfinite(measures["arm_length_m"]) \
+        else leg_scale
+    measures.update(robot_leg_length_m=robot_leg, robot_arm_length_m=robot_arm,
+                    leg_scale=leg_scale, arm_scale=arm_scale)
+
+    # The robot starts where the performer's hips start; the rest scales about there.
+    hip_centre = 0.5 * (j("left_hip") + j("right_hip"))
+    origin = np.array([hip_centre[0, 0], hip_centre[0, 1], 0.0])
+
+    def scale_xy(p):
+        out = p.copy()
+        out[:, :2] = origin[:2] + leg_scale * (p[:, :2] - origin[:2])
+        return out
+
+    # Default robot frame orientations (standing, heading +x) the targets are relative to.
+    robot.kinematics(robot.default_configuration())
+    default_rot = {}
+    default_pos = {}
+    for entry in rcfg.get("targets", []):
+        fid = robot.frame_id(entry["frame"])
+        default_rot[entry["frame"]] = robot.data.oMf[fid].rotation.copy()
+        default_pos[entry["frame"]] = robot.data.oMf[fid].translation.copy()
+    shoulder_pos = {s: robot.data.oMf[robot.frame_id(robot.role_frame(f"{s}_shoulder"))]
+                    .translation.copy() for s in SIDES}
+    sole_local = robot.sole_corners_local
+
+    lateral_hips = j("left_hip") - j("right_hip")
+    pelvis_forward = _unit(np.column_stack([lateral_hips[:, 1], -lateral_hips[:, 0]]))
+    tasks: list[Target] = []
+    for entry in rcfg.get("targets", []):
+        kind, joint, frame = entry["kind"], entry["joint"], entry["frame"]
+        if kind not in KINDS:
+            raise StylemotionError(f"retarget target {joint}: unknown kind '{kind}' "
+                                   f"(one of {', '.join(KINDS)})", path=robot.source)
+        wp = np.broadcast_to(np.asarray(entry.get("position_weight", 0.0), dtype=float),
+                             (3,)).copy()
+        wr = float(entry.get("orientation_weight", 0.0))
+        pos = rot = relative = contact = reach = None
+        side = joint.split("_")[0]
+        R0 = default_rot[frame]
+        if kind == "foot":
+            contact = contacts[side]
+            ankle, toe = j(f"{side}_ankle"), j(f"{side}_toe")
+            along = toe - ankle
+            # The foot's heading from ankle to toe; a pointed foot (toe under the ankle)
+            # has none, so it fades to the pelvis' heading as the projection shrinks.
+            flat = along[:, :2]
+            length = np.linalg.norm(flat, axis=1)
+            w = np.clip((length - 0.04) / 0.05, 0.0, 1.0)[:, None]
+            heading = w * flat / np.maximum(length, 1e-9)[:, None] + (1 - w) * pelvis_forward
+            yaw = np.unwrap(np.arctan2(heading[:, 1], heading[:, 0]))
+            elevation = np.arctan2(along[:, 2], np.linalg.norm(along[:, :2], axis=1))
+            ref = np.median(elevation[contact]) if contact.any() else np.median(elevation)
+            pitch = np.clip(-(elevation - ref), -0.6, 0.6)
+            raw = scale_xy(ankle)
+            raw[:, 2] = leg_scale * (ankle[:, 2] - measures["ankle_floor_m"][side])
+            values = np.column_stack([raw, yaw, pitch])
+            pinned = values.copy()
+            for s, e in contact_mod.runs(contact):
+                pinned[s:e + 1] = [values[s, 0], values[s, 1], 0.0, values[s, 3], 0.0]
+            track = _unwrap_blend(values, contact, pinned)
+            rot = rot_z(track[:, 3]) @ rot_y(track[:, 4]) @ R0
+            pos = track[:, :3]
+            # Never below the floor: the lowest sole corner stays at z >= 0.
+            corner_z = np.einsum("fij,cj->fci", rot, sole_local)[:, :, 2]
+            pos[:, 2] = np.maximum(pos[:, 2], -corner_z.min(axis=1))
+            pos[contact, 2] = np.maximum(0.0, -corner_z[contact].min(axis=1))
+        elif kind == "pelvis":
+            human = axes_frame(lateral_hips, j("spine") - hip_centre)
+            rot = upright(human) @ R0
+            pos = scale_xy(hip_centre)
+            pos[:, 2] = default_pos[frame][2] + leg_scale * (
+                hip_centre[:, 2] - measures["standing_hip_height_m"])
+        elif kind == "chest":
+            human = axes_frame(j("left_shoulder") - j("right_shoulder"), j("neck") - j("chest"))
+            rot = upright(human) @ R0
+            pos = scale_xy(j(joint))
+        elif kind == "head":
+            human = axes_frame(j("left_shoulder") - j("right_shoulder"), j("head") - j("neck"))
+            rot = upright(human) @ R0
+            pos = scale_xy(j(joint))
+        elif kind == "forearm":
+            # The forearm's direction (hand from elbow) at the robot's forearm length:
+            # with the elbow's direction it fixes the upper-arm twist, which the hand's
+            # position alone leaves to a local minimum.
+            relative = robot.role_frame(f"{side}_elbow")
+            reach = float(np.linalg.norm(default_pos[frame] - default_pos_of(robot, relative)))
+            pos = reach * target_unit(j(f"{side}_hand") - j(f"{side}_elbow"))
+        else:  # hand, elbow: shoulder-relative, arm ratio
+            relative = robot.role_frame(f"{side}_shoulder")
+            if kind == "hand":
+                pos = arm_scale * (j(joint) - j(f"{side}_shoulder"))
+                reach = robot_arm
+            else:
+                # The elbow's direction from the shoulder, at the robot's upper-arm length:
+                # it picks the arm's swivel without fighting the hand over lengths.
+                reach = float(np.linalg.norm(default_pos[frame] - shoulder_pos[side]))
+                pos = reach * target_unit(j(joint) - j(f"{side}_shoulder"))
+        tasks.append(Target(name=f"{side}_forearm" if kind == "forearm" else joint, kind=kind, frame=frame, pos=pos, rot=rot,
+                            weight_pos=wp, weight_rot=wr, relative_to=relative,
+                            contact=contact, reach=reach))
+    return Targets(rate_hz=rate, leg_scale=leg_scale, arm_scale=arm_scale, tasks=tasks,
+                   measures=measures)

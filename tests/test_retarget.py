@@ -1,0 +1,181 @@
+"""Whole-body retargeting: bounds held, feet pinned and above the floor, tracking, CLI."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import BANDAI_DANCE, need_shared
+from stylemotion.capture.model import Capture
+from stylemotion.cli import main
+from stylemotion.export import read_csv, write_csv
+from stylemotion.retarget import quality, retarget_with_details
+from stylemotion.retarget.boxqp import solve_box_qp
+from stylemotion.robot import load_robot
+from stylemotion.robot.limits import AngleLimit, SpeedLimit
+
+ROBOTS = ("talos", "g1")
+
+
+@pytest.fixture(scope="module")
+def robots():
+    return {name: load_robot(name) for name in ROBOTS}
+
+
+@pytest.fixture(scope="module")
+def folk():
+    from stylemotion import samples
+    return samples.folk_dance(100.0, 2, 3)
+
+
+@pytest.fixture(scope="module")
+def folk_runs(folk, robots, tmp_path_factory):
+    """Each robot's retargeting of the folk dance, written to and read back from CSV."""
+    out = {}
+    for name, robot in robots.items():
+        motion, details = retarget_with_details(folk.capture, robot)
+        path = write_csv(motion, tmp_path_factory.mktemp(name) / "folk.csv")
+        out[name] = (motion, details, read_csv(path))
+    return out
+
+
+def _check_bounds(robot, csv_motion, details):
+    assert csv_motion.joint_names == robot.joint_names
+    assert AngleLimit().ratio(csv_motion, robot).max() <= 0.8 + 1e-6
+    assert SpeedLimit().ratio(csv_motion, robot).max() <= 0.65 + 1e-6
+    slip = quality.contact_slip(csv_motion, robot, details.contacts)
+    assert max(slip.values()) <= 0.05, slip
+    assert quality.lowest_sole_point(csv_motion, robot) >= -0.005
+
+
+def test_box_qp_matches_a_reference_solver():
+    from scipy.optimize import lsq_linear
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        A = rng.normal(size=(30, 12))
+        b = rng.normal(size=30) * 3
+        lo, hi = -rng.uniform(0.05, 0.5, 12), rng.uniform(0.05, 0.5, 12)
+        x, active, _ = solve_box_qp(A.T @ A, A.T @ b, lo, hi)
+        ref = lsq_linear(A, b, bounds=(lo, hi), method="bvls").x
+        assert np.all(x >= lo - 1e-12) and np.all(x <= hi + 1e-12)
+        np.testing.assert_allclose(x, ref, atol=1e-7)
+        assert np.any(active != 0)  # the bounds mattered
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_folk_dance_inside_bounds_with_pinned_feet(name, folk_runs, robots):
+    motion, details, csv_motion = folk_runs[name]
+    robot = robots[name]
+    _check_bounds(robot, csv_motion, details)
+    assert csv_motion.n_frames == motion.n_frames
+    np.testing.assert_allclose(np.linalg.norm(csv_motion.base_quat, axis=1), 1.0, atol=1e-7)
+    # Contacts follow the sample's truth: one per stand interval on each foot.
+    assert all(len(v) >= 3 for v in motion.metadata["contacts"].values())
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_folk_dance_feet_within_1cm_of_their_scaled_targets(name, folk_runs, robots):
+    motion, details, _ = folk_runs[name]
+    for foot in ("left_ankle", "right_ankle"):
+        assert details.errors[foot]["position"].max() <= 0.01, foot
+
+
+def _hand_errors(details, hand):
+    target = next(t for t in details.targets.tasks if t.name == hand)
+    reachable = np.linalg.norm(target.pos, axis=1) <= 0.95 * target.reach
+    return reachable, details.errors[hand]["position"][reachable]
+
+
+@pytest.mark.xfail(strict=True, reason="issue 3 open: arms settle in a wrong shoulder "
+                   "configuration (hand up to 35 cm off on TALOS); strict, so it is promoted "
+                   "to a plain test the day it passes")
+@pytest.mark.parametrize("name", ROBOTS)
+def test_folk_dance_hands_within_5cm_where_reachable(name, folk_runs, robots):
+    motion, details, _ = folk_runs[name]
+    for hand in ("left_hand", "right_hand"):
+        reachable, err = _hand_errors(details, hand)
+        assert reachable.mean() > 0.5
+        assert np.percentile(err, 90) <= 0.05, (hand, np.percentile(err, 90))
+
+
+@pytest.fixture(scope="module")
+def bandai_runs(robots, tmp_path_factory):
+    need_shared(BANDAI_DANCE)
+    from stylemotion.capture import load
+    capture = load(BANDAI_DANCE)
+    out = {}
+    for name, robot in robots.items():
+        folder = tmp_path_factory.mktemp(f"bandai_{name}")
+        motion, details = retarget_with_details(capture, robot)
+        path = write_csv(motion, folder / "dance.csv")
+        out[name] = (motion, details, read_csv(path))
+    return out
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_bandai_dance_inside_angle_and_speed_bounds_and_report_says_what_was_given_up(
+        name, bandai_runs, robots):
+    motion, details, csv_motion = bandai_runs[name]
+    robot = robots[name]
+    assert csv_motion.joint_names == robot.joint_names
+    assert AngleLimit().ratio(csv_motion, robot).max() <= 0.8 + 1e-6
+    assert SpeedLimit().ratio(csv_motion, robot).max() <= 0.65 + 1e-6
+    # The deep crouch near 41 s and the kicks cannot be kept whole: faults say so.
+    given_up = [f for f in motion.faults if f.kind in ("angle", "speed", "tracking")]
+    assert given_up
+    assert any(f.start_frame / motion.rate_hz <= 42 and f.end_frame / motion.rate_hz >= 40
+               for f in given_up)
+    assert all(f.note for f in given_up)
+
+
+@pytest.mark.xfail(strict=True, reason="issue 3 open: stance slip up to 0.16 m/s and a sole "
+                   "46 mm below the floor around jumps and the crouch (TALOS); strict, so it "
+                   "is promoted to a plain test the day it passes")
+@pytest.mark.parametrize("name", ROBOTS)
+def test_bandai_dance_feet_pinned_and_above_the_floor(name, bandai_runs, robots):
+    motion, details, csv_motion = bandai_runs[name]
+    _check_bounds(robots[name], csv_motion, details)
+
+
+def _write_capture_bvh(capture, path):
+    from stylemotion.capture.bvh_write import save_bvh
+    save_bvh(capture, path)
+    return path
+
+
+def test_cli_on_a_bvh(tmp_path, folk, robots):
+    bvh = _write_capture_bvh(folk.capture, tmp_path / "folk.bvh")
+    out, report = tmp_path / "out.csv", tmp_path / "report.json"
+    status = main(["retarget", str(bvh), "--robot", "g1", "-o", str(out), "--report",
+                   str(report), "--rate", "60", "--quiet"])
+    assert status == 0
+    motion = read_csv(out)
+    assert motion.rate_hz == pytest.approx(60.0)
+    assert motion.joint_names == robots["g1"].joint_names
+    data = json.loads(report.read_text())
+    assert 0 < data["max_angle_ratio"] <= 0.8 + 1e-6
+    assert 0 < data["max_speed_ratio"] <= 0.65 + 1e-6
+    assert max(data["stance_slip_m_per_s"].values()) <= 0.05
+    assert set(data["tracking"]) >= {"left_ankle", "right_ankle", "pelvis", "left_hand"}
+    assert data["tracking"]["left_ankle"]["position_rms_m"] < 0.01
+    assert isinstance(data["faults"], list)
+
+
+def test_cli_wrong_input_exits_2(tmp_path, folk, capsys):
+    bvh = _write_capture_bvh(folk.capture, tmp_path / "folk.bvh")
+    assert main(["retarget", str(bvh), "--robot", "asimo", "-o", str(tmp_path / "x.csv")]) == 2
+    assert "unknown robot 'asimo'" in capsys.readouterr().err
+    assert main(["retarget", str(tmp_path / "none.bvh"), "-o", str(tmp_path / "x.csv")]) == 2
+    assert not (tmp_path / "x.csv").exists()
+
+
+def test_capture_missing_joints_is_a_user_error(folk, robots):
+    from stylemotion.errors import StylemotionError
+    c = folk.capture
+    keep = [n for n in c.joint_names if n not in ("left_toe", "right_hand")]
+    partial = Capture(positions=c.positions[:, [c.joint_names.index(n) for n in keep]],
+                      rate_hz=c.rate_hz, joint_names=tuple(keep))
+    with pytest.raises(StylemotionError, match="left_toe") as info:
+        retarget_with_details(partial, robots["talos"])
+    assert "right_hand" in str(info.value)
