@@ -6,7 +6,6 @@ import pytest
 
 from conftest import BANDAI_DANCE, need_shared
 from stylemotion import beats as B
-from stylemotion.errors import StylemotionError
 from stylemotion.samples import folk_dance
 from stylemotion.tasks import keyposes as K
 
@@ -51,20 +50,9 @@ def test_tempo_from_motion_on_sample(results):
         assert motion.source == "motion"
 
 
-def test_edit_keyposes():
-    ks = [K.Keypose(1.0, "detected", False), K.Keypose(2.0, "detected", False)]
-    ks = K.add_keypose(ks, 1.5)
-    assert [k.time_s for k in ks] == [1.0, 1.5, 2.0] and ks[1].source == "manual"
-    ks = K.move_keypose(ks, 0, 0.9)
-    assert ks[0].time_s == 0.9 and ks[0].source == "manual"
-    ks = K.lock_keypose(ks, 2)
-    assert ks[2].locked
-    with pytest.raises(StylemotionError, match="locked"):
-        K.move_keypose(ks, 2, 2.5)
-    with pytest.raises(StylemotionError, match="no keypose number 9"):
-        K.remove_keypose(ks, 8)
-    ks = K.remove_keypose(ks, 1)
-    assert [k.time_s for k in ks] == [0.9, 2.0]
+def test_redetection_keeps_the_users_keyposes():
+    # Editing itself is stylemotion.project's (tests/test_project.py); analysis merges.
+    ks = [K.Keypose(0.9, "manual", False), K.Keypose(2.0, "detected", True)]
     # re-detection keeps the user's keyposes, replaces the other detected ones
     ks = ks + [K.Keypose(3.0, "detected", False)]
     merged = K.merge_detection(ks, [K.Keypose(2.01, "detected"), K.Keypose(4.0, "detected")])

@@ -1,8 +1,7 @@
 """Task models of a dance (THESIS-NOTES §B): STEP/STAND (lower body), SQUAT (middle
 body), keyposes and hierarchical B-splines (upper body), gathered in a TaskSequence."""
-from stylemotion.tasks.keyposes import (Keypose, KeyposeParams, add_keypose, body_speed,
-                                        detect_keyposes, lock_keypose, merge_detection,
-                                        move_keypose, remove_keypose)
+from stylemotion.tasks.keyposes import (Keypose, KeyposeParams, body_speed, detect_keyposes,
+                                        merge_detection)
 from stylemotion.tasks.squats import Squat, SquatParams, detect_squats, pelvis_height
 from stylemotion.tasks.steps import (Stand, Step, StepParams, Unsupported, detect_steps,
                                      step_trajectory, swing_trajectory)
@@ -12,8 +11,8 @@ from stylemotion.tasks.sequence import AnalysisParams, TaskSequence, analyse, su
 __all__ = [
     "AnalysisParams", "HierarchicalSpline", "Keypose", "KeyposeParams", "Squat",
     "SquatParams", "Stand", "Step", "StepParams", "TaskSequence", "Unsupported",
-    "add_keypose", "analyse", "body_speed", "detect_keyposes", "detect_squats",
-    "detect_steps", "fit_hierarchical", "fit_robot_motion", "lock_keypose",
-    "merge_detection", "move_keypose", "pelvis_height", "remove_keypose",
+    "analyse", "body_speed", "detect_keyposes", "detect_squats",
+    "detect_steps", "fit_hierarchical", "fit_robot_motion", "merge_detection",
+    "pelvis_height",
     "step_trajectory", "summary", "swing_trajectory",
 ]

@@ -19,7 +19,7 @@ Keyposes are editable data. ``Keypose(time_s, source, locked)``: source "detecte
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
@@ -167,42 +167,10 @@ def _parabola_vertex(y: np.ndarray, k: int, w: int) -> float:
     return float(k + (np.clip(-c1 / (2 * c2), -w, w) if c2 > 0 else 0.0))
 
 
-# --------------------------------------------------------------------------- editing
+# ------------------------------------------------- re-detection (editing: stylemotion.project)
 
 def _sorted(ks):
     return sorted(ks, key=lambda k: k.time_s)
-
-
-def add_keypose(keyposes, time_s: float, locked: bool = False):
-    """A new list with a manual keypose at time_s (replacing one within half a frame)."""
-    kept = [k for k in keyposes if abs(k.time_s - time_s) > 1e-6]
-    return _sorted(kept + [Keypose(time_s=float(time_s), source="manual", locked=locked)])
-
-
-def remove_keypose(keyposes, index: int):
-    ks = _sorted(keyposes)
-    if not 0 <= index < len(ks):
-        raise StylemotionError(f"there is no keypose number {index + 1} (there are {len(ks)})")
-    return ks[:index] + ks[index + 1:]
-
-
-def move_keypose(keyposes, index: int, time_s: float):
-    """Moving a keypose makes it the user's: its source becomes "manual"."""
-    ks = _sorted(keyposes)
-    if not 0 <= index < len(ks):
-        raise StylemotionError(f"there is no keypose number {index + 1} (there are {len(ks)})")
-    if ks[index].locked:
-        raise StylemotionError(f"keypose number {index + 1} is locked: unlock it to move it")
-    ks[index] = replace(ks[index], time_s=float(time_s), source="manual")
-    return _sorted(ks)
-
-
-def lock_keypose(keyposes, index: int, locked: bool = True):
-    ks = _sorted(keyposes)
-    if not 0 <= index < len(ks):
-        raise StylemotionError(f"there is no keypose number {index + 1} (there are {len(ks)})")
-    ks[index] = replace(ks[index], locked=bool(locked))
-    return ks
 
 
 def merge_detection(existing, detected, min_gap_s: float = 0.05):
