@@ -25,6 +25,9 @@ from stylemotion.motion import Fault, RobotMotion
 
 # --------------------------------------------------------------------------- ZMP
 
+# Below this fraction of the weight on the floor the robot is in the air: no ZMP.
+FLIGHT_FORCE_FRACTION = 0.02
+
 
 def zmp_from_motion(motion: RobotMotion, robot, com_out: list | None = None) -> np.ndarray:
     """(F, 2) ZMP on the floor z = 0 from the whole-body dynamics of ``motion``.
@@ -32,7 +35,8 @@ def zmp_from_motion(motion: RobotMotion, robot, com_out: list | None = None) -> 
     Velocities and accelerations come from central differences of the configuration
     (pinocchio.difference, so the free-flyer is handled on SE(3)). The contact wrench
     about the CoM is the rate of change of centroidal momentum minus gravity; the ZMP
-    is the floor point where its horizontal moment vanishes.
+    is the floor point where its horizontal moment vanishes. Frames where the floor
+    would have to pull or carry almost nothing (a flight phase) have no ZMP: NaN.
     """
     import pinocchio as pin
 
@@ -62,10 +66,13 @@ def zmp_from_motion(motion: RobotMotion, robot, com_out: list | None = None) -> 
         c = data.com[0].copy()
         force = dh.linear - mass * gravity          # contact force needed
         moment = dh.angular                          # contact moment about the CoM
-        fz = max(force[2], 1e-6 * mass * GRAVITY)    # a flight phase has no ZMP
+        coms[i] = c
+        fz = force[2]
+        if fz < FLIGHT_FORCE_FRACTION * mass * GRAVITY:
+            zmp[i] = np.nan
+            continue
         zmp[i, 0] = c[0] - (moment[1] + c[2] * force[0]) / fz
         zmp[i, 1] = c[1] + (moment[0] - c[2] * force[1]) / fz
-        coms[i] = c
     if com_out is not None:
         com_out.append(coms)
     return zmp
@@ -158,8 +165,10 @@ def support_track(motion: RobotMotion, robot, height_tol: float = 0.005,
 
 
 def zmp_margins(zmp: np.ndarray, support: SupportTrack) -> np.ndarray:
-    """(F,) signed distance of the ZMP to the support polygon edge (> 0 inside)."""
-    return np.array([polygon_margin(zmp[i], support.polygon(i)) for i in range(len(zmp))])
+    """(F,) signed distance of the ZMP to the support polygon edge (> 0 inside);
+    -inf where there is no ZMP (flight) so that it counts as outside."""
+    return np.array([polygon_margin(zmp[i], support.polygon(i)) if np.all(np.isfinite(zmp[i]))
+                     else -np.inf for i in range(len(zmp))])
 
 
 class ZmpLimit:

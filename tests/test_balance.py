@@ -61,3 +61,46 @@ def test_initial_waist_leans_toward_the_support_foot_at_step_mid_times():
     assert np.isclose(waist[i1, 1], -0.06, atol=1e-3)     # 0.8 toward the right foot
     assert np.isclose(waist[i2, 1], 0.06, atol=1e-3)
     assert np.allclose(waist[0], [0, 0]) and np.allclose(waist[-1], [0, 0], atol=1e-9)
+
+
+def _zmp_by_rnea(motion, robot):
+    """An independent oracle: the floor wrench as the free-flyer's inverse dynamics
+    (rnea root wrench), with forward-difference derivatives."""
+    import pinocchio as pin
+    qs = [robot.configuration(motion.base_pos[i], motion.base_quat[i], motion.q[i])
+          for i in range(motion.n_frames)]
+    out = np.full((motion.n_frames, 2), np.nan)
+    dt = motion.dt
+    for k in range(1, motion.n_frames - 1):
+        v = 0.5 * (pin.difference(robot.model, qs[k - 1], qs[k])
+                   + pin.difference(robot.model, qs[k], qs[k + 1])) / dt
+        a = (pin.difference(robot.model, qs[k], qs[k + 1])
+             - pin.difference(robot.model, qs[k - 1], qs[k])) / dt ** 2
+        tau = pin.rnea(robot.model, robot.data, qs[k], v, a)
+        wrench = pin.XYZQUATToSE3(qs[k][:7]).act(pin.Force(tau[:3], tau[3:6]))
+        f, n = wrench.linear, wrench.angular
+        out[k] = (-n[1] / f[2], n[0] / f[2])
+    return out
+
+
+def test_whole_body_zmp_matches_an_inverse_dynamics_oracle_and_flags_flight():
+    from stylemotion.motion import RobotMotion
+    from stylemotion.robot import load_robot
+    robot = load_robot("talos")
+    t = np.arange(0, 2, 1 / 120)
+    q = np.tile(robot.default_q, (len(t), 1))
+    arm = robot.joint_names.index("arm_left_1_joint")
+    q[:, arm] += 0.4 * np.sin(2 * np.pi * t)
+    base = np.tile([0.0, 0.0, robot.standing_base_height], (len(t), 1))
+    base[:, 0] += 0.03 * np.sin(np.pi * t)
+    quat = np.tile([1.0, 0, 0, 0], (len(t), 1))
+    motion = RobotMotion(120.0, base, quat, robot.joint_names, q)
+    zmp = balance.zmp_from_motion(motion, robot)
+    oracle = _zmp_by_rnea(motion, robot)
+    np.testing.assert_allclose(zmp[2:-2], oracle[2:-2], atol=2e-4)   # ends: one-sided
+    assert np.ptp(zmp[:, 0]) > 0.05            # the sway really moves the ZMP
+    # Free fall: the floor carries nothing, so there is no ZMP.
+    fall = RobotMotion(120.0, np.column_stack([np.zeros((3, len(t))).T[:, :2],
+                                               1.5 - 0.5 * 9.81 * t ** 2]),
+                       quat, robot.joint_names, np.tile(robot.default_q, (len(t), 1)))
+    assert np.all(np.isnan(balance.zmp_from_motion(fall, robot)[2:-2]))

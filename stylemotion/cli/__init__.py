@@ -18,6 +18,8 @@ COMMAND_MODULES = (
     "beats",
     "sample",
     "retarget",
+    "render",
+    "simulate",
 )
 
 

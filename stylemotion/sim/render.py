@@ -1,0 +1,284 @@
+"""Offscreen rendering of robot motions: stills (PNG) and videos (MP4 / GIF).
+
+Headless: MuJoCo picks its GL back-end from MUJOCO_GL when it is first imported.
+``ensure_gl_backend()`` sets a default (EGL, or OSMesa where libEGL is missing) if
+nobody chose one; it only has an effect before ``mujoco`` is imported, so the CLI
+calls it first thing and tests set the variable in tests/conftest.py.
+
+One ``Renderer`` keeps one ``mujoco.Renderer`` (one GL context and framebuffer) alive
+for all the frames it draws: the app renders many frames, and creating a context per
+frame costs more than drawing one.
+
+Overlays (drawn as decorative geoms in the mjvScene, never part of the physics):
+the ZMP (a red disc on the floor) and the support polygon (the convex hull of the
+sole corners of the feet that touch the floor, as a green outline).
+"""
+from __future__ import annotations
+
+import ctypes.util
+import os
+from pathlib import Path
+
+
+def ensure_gl_backend() -> str:
+    """Default MUJOCO_GL to egl (osmesa without libEGL) unless already set."""
+    if "MUJOCO_GL" not in os.environ:
+        os.environ["MUJOCO_GL"] = "egl" if ctypes.util.find_library("EGL") else "osmesa"
+    os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+    return os.environ["MUJOCO_GL"]
+
+
+ensure_gl_backend()
+
+import mujoco  # noqa: E402  (after the GL back-end is chosen)
+import numpy as np  # noqa: E402
+
+from stylemotion.errors import StylemotionError  # noqa: E402
+from stylemotion.motion import RobotMotion  # noqa: E402
+from stylemotion.sim.scene import (MAX_RENDER_SIZE, SOLE_GEOMS, qpos_from_motion,  # noqa: E402
+                                   scene)
+
+CONTACT_HEIGHT_M = 0.005   # a sole this close to the floor counts as supporting
+ZMP_RGBA = (0.9, 0.1, 0.1, 1.0)
+POLYGON_RGBA = (0.1, 0.85, 0.2, 1.0)
+VIDEO_SUFFIXES = (".mp4", ".gif", ".mkv", ".webm", ".avi", ".mov")
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """'640x480' -> (640, 480), with a message a person can act on."""
+    try:
+        width, height = (int(part) for part in str(text).lower().split("x"))
+    except ValueError:
+        raise StylemotionError(f"image size must look like 640x480, not {text!r}") from None
+    _check_size(width, height)
+    return width, height
+
+
+def _check_size(width: int, height: int) -> None:
+    if not (16 <= width <= MAX_RENDER_SIZE[0] and 16 <= height <= MAX_RENDER_SIZE[1]):
+        raise StylemotionError(
+            f"image size {width}x{height} is outside 16x16 .. "
+            f"{MAX_RENDER_SIZE[0]}x{MAX_RENDER_SIZE[1]}")
+
+
+def support_polygon(model: mujoco.MjModel, data: mujoco.MjData,
+                    contact_height_m: float = CONTACT_HEIGHT_M) -> np.ndarray:
+    """(K, 2) counter-clockwise convex hull of the sole corners lying on the floor.
+
+    Uses the sole boxes of the scene after kinematics; empty (0, 2) when no sole
+    touches (both feet in the air)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    points = []
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+    for name in SOLE_GEOMS.values():
+        gid = model.geom(name).id
+        rot = data.geom_xmat[gid].reshape(3, 3)
+        corners = data.geom_xpos[gid] + (signs * model.geom_size[gid]) @ rot.T
+        # The box is thinner than the threshold's complement: a flat sole on the
+        # floor contributes its 4 bottom corners, a lifted one none.
+        points.extend(corners[corners[:, 2] < contact_height_m, :2])
+    if len(points) < 3:
+        return np.asarray(points, float).reshape(-1, 2)
+    points = np.asarray(points)
+    try:
+        hull = ConvexHull(points)
+    except QhullError:        # degenerate (collinear corners: a foot on its edge)
+        return points
+    return points[hull.vertices]
+
+
+class Renderer:
+    """Draws frames of one robot's scene; reuse it for every frame of a session.
+
+    ``model`` is a scene from :func:`stylemotion.sim.scene`; ``camera`` is "track"
+    (follows the robot), "front" (fixed, looking at the robot from +x) or a camera id.
+    ``shadows`` turns on shadows and the floor reflection (slower; for stills).
+    """
+
+    def __init__(self, model: mujoco.MjModel, width: int = 640, height: int = 480,
+                 camera: str | int = "track", shadows: bool = False):
+        _check_size(width, height)
+        self.model = model
+        self.data = mujoco.MjData(model)
+        self.width, self.height = int(width), int(height)
+        self.camera = camera
+        self.option = mujoco.MjvOption()
+        self.show_robot = True
+        # Shadows and the floor reflection cost 3-5x the frame time in software GL.
+        self.shadows = bool(shadows)
+        try:
+            self._renderer = mujoco.Renderer(model, self.height, self.width)
+        except Exception as error:  # no GL context: say what to install
+            raise StylemotionError(
+                f"cannot open an offscreen OpenGL context with MUJOCO_GL="
+                f"{os.environ.get('MUJOCO_GL')}: {error}. Install Mesa's EGL "
+                "(Debian: libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1) or OSMesa "
+                "(libosmesa6) and set MUJOCO_GL=egl or osmesa") from error
+        key = model.key("default").id
+        mujoco.mj_resetDataKeyframe(model, self.data, key)
+
+    def close(self) -> None:
+        if getattr(self, "_renderer", None) is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __del__(self):  # pragma: no cover - best effort at interpreter exit
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    def frame(self, qpos: np.ndarray | None = None, *, zmp: np.ndarray | None = None,
+              support: bool | np.ndarray = False) -> np.ndarray:
+        """(H, W, 3) uint8 image of the robot at ``qpos`` (default: current data).
+
+        ``zmp``: (2,) floor point to mark. ``support``: True draws the support polygon
+        computed from the soles on the floor, an (K, 2) array draws that polygon."""
+        if qpos is not None:
+            self.data.qpos[:] = qpos
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_comPos(self.model, self.data)   # the tracking camera follows the CoM
+        mujoco.mj_camlight(self.model, self.data)
+        self.option.geomgroup[1] = 1 if self.show_robot else 0
+        self._renderer.update_scene(self.data, camera=self.camera, scene_option=self.option)
+        scn = self._renderer.scene
+        scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = self.shadows
+        scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = self.shadows
+        if support is not False and support is not None:
+            polygon = support_polygon(self.model, self.data) if support is True else np.asarray(support)
+            _draw_polygon(scn, polygon)
+        if zmp is not None and np.all(np.isfinite(zmp)):
+            _draw_zmp(scn, np.asarray(zmp, float))
+        return self._renderer.render().copy()
+
+    def motion_frames(self, motion: RobotMotion, times=None, *, zmp: np.ndarray | None = None,
+                      support: bool = False):
+        """Yield one image per time in ``times`` (seconds; default: every frame).
+
+        Poses between frames are the nearest frame's (the motion is at 120 Hz; a
+        30 fps video never needs in-between poses). ``zmp`` (F, 2) per motion frame."""
+        qpos = qpos_from_motion(self.model, motion)
+        if times is None:
+            indices = np.arange(motion.n_frames)
+        else:
+            indices = frame_indices(motion, times)
+        for index in indices:
+            yield self.frame(qpos[index], zmp=None if zmp is None else zmp[index],
+                             support=support)
+
+
+def frame_indices(motion: RobotMotion, times) -> np.ndarray:
+    times = np.atleast_1d(np.asarray(times, float))
+    if np.any(times < -1e-9) or np.any(times > motion.duration_s + 1e-9):
+        raise StylemotionError(
+            f"time outside the motion: it lasts {motion.duration_s:.3f} s (0 .. "
+            f"{motion.duration_s:.3f})")
+    return np.clip(np.rint(times * motion.rate_hz).astype(int), 0, motion.n_frames - 1)
+
+
+def _draw_zmp(scn: mujoco.MjvScene, point: np.ndarray) -> None:
+    if scn.ngeom >= scn.maxgeom:
+        return
+    geom = scn.geoms[scn.ngeom]
+    mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_CYLINDER, np.array([0.025, 0.002, 0.0]),
+                        np.array([point[0], point[1], 0.003]), np.eye(3).ravel(),
+                        np.array(ZMP_RGBA, np.float32))
+    scn.ngeom += 1
+
+
+def _draw_polygon(scn: mujoco.MjvScene, polygon: np.ndarray) -> None:
+    if len(polygon) < 2:
+        return
+    closed = np.vstack([polygon, polygon[:1]])
+    for a, b in zip(closed[:-1], closed[1:]):
+        if scn.ngeom >= scn.maxgeom:
+            return
+        geom = scn.geoms[scn.ngeom]
+        mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_CAPSULE, np.zeros(3), np.zeros(3),
+                            np.eye(3).ravel(), np.array(POLYGON_RGBA, np.float32))
+        mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_CAPSULE, 0.006,
+                             np.array([a[0], a[1], 0.004]), np.array([b[0], b[1], 0.004]))
+        scn.ngeom += 1
+
+
+# ------------------------------------------------------------------ one-call helpers
+
+
+def render_still(motion: RobotMotion, robot, path, time_s: float = 0.0, *,
+                 size: tuple[int, int] = (640, 480), camera: str = "track",
+                 fixed_base: bool = False, show_zmp: bool = False,
+                 show_support: bool = False, shadows: bool = True) -> Path:
+    """Write a PNG of ``motion`` at ``time_s``."""
+    import imageio.v3 as iio
+
+    from stylemotion.export.atomic import atomic_write
+
+    model = scene(robot, fixed_base=fixed_base)
+    zmp = _planned_zmp(motion, robot) if show_zmp else None
+    with Renderer(model, *size, camera=camera, shadows=shadows) as renderer:
+        image = next(renderer.motion_frames(motion, [time_s], zmp=zmp, support=show_support))
+    path = Path(path)
+    with atomic_write(path, "wb") as handle:
+        handle.write(iio.imwrite("<bytes>", image, extension=".png"))
+    return path
+
+
+def render_video(motion: RobotMotion, robot, path, *, fps: float = 30.0,
+                 start_s: float = 0.0, end_s: float | None = None,
+                 size: tuple[int, int] = (640, 480), camera: str = "track",
+                 fixed_base: bool = False, show_zmp: bool = False, show_support: bool = False,
+                 shadows: bool = False, progress=None) -> Path:
+    """Write an MP4 (H.264 through imageio-ffmpeg) or GIF of ``motion`` from
+    ``start_s`` to ``end_s`` (default: the end) at ``fps`` frames per second.
+
+    ``progress(done, total)`` is called after each frame; returning False cancels."""
+    import imageio.v2 as imageio
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in VIDEO_SUFFIXES:
+        raise StylemotionError(f"a video file must end in one of {', '.join(VIDEO_SUFFIXES)}",
+                               path=path)
+    if fps <= 0:
+        raise StylemotionError(f"frames per second must be positive, not {fps}")
+    end_s = motion.duration_s if end_s is None else float(end_s)
+    if end_s < start_s:
+        raise StylemotionError(f"the video ends ({end_s} s) before it starts ({start_s} s)")
+    times = np.arange(start_s, end_s + 1e-9, 1.0 / fps)
+    model = scene(robot, fixed_base=fixed_base)
+    zmp = _planned_zmp(motion, robot) if show_zmp else None
+    width, height = size
+    if suffix != ".gif" and (width % 2 or height % 2):
+        raise StylemotionError(f"video sizes must be even for H.264, not {width}x{height}")
+    tmp = path.with_name(f".{path.name}.part{suffix}")
+    kwargs = {"fps": fps}
+    if suffix == ".gif":
+        kwargs = {"duration": 1000.0 / fps, "loop": 0}
+    else:
+        kwargs.update(codec="libx264", quality=7, macro_block_size=1,
+                      ffmpeg_log_level="error", pixelformat="yuv420p")
+    try:
+        with Renderer(model, width, height, camera=camera, shadows=shadows) as renderer, \
+                imageio.get_writer(tmp, **kwargs) as writer:
+            for done, image in enumerate(renderer.motion_frames(
+                    motion, times, zmp=zmp, support=show_support), start=1):
+                writer.append_data(image)
+                if progress is not None and progress(done, len(times)) is False:
+                    raise KeyboardInterrupt
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def _planned_zmp(motion: RobotMotion, robot) -> np.ndarray:
+    from stylemotion.balance import zmp_from_motion
+    return zmp_from_motion(motion, robot)
