@@ -74,16 +74,12 @@ def test_leaning_far_outside_the_support_polygon_falls(robot):
     assert "fall" in kinds
 
 
-def test_planned_zmp_of_standing_is_the_com_and_matches_balance(robot, sway):
+def test_planned_zmp_of_standing_is_the_com(robot):
+    # (The planned ZMP against an inverse-dynamics oracle: tests/test_balance.py.)
     stand = probes.stand(robot, duration_s=0.1)
     zmp = zmp_from_motion(stand, robot)
     com = robot.com(robot.configuration(stand.base_pos[0], stand.base_quat[0], stand.q[0]))
     np.testing.assert_allclose(zmp, np.tile(com[:2], (stand.n_frames, 1)), atol=1e-9)
-    balance = pytest.importorskip("stylemotion.balance")
-    # Two derivations (root wrench by rnea here, centroidal momentum in balance);
-    # interior frames (the two differ in their one-sided end differences).
-    np.testing.assert_allclose(zmp_from_motion(sway, robot)[1:-1],
-                               balance.zmp_from_motion(sway, robot)[1:-1], atol=1e-4)
 
 
 def test_simulate_cli_exit_status_and_report(tmp_path, robot, sway):
