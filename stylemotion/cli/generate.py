@@ -1,0 +1,99 @@
+"""`stylemotion generate INPUT --robot talos|g1 --tempo S -o OUT.csv [--report R.json]`
+
+INPUT is a capture (BVH, C3D) or a project (.smproj). The motion goes through
+``stylemotion.pipeline.generate``, the same path the app and batch export use.
+Safety first: a motion with a fault the inspector could not fix is not exported
+unless ``--allow-faults`` is given, and then the report says so.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+from stylemotion.errors import StylemotionError
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "generate", help="the dance at a tempo on a robot, inside its limits",
+        description=__doc__.split("\n\n")[0])
+    p.add_argument("input", type=Path, help="capture (.bvh, .c3d) or project (.smproj)")
+    p.add_argument("--robot", help="talos or g1 (default: the project's, else talos)")
+    p.add_argument("--tempo", type=float, help="tempo ratio to the capture (1.2 = 20 %% faster)")
+    p.add_argument("--method", choices=("styles", "proportional"),
+                   help="styles: the thesis' method (default); proportional: the baseline")
+    p.add_argument("-o", "--output", type=Path, required=True,
+                   help="output file; its suffix is replaced per format")
+    p.add_argument("--format", default=None,
+                   help="comma-separated formats (csv, seq, openhrp, gmr, npz, bvh); "
+                        "default: from the output suffix, else csv")
+    p.add_argument("--rate", type=float, help="export rate in Hz (default 120)")
+    p.add_argument("--report", type=Path, help="write the JSON report here")
+    p.add_argument("--allow-faults", action="store_true",
+                   help="export even if faults remain (written into the report)")
+    p.set_defaults(func=run)
+
+
+def formats_for(output: Path, text: str | None) -> list[str]:
+    from stylemotion.export import FORMATS, parse_formats
+
+    if text:
+        return parse_formats(text)
+    suffix = output.suffix.lower()
+    for name, info in FORMATS.items():
+        if suffix in info.extensions:
+            return [name]
+    return ["csv"]
+
+
+def write_report(report: dict, path: Path) -> None:
+    from stylemotion.export.atomic import atomic_write
+
+    with atomic_write(path, "w", encoding="utf-8") as handle:
+        json.dump(report, handle, indent=2, default=_jsonable)
+        handle.write("\n")
+
+
+def _jsonable(value):
+    import numpy as np
+
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
+
+
+def run(args) -> int:
+    from stylemotion import pipeline
+    from stylemotion.export import export
+
+    if args.tempo is not None and not args.tempo > 0:
+        raise StylemotionError(f"--tempo must be a positive ratio, not {args.tempo}")
+    formats = formats_for(args.output, args.format)
+    project = pipeline.project_from_input(args.input, robot=args.robot)
+    started = time.perf_counter()
+    result = pipeline.generate(project, tempo=args.tempo, method=args.method)
+    report = dict(result.report)
+    report["compute_s"] = round(time.perf_counter() - started, 4)
+    remaining = [f for f in report.get("faults", []) if not f.get("fixed", False)]
+    report["faults_remaining"] = len(remaining)
+    report["exported_despite_faults"] = bool(remaining) and args.allow_faults
+    if args.report:
+        write_report(report, args.report)
+    if remaining and not args.allow_faults:
+        kinds = sorted({f.get("kind", "?") for f in remaining})
+        print(f"stylemotion: refusing to export: {len(remaining)} fault(s) remain "
+              f"({', '.join(kinds)}); see the report, or pass --allow-faults",
+              file=sys.stderr)
+        return 1
+    stem = args.output.with_suffix("")
+    written = export(result.motion, result.robot, stem, formats, rate_hz=args.rate)
+    print(f"{', '.join(str(p) for p in written)}: tempo {report.get('tempo')}, "
+          f"max angle ratio {report.get('max_angle_ratio', float('nan')):.3f}, "
+          f"max speed ratio {report.get('max_velocity_ratio', float('nan')):.3f}")
+    return 0

@@ -1,0 +1,241 @@
+"""The one path from a project to a robot motion (DESIGN.md, "One path through the code").
+
+    Capture ──analyse──▶ TaskSequence ──retarget at the source tempo──▶ Choreography
+    Choreography + tempo (or tempo map) ──temporal scaling──▶ RobotMotion + report
+
+``generate(project, ...)`` is that path. The app, the CLI and batch export all call it.
+Each expensive stage is cached on its inputs (capture file and its modification time,
+read options, robot and safety bounds, beats and keyposes), so moving one keypose or
+changing the tempo recomputes only what depends on it.
+"""
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from stylemotion.errors import StylemotionError
+from stylemotion.motion import RobotMotion
+
+Progress = Callable[[float, str], None]
+
+
+class Cancelled(Exception):
+    """Raised inside the pipeline when the caller's cancel flag is set."""
+
+
+@dataclass
+class Generation:
+    """What one run of the pipeline produced, with what it was built from."""
+    motion: RobotMotion
+    report: dict
+    capture: object = None
+    sequence: object = None
+    source_motion: RobotMotion | None = None
+    robot: object = None
+    timings_s: dict = field(default_factory=dict)
+
+
+def project_from_input(path, robot: str | None = None):
+    """A Project from a ``.smproj`` file, or a new one around a capture file."""
+    from stylemotion.project import SUFFIX, load_project, new_project
+
+    path = Path(path)
+    if path.suffix.lower() == SUFFIX:
+        project = load_project(path)
+    else:
+        if not path.exists():
+            raise StylemotionError("the input file does not exist", path=path)
+        project = new_project(path)
+    if robot:
+        project.robot = robot
+    return project
+
+
+def robot_overrides(project) -> dict:
+    """The project's safety-bound overrides in robot.toml layout."""
+    safety = {}
+    if project.safety.angle_band is not None:
+        safety["angle_band"] = project.safety.angle_band
+    if project.safety.speed_fraction is not None:
+        safety["speed_fraction"] = project.safety.speed_fraction
+    if project.safety.joints:
+        safety["joints"] = project.safety.joints
+    return {"safety": safety} if safety else {}
+
+
+def beats_argument(project, capture_duration_s: float):
+    """The project's beat grid as the task analysis takes it (None: from the motion)."""
+    from stylemotion import beats as beats_mod
+
+    b = project.beats
+    if b.times_s is not None:
+        return beats_mod.from_list(b.times_s)
+    if b.tempo_bpm is not None:
+        return beats_mod.from_tempo(b.tempo_bpm, b.offset_s, capture_duration_s)
+    if b.audio is not None:
+        return beats_mod.from_audio(b.audio)
+    return None
+
+
+class _LRU:
+    """A small least-recently-used cache: a few captures and robots stay warm."""
+
+    def __init__(self, size: int):
+        self.size = size
+        self.items: OrderedDict = OrderedDict()
+        self.lock = threading.Lock()
+
+    def get(self, key, make):
+        with self.lock:
+            if key in self.items:
+                self.items.move_to_end(key)
+                return self.items[key]
+        value = make()
+        with self.lock:
+            self.items[key] = value
+            while len(self.items) > self.size:
+                self.items.popitem(last=False)
+        return value
+
+
+class Pipeline:
+    """The stages of ``generate`` with their caches. One per process is enough."""
+
+    def __init__(self, cache_size: int = 4):
+        self._captures = _LRU(cache_size)
+        self._robots = _LRU(cache_size)
+        self._retargeted = _LRU(cache_size)
+        self._sequences = _LRU(cache_size)
+        self._choreographies = _LRU(cache_size)
+
+    # -- stages ---------------------------------------------------------------------
+    def capture(self, project):
+        from stylemotion import capture as capture_mod
+
+        if project.capture is None:
+            raise StylemotionError("the project has no capture: choose a BVH or C3D file")
+        path = Path(project.capture)
+        if not path.exists():
+            raise StylemotionError("the project's capture file is missing; relink it",
+                                   path=path)
+        options = {}
+        if project.capture_options.units:
+            options["units"] = project.capture_options.units
+        if project.capture_options.up_axis:
+            options["up_axis"] = project.capture_options.up_axis
+        if project.capture_options.mapping:
+            options["mapping"] = dict(project.capture_options.mapping)
+        key = (str(path.resolve()), path.stat().st_mtime_ns,
+               json.dumps(options, sort_keys=True, default=str))
+        return key, self._captures.get(key, lambda: capture_mod.load(path, **options))
+
+    def robot(self, project, name: str | None = None):
+        from stylemotion.robot import load_robot
+
+        name = name or project.robot
+        overrides = robot_overrides(project)
+        key = (name, json.dumps(overrides, sort_keys=True))
+        return key, self._robots.get(key, lambda: load_robot(name, overrides or None))
+
+    def retargeted(self, capture_key, capture, robot_key, robot):
+        from stylemotion.retarget import retarget
+
+        key = (capture_key, robot_key)
+        return key, self._retargeted.get(key, lambda: retarget(capture, robot))
+
+    def sequence(self, project, capture_key, capture, source_key, source_motion):
+        from stylemotion.tasks import analyse
+
+        beats = beats_argument(project, capture.duration_s)
+        keyposes = list(project.keyposes) or None
+        key = (capture_key, source_key, _beats_key(project),
+               tuple((k.time_s, k.source, k.locked) for k in project.keyposes))
+        return key, self._sequences.get(
+            key, lambda: analyse(capture, beats=beats, robot_motion=source_motion,
+                                 keyposes=keyposes))
+
+    def choreography(self, sequence_key, sequence, source_motion, robot):
+        from stylemotion.temporal import build_choreography
+
+        return self._choreographies.get(
+            sequence_key, lambda: build_choreography(sequence, source_motion, robot))
+
+    # -- the path ---------------------------------------------------------------------
+    def generate(self, project, *, tempo=None, robot: str | None = None,
+                 method: str | None = None, progress: Progress | None = None,
+                 cancel: Callable[[], bool] | None = None) -> Generation:
+        """The robot motion of ``project`` at its tempo (or ``tempo``: a ratio, or a
+        tempo map [(first_keypose, ratio), ...]) on its robot (or ``robot``)."""
+        from stylemotion.temporal import scale
+
+        report_progress = progress or (lambda fraction, message: None)
+
+        def check(fraction, message):
+            if cancel is not None and cancel():
+                raise Cancelled()
+            report_progress(fraction, message)
+
+        timings = {}
+        clock = time.perf_counter()
+
+        def lap(name):
+            nonlocal clock
+            now = time.perf_counter()
+            timings[name] = now - clock
+            clock = now
+
+        check(0.0, "reading the capture")
+        capture_key, capture = self.capture(project)
+        lap("capture")
+        check(0.1, "loading the robot")
+        robot_key, robot_model = self.robot(project, robot)
+        lap("robot")
+        check(0.15, "retargeting at the source tempo")
+        source_key, source_motion = self.retargeted(capture_key, capture, robot_key,
+                                                    robot_model)
+        lap("retarget")
+        check(0.45, "recognising tasks and keyposes")
+        sequence_key, sequence = self.sequence(project, capture_key, capture, source_key,
+                                               source_motion)
+        lap("analyse")
+        check(0.55, "building the choreography")
+        choreography = self.choreography(sequence_key, sequence, source_motion, robot_model)
+        lap("choreography")
+        if tempo is None:
+            tempo = ([(s.first_keypose, s.tempo) for s in project.tempo_map]
+                     if project.tempo_map else project.tempo)
+        check(0.6, "scaling to the tempo")
+        result = scale(choreography, robot_model, tempo, method=method or project.method,
+                       progress=lambda f, m: check(0.6 + 0.4 * f, m), cancel=cancel)
+        lap("scale")
+        report = dict(result.report)
+        report.setdefault("robot", robot_model.name)
+        report["project"] = project.name
+        report["timings_s"] = {k: round(v, 4) for k, v in timings.items()}
+        report_progress(1.0, "done")
+        return Generation(motion=result.motion, report=report, capture=capture,
+                          sequence=sequence, source_motion=source_motion, robot=robot_model,
+                          timings_s=timings)
+
+
+def _beats_key(project):
+    b = project.beats
+    return (b.tempo_bpm, b.offset_s, tuple(b.times_s) if b.times_s is not None else None,
+            str(b.audio) if b.audio else None)
+
+
+_default = Pipeline()
+
+
+def generate(project, **options) -> Generation:
+    """``Pipeline.generate`` on the process-wide cached pipeline."""
+    return _default.generate(project, **options)
+
+
+def default_pipeline() -> Pipeline:
+    return _default

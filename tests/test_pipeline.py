@@ -1,0 +1,85 @@
+"""The one path: project -> robot motion, cached per stage; the `generate` CLI on it."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from stylemotion import pipeline
+from stylemotion.capture.bvh_write import save_bvh
+from stylemotion.cli import main
+from stylemotion.export import read_csv
+from stylemotion.project import new_project, save_project
+from stylemotion.robot.limits import AngleLimit, SpeedLimit
+from stylemotion.samples import folk_dance
+
+REPORT_KEYS = ("tempo", "robot", "keyposes_source_s", "keyposes_output_s", "max_angle_ratio",
+               "max_velocity_ratio", "zmp_min_margin_m", "min_leg_distance_m",
+               "modifications", "compute_s")
+
+
+@pytest.fixture(scope="module")
+def short_project(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("short")
+    capture = save_bvh(folk_dance(bpm=120, cycles=1, seed=4).capture, folder / "short.bvh")
+    project = new_project(capture, robot="talos", name="short")
+    save_project(project, folder / "short.smproj")
+    return folder / "short.smproj"
+
+
+@pytest.fixture(scope="module")
+def pipe():
+    return pipeline.Pipeline()
+
+
+def test_a_tempo_change_recomputes_only_the_scaling(short_project, pipe):
+    project = pipeline.project_from_input(short_project)
+    first = pipe.generate(project, tempo=1.0)
+    second = pipe.generate(project, tempo=1.3)
+    # Same capture, robot, retargeting and analysis objects: served from the caches.
+    assert second.capture is first.capture and second.source_motion is first.source_motion
+    assert second.sequence is first.sequence
+    assert second.timings_s["retarget"] < 0.05 * max(first.timings_s["retarget"], 1e-3) + 0.01
+    assert abs(second.motion.duration_s - first.motion.duration_s / 1.3) < 2 / 120
+
+
+def test_cancel_stops_the_run(short_project):
+    project = pipeline.project_from_input(short_project)
+    with pytest.raises(pipeline.Cancelled):
+        pipeline.Pipeline().generate(project, cancel=lambda: True)
+
+
+def test_generate_cli_writes_csv_and_report_inside_the_bounds(short_project, tmp_path):
+    out, report_path = tmp_path / "dance.csv", tmp_path / "dance.json"
+    status = main(["generate", str(short_project), "--robot", "talos", "--tempo", "1.2",
+                   "-o", str(out), "--report", str(report_path)])
+    report = json.loads(report_path.read_text())
+    assert all(key in report for key in REPORT_KEYS)
+    assert report["tempo"] == 1.2 and report["robot"] == "talos"
+    if status == 1:        # refused: then a fault really remains, and nothing was written
+        assert report["faults_remaining"] > 0 and not out.exists()
+        pytest.fail(f"generate refused to export: {report['faults_remaining']} faults remain")
+    assert status == 0
+    motion = read_csv(out)
+    from stylemotion.robot import load_robot
+    robot = load_robot("talos")
+    assert AngleLimit().ratio(motion, robot).max() <= 0.8 + 1e-6
+    assert SpeedLimit().ratio(motion, robot).max() <= 0.65 + 1e-6
+    expected = np.array(report["keyposes_source_s"]) / 1.2
+    assert np.max(np.abs(np.array(report["keyposes_output_s"]) - expected)) <= 1 / 120 + 1e-9
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["generate", "missing.bvh", "-o", "x.csv"], "does not exist"),
+    (["generate", "{short}", "--robot", "hrp4c", "-o", "x.csv"], "unknown robot"),
+    (["generate", "{short}", "--tempo", "-1", "-o", "x.csv"], "positive"),
+    (["generate", "{short}", "--format", "fbx", "-o", "x.csv"], "fbx"),
+])
+def test_generate_cli_bad_input_exits_2(argv, message, short_project, tmp_path, capsys,
+                                        monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    argv = [a.replace("{short}", str(short_project)) for a in argv]
+    assert main(argv) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "x.csv").exists()
