@@ -87,9 +87,10 @@ def _hand_errors(details, hand):
     return reachable, details.errors[hand]["position"][reachable]
 
 
-@pytest.mark.xfail(strict=True, reason="issue 3 open: arms settle in a wrong shoulder "
-                   "configuration (hand up to 35 cm off on TALOS); strict, so it is promoted "
-                   "to a plain test the day it passes")
+@pytest.mark.xfail(strict=True, reason="issue 3 open: TALOS arms jam in a wrong humeral "
+                   "rotation (hand p90 35 cm off); on both robots the sample's right hand is "
+                   "reachable (<= 0.95 reach) in only 36 % of frames, so reachable.mean() > 0.5 "
+                   "fails; strict, so it is promoted to a plain test the day it passes")
 @pytest.mark.parametrize("name", ROBOTS)
 def test_folk_dance_hands_within_5cm_where_reachable(name, folk_runs, robots):
     motion, details, _ = folk_runs[name]
@@ -97,6 +98,42 @@ def test_folk_dance_hands_within_5cm_where_reachable(name, folk_runs, robots):
         reachable, err = _hand_errors(details, hand)
         assert reachable.mean() > 0.5
         assert np.percentile(err, 90) <= 0.05, (hand, np.percentile(err, 90))
+
+
+def test_g1_hands_within_5cm_where_reachable(folk_runs):
+    # The branch-selected arm posture (retarget/arms.py) keeps G1's arms off the band.
+    _, details, _ = folk_runs["g1"]
+    for hand in ("left_hand", "right_hand"):
+        reachable, err = _hand_errors(details, hand)
+        assert reachable.sum() > 100
+        assert np.percentile(err, 90) <= 0.05, (hand, np.percentile(err, 90))
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_arm_chain_kinematics_match_pinocchio(name, robots):
+    import pinocchio as pin
+    from stylemotion.retarget.arms import ArmChain, _jac
+    robot = robots[name]
+    rng = np.random.default_rng(3)
+    q = robot.default_configuration()
+    q[7:] = rng.uniform(robot.safe_lower, robot.safe_upper)
+    pin.framesForwardKinematics(robot.model, robot.data, q)
+    oMf = robot.data.oMf
+    for side in ("left", "right"):
+        frames = [robot.role_frame(f"{side}_{r}") for r in ("hand", "elbow", "shoulder")]
+        chain = ArmChain(robot, side, *frames, robot.role_frame("chest"))
+        chest = oMf[robot.frame_id(robot.role_frame("chest"))].rotation[None]
+        x = q[7 + chain.cols][None]
+        hand, elbow, axes, origins, sh, si = chain.fk(chest, x)
+        p = [oMf[robot.frame_id(f)].translation for f in frames]
+        np.testing.assert_allclose(hand[0], p[0] - p[2], atol=1e-12)
+        np.testing.assert_allclose(elbow[0], p[1] - p[2], atol=1e-12)
+        J = _jac(hand, sh, axes, origins, si)[0]
+        for i in range(x.shape[1]):
+            step = x.copy()
+            step[0, i] += 1e-6
+            np.testing.assert_allclose(J[:, i], (chain.fk(chest, step)[0][0] - hand[0]) / 1e-6,
+                                       atol=1e-5)
 
 
 @pytest.fixture(scope="module")

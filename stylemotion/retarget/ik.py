@@ -1,7 +1,8 @@
 """Per-frame whole-body IK: weighted tasks, joint band and speed as box constraints.
 
 Each frame starts from the previous frame's solution and takes a few Gauss-Newton
-steps on  sum_i w_i |J_i dq - e_i|^2 + w_post |q_default - q - dq|^2 + damping |dq|^2
+steps on  sum_i w_i |J_i dq - e_i|^2 + w_post |q_ref - q - dq|^2 + damping |dq|^2
+(q_ref: targets.posture, the default posture with the arms on their selected branch)
 subject to  max(band_lo, q_prev - v dt) <= q + dq <= min(band_hi, q_prev + v dt)
 for every joint (and a per-step trust bound), so the band and the speed bound hold
 exactly while the tasks trade off by weight.
@@ -139,8 +140,13 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
     # A stance foot that is not the root: weighted so far above everything else that it
     # holds its pin to a fraction of a millimetre (the pelvis gives way instead).
     stance_boost = np.sqrt(float(rcfg.get("stance_weight_factor", 100.0)))
+    # Posture pull: towards the default posture, the arms towards their selected IK
+    # branch (targets.posture) with their own weight.
+    post_ref = targets.posture
+    w_post_j = np.full(n, w_post) if targets.posture_weight is None \
+        else np.asarray(targets.posture_weight, dtype=float)
     reg = np.full(nv, damping)
-    reg[6:] += w_post
+    reg[6:] += w_post_j
     diag = np.arange(nv)
     jdiag = np.arange(n)
     sqrt_floor = np.sqrt(settings.floor_weight)
@@ -163,6 +169,8 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
     floor_active = np.zeros(F, dtype=bool)
     root_of = np.full(F, -1)
     q = robot.default_configuration() if q_start is None else np.array(q_start, dtype=float)
+    if q_start is None and post_ref is not None:
+        q[7:] = post_ref[0]   # the arms start on their selected branch
     # Start with the pelvis over its first target so the first solve starts close.
     for t in targets.tasks:
         if t.kind == "pelvis":
@@ -191,6 +199,7 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
 
     for k in range(F):
         first = k == 0
+        q_ref = q_default if post_ref is None else post_ref[k]
         qj_prev = q[7:].copy()
         if first:
             jlo, jhi = band_lo, band_hi
@@ -310,7 +319,7 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
                     bj = br - Ab @ t0
                     H = Aj.T @ Aj
                     H[jdiag, jdiag] += reg[6:]
-                    g = Aj.T @ bj + w_post * (q_default - q[7:])
+                    g = Aj.T @ bj + w_post_j * (q_ref - q[7:])
                     dqj, active_j, solves = solve_box_qp(
                         H, g, np.maximum(jlo - q[7:], -tr), np.minimum(jhi - q[7:], tr),
                         active[6:])
@@ -321,7 +330,7 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
                     H = Ar.T @ Ar
                     H[diag, diag] += reg
                     g = Ar.T @ br
-                    g[6:] += w_post * (q_default - q[7:])
+                    g[6:] += w_post_j * (q_ref - q[7:])
                     if first:
                         lo[:6], hi[:6] = -0.2, 0.2
                     else:

@@ -45,6 +45,10 @@ class Targets:
     arm_scale: float
     tasks: list[Target]
     measures: dict = field(default_factory=dict)
+    # (F, n_joints) posture the IK is pulled towards (default posture, arms on their
+    # selected IK branch) and (n_joints,) the weight of that pull; None: default posture.
+    posture: np.ndarray | None = None
+    posture_weight: np.ndarray | None = None
 
     def by_kind(self, kind: str) -> list[Target]:
         return [t for t in self.tasks if t.kind == kind]
@@ -114,6 +118,26 @@ def axes_frame(y_axis: np.ndarray, z_hint: np.ndarray) -> np.ndarray:
     z = _unit(z_hint - np.sum(z_hint * y, axis=-1, keepdims=True) * y)
     x = np.cross(y, z)
     return np.stack([x, y, z], axis=-1)
+
+
+def elbow_on_circle(hand: np.ndarray, elbow_dir: np.ndarray, upper: float, fore: float,
+                    side: str) -> np.ndarray:
+    """(F,3) elbow positions (shoulder-relative) of a two-link arm (``upper``, ``fore``)
+    whose hand is at ``hand`` (F,3), swivelled towards ``elbow_dir`` (F,3). Where the
+    swivel is undefined (the performer's arm straight) it fades to elbow down and out."""
+    d = np.linalg.norm(hand, axis=1)
+    axis = hand / np.maximum(d, 1e-9)[:, None]
+    dc = np.clip(d, abs(upper - fore) + 1e-6, upper + fore)
+    x = (upper ** 2 - fore ** 2 + dc ** 2) / (2 * dc)
+    r = np.sqrt(np.maximum(upper ** 2 - x ** 2, 0.0))
+    lateral = 1.0 if side == "left" else -1.0
+    fallback = np.broadcast_to(np.array([0.0, 0.5 * lateral, -1.0]), hand.shape)
+
+    def perp(v):
+        return v - np.sum(v * axis, axis=1, keepdims=True) * axis
+
+    cue = perp(_unit(elbow_dir)) + 0.05 * perp(fallback)
+    return x[:, None] * axis + r[:, None] * _unit(cue)
 
 
 def rot_z(yaw: np.ndarray) -> np.ndarray:
@@ -305,12 +329,52 @@ def build(capture, robot, settings=contact_mod.ContactSettings()) -> Targets:
                 pos = arm_scale * (j(joint) - j(f"{side}_shoulder"))
                 reach = robot_arm
             else:
-                # The elbow's direction from the shoulder, at the robot's upper-arm length:
-                # it picks the arm's swivel without fighting the hand over lengths.
-                reach = float(np.linalg.norm(default_pos[frame] - shoulder_pos[side]))
-                pos = reach * target_unit(j(joint) - j(f"{side}_shoulder"))
+                # The elbow where the robot's own arm puts it for the scaled hand target:
+                # on the circle of elbow positions that reach the hand, at the swivel the
+                # performer's elbow shows. A target off that circle (the performer's elbow
+                # direction at the robot's upper-arm length) fights the hand and drags the
+                # IK into a wrong humeral rotation.
+                upper = float(np.linalg.norm(default_pos[frame] - shoulder_pos[side]))
+                hand_frame = robot.role_frame(f"{side}_hand")
+                fore = float(np.linalg.norm(default_pos_of(robot, hand_frame)
+                                            - default_pos_of(robot, frame)))
+                hand = arm_scale * (j(f"{side}_hand") - j(f"{side}_shoulder"))
+                pos = elbow_on_circle(hand, j(joint) - j(f"{side}_shoulder"), upper, fore, side)
+                reach = upper
         tasks.append(Target(name=f"{side}_forearm" if kind == "forearm" else joint, kind=kind, frame=frame, pos=pos, rot=rot,
                             weight_pos=wp, weight_rot=wr, relative_to=relative,
                             contact=contact, reach=reach))
+    posture, posture_weight = _arm_posture(robot, tasks, rate)
     return Targets(rate_hz=rate, leg_scale=leg_scale, arm_scale=arm_scale, tasks=tasks,
-                   measures=measures)
+                   measures=measures, posture=posture, posture_weight=posture_weight)
+
+
+def _arm_posture(robot, tasks, rate):
+    """The per-frame posture with each arm on its selected IK branch (see ``arms``) and
+    the weights pulling the IK towards it (robot.toml [retarget] arm_reference_weight)."""
+    from stylemotion.retarget import arms
+    rcfg = robot.config.get("retarget", {})
+    w_arm = float(rcfg.get("arm_reference_weight", 0.5))
+    if w_arm <= 0 or not any(t.kind == "hand" for t in tasks):
+        return None, None
+    chest = next((t for t in tasks if t.kind == "chest" and t.rot is not None), None)
+    F = len(tasks[0].pos)
+    if chest is not None:
+        chest_rot = chest.rot
+    else:
+        robot.kinematics(robot.default_configuration())
+        chest_rot = np.repeat(robot.data.oMf[robot.frame_id(robot.role_frame("chest"))]
+                              .rotation[None], F, axis=0)
+    weights = {}
+    for t in tasks:
+        if t.kind in ("hand", "elbow"):
+            weights[t.kind] = float(np.mean(t.weight_pos))
+    posture = arms.reference(robot, tasks, chest_rot, rate,
+                             weights=(weights.get("hand", 5.0), weights.get("elbow", 0.0),
+                                      float(rcfg.get("posture_weight", 0.02))))
+    if posture is None:
+        return None, None
+    weight = np.full(robot.n_joints, float(rcfg.get("posture_weight", 0.02)))
+    moved = np.any(np.abs(posture - robot.default_q) > 0, axis=0)
+    weight[moved] = w_arm
+    return posture, weight
