@@ -1,7 +1,6 @@
 """Test configuration: headless Qt and MuJoCo, and the shared real captures."""
 from __future__ import annotations
 
-import ctypes.util
 import os
 from pathlib import Path
 
@@ -9,9 +8,9 @@ import pytest
 
 # Set before anything imports Qt or MuJoCo: the suite always runs headless.
 os.environ["QT_QPA_PLATFORM"] = "offscreen"
-if "MUJOCO_GL" not in os.environ:
-    os.environ["MUJOCO_GL"] = "egl" if ctypes.util.find_library("EGL") else "osmesa"
-os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+from stylemotion.sim.gl import ensure_gl_backend  # noqa: E402  (does not import mujoco)
+
+ensure_gl_backend()
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_CAPTURES = ROOT.parent / "shared" / "captures"

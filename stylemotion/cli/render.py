@@ -2,7 +2,6 @@
 robot motion, rendered offscreen with MuJoCo (headless: EGL, else OSMesa)."""
 from __future__ import annotations
 
-import os
 
 
 def register(subparsers) -> None:
@@ -33,7 +32,8 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     # Choose a headless GL back-end before anything imports mujoco.
-    os.environ.setdefault("MUJOCO_GL", "egl")
+    from stylemotion.sim.gl import ensure_gl_backend
+    ensure_gl_backend()
     from stylemotion.errors import StylemotionError
     from stylemotion.export import read_csv
     from stylemotion.robot import load_robot

@@ -4,7 +4,6 @@ Exit status 0 when the robot stayed up, 1 when it fell (2 for a user error)."""
 from __future__ import annotations
 
 import json
-import os
 
 
 def register(subparsers) -> None:
@@ -32,7 +31,8 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    os.environ.setdefault("MUJOCO_GL", "egl")
+    from stylemotion.sim.gl import ensure_gl_backend
+    ensure_gl_backend()
     from stylemotion.errors import StylemotionError
     from stylemotion.export import read_csv
     from stylemotion.export.atomic import atomic_write

@@ -10,9 +10,13 @@
 
 The renderer is imported lazily so that physics-only users never touch OpenGL.
 """
-from stylemotion.sim.rollout import RolloutReport, rollout
-from stylemotion.sim.scene import qpos_from_motion, qpos_order, scene, scene_info
-from stylemotion.balance import zmp_from_motion
+from stylemotion.sim.gl import ensure_gl_backend
+
+ensure_gl_backend()   # before the first import of mujoco below
+
+from stylemotion.sim.rollout import RolloutReport, rollout  # noqa: E402
+from stylemotion.sim.scene import qpos_from_motion, qpos_order, scene, scene_info  # noqa: E402
+from stylemotion.balance import zmp_from_motion  # noqa: E402
 
 __all__ = ["scene", "scene_info", "qpos_from_motion", "qpos_order", "rollout",
            "RolloutReport", "zmp_from_motion", "Renderer", "render_still", "render_video"]

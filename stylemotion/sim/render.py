@@ -15,18 +15,11 @@ sole corners of the feet that touch the floor, as a green outline).
 """
 from __future__ import annotations
 
-import ctypes.util
 import os
 from pathlib import Path
 
 
-def ensure_gl_backend() -> str:
-    """Default MUJOCO_GL to egl (osmesa without libEGL) unless already set."""
-    if "MUJOCO_GL" not in os.environ:
-        os.environ["MUJOCO_GL"] = "egl" if ctypes.util.find_library("EGL") else "osmesa"
-    os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
-    return os.environ["MUJOCO_GL"]
-
+from stylemotion.sim.gl import ensure_gl_backend  # noqa: E402
 
 ensure_gl_backend()
 

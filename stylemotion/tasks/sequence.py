@@ -100,7 +100,7 @@ def analyse(capture, beats=None, robot_motion=None, params: AnalysisParams | Non
     beats: a stylemotion.beats.Beats, a list of beat times, (bpm, offset_s), a beat-list
     path, or None (estimated from the motion). robot_motion: the capture retargeted at
     the source tempo (for the upper-body B-splines), or None. keyposes: an existing
-    keypose list to merge the detection into (locked and manual ones are kept)."""
+    keypose list (the project's) used as it is; None or empty: detected."""
     p = params or AnalysisParams()
     lower = detect_steps(capture, p.steps)
     exclude = np.zeros(capture.n_frames, bool)
@@ -111,8 +111,12 @@ def analyse(capture, beats=None, robot_motion=None, params: AnalysisParams | Non
     middle = detect_squats(capture, p.squats, exclude=exclude, support=support)
     speed = _kp.body_speed(capture, p.keyposes.smooth_sigma_s)
     b = _kp.resolve_beats(beats, capture, speed)
-    detected = _kp.detect_keyposes(capture, b, p.keyposes, speed=speed)
-    kps = detected if keyposes is None else _kp.merge_detection(keyposes, detected)
+    # The project's keyposes are the choreographer's: used as they are. Detection runs
+    # only when there are none (re-detection is an explicit edit: replace_detected).
+    if keyposes:
+        kps = sorted(keyposes, key=lambda k: k.time_s)
+    else:
+        kps = _kp.detect_keyposes(capture, b, p.keyposes, speed=speed)
     upper = None
     if robot_motion is not None:
         upper = _bs.fit_robot_motion(robot_motion, _kp.beat_times(b),

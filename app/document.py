@@ -1,0 +1,132 @@
+"""The open document: one Project, its undo stack and its autosave.
+
+Qt only observes and forwards (DESIGN.md, napari-like): every edit is an undo command
+(app/commands.py) that calls the Project's own editing methods, so the app can do
+nothing to a project that the core API cannot.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import os
+from pathlib import Path
+
+from PySide6.QtCore import QObject, QTimer, Signal
+from PySide6.QtGui import QUndoStack
+
+from stylemotion.errors import StylemotionError
+from stylemotion.project import Project, save_project
+
+AUTOSAVE_SUFFIX = ".autosave"
+AUTOSAVE_DELAY_MS = 800
+
+
+def autosave_path(path) -> Path:
+    """PROJECT.smproj -> PROJECT.smproj.autosave (beside it)."""
+    return Path(str(path) + AUTOSAVE_SUFFIX)
+
+
+def snapshot(project: Project) -> dict:
+    """Every document field of the project (not its file path), deep-copied."""
+    return {f.name: copy.deepcopy(getattr(project, f.name))
+            for f in dataclasses.fields(project) if f.name != "path"}
+
+
+def restore(project: Project, state: dict) -> None:
+    """Put a snapshot back into the same Project object (views keep their reference)."""
+    for name, value in state.items():
+        setattr(project, name, copy.deepcopy(value))
+
+
+def validate(project: Project) -> None:
+    """The core's own checks of a document (what loading and saving enforce)."""
+    Project.from_dict(project.to_dict(), path=project.path)
+
+
+class Document(QObject):
+    """A project being edited. ``changed(what)`` after every edit, undo and redo;
+    ``what`` names the part that changed ("keyposes", "tempo", "robot", "beats",
+    "styles", "method", "all")."""
+
+    changed = Signal(str)
+    error = Signal(str)
+
+    def __init__(self, project: Project, parent=None, autosave_fallback: Path | None = None):
+        super().__init__(parent)
+        self.project = project
+        self.undo_stack = QUndoStack(self)
+        self.autosave_fallback = autosave_fallback
+        self._autosave = QTimer(self)
+        self._autosave.setSingleShot(True)
+        self._autosave.setInterval(AUTOSAVE_DELAY_MS)
+        self._autosave.timeout.connect(self.autosave)
+        self.undo_stack.indexChanged.connect(lambda _i: self._edited())
+        self.last_autosave: Path | None = None
+
+    # -- editing ------------------------------------------------------------------
+    def push(self, command) -> None:
+        """Apply ``command`` through the core; refuse it (project untouched, the core's
+        message raised) when the core refuses the edit or the result would not load."""
+        before = snapshot(self.project)
+        try:
+            command.apply(self.project)
+            validate(self.project)
+        except StylemotionError:
+            restore(self.project, before)
+            raise
+        command.prepare(self, before)
+        self.undo_stack.push(command)
+
+    def try_push(self, command) -> bool:
+        """``push`` that reports a refusal on ``error`` instead of raising."""
+        try:
+            self.push(command)
+            return True
+        except StylemotionError as err:
+            self.error.emit(str(err))
+            return False
+
+    def notify(self, what: str) -> None:
+        self.changed.emit(what)
+
+    @property
+    def dirty(self) -> bool:
+        return not self.undo_stack.isClean()
+
+    # -- files -----------------------------------------------------------------------
+    def save(self, path=None) -> Path:
+        path = save_project(self.project, path)
+        self.undo_stack.setClean()
+        self._autosave.stop()
+        stale = autosave_path(path)
+        if stale.exists():
+            stale.unlink()
+        return Path(path)
+
+    def autosave_target(self) -> Path | None:
+        if self.project.path is not None:
+            return autosave_path(self.project.path)
+        return self.autosave_fallback
+
+    def autosave(self) -> Path | None:
+        """Write the project to PROJECT.smproj.autosave (atomically, through the core's
+        save_project on a copy, so the document's own path stays as it is)."""
+        target = self.autosave_target()
+        if target is None or not self.dirty:
+            return None
+        target.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            save_project(self.project.copy(), target)
+        except (StylemotionError, OSError) as err:
+            self.error.emit(f"autosave failed: {err}")
+            return None
+        self.last_autosave = target
+        return target
+
+    def discard_autosave(self) -> None:
+        target = self.autosave_target()
+        if target is not None and target.exists():
+            os.unlink(target)
+
+    def _edited(self) -> None:
+        self._autosave.start()

@@ -1,0 +1,141 @@
+"""Export: the dialog, and the export itself — the same calls, in the same order, as
+``stylemotion generate`` (pipeline.generate, export.export, cli.generate.write_report),
+so the files are byte for byte the CLI's for the same project and settings."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from PySide6.QtWidgets import (QCheckBox, QDialog, QDialogButtonBox, QDoubleSpinBox,
+                               QFileDialog, QFormLayout, QGridLayout, QGroupBox, QHBoxLayout,
+                               QLineEdit, QPushButton, QVBoxLayout)
+
+from stylemotion.errors import StylemotionError
+from stylemotion.export import FORMATS
+
+
+@dataclass
+class ExportSettings:
+    folder: Path
+    name: str
+    formats: list[str] = field(default_factory=lambda: ["csv"])
+    rate_hz: float | None = None
+    write_report: bool = True
+    allow_faults: bool = False
+
+    @property
+    def stem(self) -> Path:
+        return Path(self.folder) / self.name
+
+    @property
+    def report_path(self) -> Path | None:
+        return Path(str(self.stem) + ".report.json") if self.write_report else None
+
+
+def export_generation(generation, settings: ExportSettings, compute_s: float) -> list[Path]:
+    """Write the report and files as the CLI does; refuse (StylemotionError) a motion
+    with faults left unless ``allow_faults``, which is then written into the report."""
+    from stylemotion.cli.generate import write_report
+    from stylemotion.export import export
+
+    if not settings.formats:
+        raise StylemotionError("choose at least one format to export")
+    report = dict(generation.report)
+    report["compute_s"] = round(compute_s, 4)
+    remaining = [f for f in report.get("faults", []) if not f.get("fixed", False)]
+    report["faults_remaining"] = len(remaining)
+    report["exported_despite_faults"] = bool(remaining) and settings.allow_faults
+    Path(settings.folder).mkdir(parents=True, exist_ok=True)
+    written = []
+    if settings.report_path is not None:
+        write_report(report, settings.report_path)
+        written.append(settings.report_path)
+    if remaining and not settings.allow_faults:
+        kinds = sorted({f.get("kind", "?") for f in remaining})
+        raise StylemotionError(
+            f"refusing to export: {len(remaining)} fault(s) remain ({', '.join(kinds)}). "
+            "See the Faults panel, or tick 'Export despite faults' (the report will say so)")
+    return written + export(generation.motion, generation.robot, settings.stem,
+                            settings.formats, rate_hz=settings.rate_hz)
+
+
+def export_job(project, settings: ExportSettings, reuse=None):
+    """A JobRunner function: generate (or reuse an up-to-date generation) and export."""
+    from stylemotion import pipeline
+
+    snapshot = project.copy()
+
+    def run(progress, cancel):
+        started = time.perf_counter()
+        if reuse is not None and getattr(reuse, "project", None) == snapshot:
+            generation = reuse.generation
+            compute_s = reuse.compute_s
+        else:
+            generation = pipeline.generate(snapshot, progress=lambda f, m: progress(0.9 * f, m),
+                                           cancel=cancel)
+            compute_s = time.perf_counter() - started
+        progress(0.9, "writing the files")
+        return export_generation(generation, settings, compute_s)
+
+    return run
+
+
+class ExportDialog(QDialog):
+    def __init__(self, settings: ExportSettings, parent=None):
+        super().__init__(parent)
+        self.setWindowTitle("Export robot motion")
+        self.checks: dict[str, QCheckBox] = {}
+        box = QGroupBox("Formats")
+        grid = QGridLayout(box)
+        for i, (name, info) in enumerate(FORMATS.items()):
+            check = QCheckBox(f"{name} ({', '.join(info.extensions)})")
+            check.setToolTip(f"{info.description}\nRead by: {info.readers}")
+            check.setChecked(name in settings.formats)
+            self.checks[name] = check
+            grid.addWidget(check, i // 2, i % 2)
+        self.rate = QDoubleSpinBox()
+        self.rate.setRange(0.0, 1000.0)
+        self.rate.setDecimals(1)
+        self.rate.setSuffix(" Hz")
+        self.rate.setSpecialValueText("as generated (120 Hz)")
+        self.rate.setValue(settings.rate_hz or 0.0)
+        self.folder = QLineEdit(str(settings.folder))
+        browse = QPushButton("Browse…")
+        browse.clicked.connect(self._browse)
+        folder_row = QHBoxLayout()
+        folder_row.addWidget(self.folder, 1)
+        folder_row.addWidget(browse)
+        self.name = QLineEdit(settings.name)
+        self.report = QCheckBox("Write the report (NAME.report.json)")
+        self.report.setChecked(settings.write_report)
+        self.allow = QCheckBox("Export despite faults (written into the report)")
+        self.allow.setChecked(settings.allow_faults)
+        form = QFormLayout()
+        form.addRow("Rate", self.rate)
+        form.addRow("Folder", folder_row)
+        form.addRow("File name", self.name)
+        buttons = QDialogButtonBox(QDialogButtonBox.Ok | QDialogButtonBox.Cancel)
+        buttons.button(QDialogButtonBox.Ok).setText("Export")
+        buttons.accepted.connect(self.accept)
+        buttons.rejected.connect(self.reject)
+        layout = QVBoxLayout(self)
+        layout.addWidget(box)
+        layout.addLayout(form)
+        layout.addWidget(self.report)
+        layout.addWidget(self.allow)
+        layout.addWidget(buttons)
+
+    def _browse(self):
+        folder = QFileDialog.getExistingDirectory(self, "Export folder", self.folder.text())
+        if folder:
+            self.folder.setText(folder)
+
+    def settings(self) -> ExportSettings:
+        return ExportSettings(
+            folder=Path(self.folder.text()).expanduser(),
+            name=self.name.text().strip() or "motion",
+            formats=[n for n, c in self.checks.items() if c.isChecked()],
+            rate_hz=self.rate.value() or None,
+            write_report=self.report.isChecked(),
+            allow_faults=self.allow.isChecked())

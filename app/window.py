@@ -1,0 +1,743 @@
+"""The main window: the document, its views and the generation worker wired together.
+
+Everything a choreographer changes is an undo command on the Document; every change
+that affects the motion cancels the running generation and starts a new one in the
+worker thread; the preview and the timeline show the newest finished generation."""
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from PySide6.QtCore import QSettings, QStandardPaths, Qt, QTimer
+from PySide6.QtGui import QAction, QKeySequence, QUndoGroup
+from PySide6.QtWidgets import (QComboBox, QDockWidget, QFileDialog, QLabel, QMainWindow,
+                               QMessageBox, QProgressBar, QPushButton, QToolBar)
+
+from app import commands
+from app.docks import FaultPanel, KeyposePanel, StylePanel, TempoPanel
+from app.document import Document, autosave_path
+from app.export_dialog import ExportDialog, ExportSettings, export_job
+from app.models import FaultModel, KeyposeModel, TempoMapModel
+from app.preview import PreviewWidget, RenderService
+from app.timeline import TimelineWidget
+from app.worker import JobRunner, generation_job, zmp_margin
+from stylemotion.errors import StylemotionError
+from stylemotion.project import SUFFIX, Project, load_project, new_project
+
+MAX_RECENT = 8
+REGENERATE_DELAY_MS = 30        # collapses a burst of spin-box ticks into one run
+PLAY_INTERVAL_MS = 33
+DELETE_NEAR_S = 0.25            # Delete without a selection takes a keypose this near the cursor
+CAPTURE_FILTER = "Captures (*.bvh *.c3d *.BVH *.C3D);;All files (*)"
+PROJECT_FILTER = f"Stylemotion projects (*{SUFFIX});;All files (*)"
+# Parts of the document the generated motion depends on (styles only once the spatial
+# optimiser exists).
+GENERATION_INPUTS = {"all", "keyposes", "tempo", "robot", "beats", "method"}
+
+
+def _spatial_available() -> bool:
+    try:
+        import stylemotion.spatial  # noqa: F401
+        return True
+    except ImportError:
+        return False
+
+
+class MainWindow(QMainWindow):
+    def __init__(self, project_path=None, *, settings: QSettings | None = None,
+                 ask_recover=None, interactive: bool = True):
+        super().__init__()
+        self.settings = settings or QSettings("Stylemotion", "stylemotion-app")
+        self.interactive = interactive
+        self.ask_recover = ask_recover or self._ask_recover
+        self.last_error: str | None = None
+        self.errors: list[str] = []
+        self.view = None                  # app.worker.ViewData of the newest generation
+        self.cursor_s = 0.0
+        self.loop_range: tuple[float, float] | None = None
+        self.generations = 0
+        self.shown_generation = 0       # the generation every view shows (tables last)
+        self._rendered_robot = None
+        self._play_clock = None
+        if _spatial_available():
+            GENERATION_INPUTS.add("styles")
+
+        fallback = Path(QStandardPaths.writableLocation(QStandardPaths.AppDataLocation)
+                        or Path.home()) / ("untitled" + SUFFIX + ".autosave")
+        self.autosave_fallback = fallback
+        self.document = Document(Project(name="untitled"), self, autosave_fallback=fallback)
+        self.undo_group = QUndoGroup(self)
+        self.runner = JobRunner(self)
+        self.export_runner = JobRunner(self)
+        self.audio_runner = JobRunner(self)
+        self.zmp_runner = JobRunner(self)
+        self.render = RenderService()
+
+        # views
+        self.preview = PreviewWidget(self.render)
+        self.setCentralWidget(self.preview)
+        self.timeline = TimelineWidget()
+        self.keypose_model = KeyposeModel(self.document, self)
+        self.tempo_model = TempoMapModel(self.document, self)
+        self.fault_model = FaultModel(self)
+        self.keypose_panel = KeyposePanel(self.keypose_model)
+        self.tempo_panel = TempoPanel(self.document, self.tempo_model)
+        self.style_panel = StylePanel(self.document)
+        self.fault_panel = FaultPanel(self.fault_model)
+        self.docks = {}
+        self._dock("Timeline", self.timeline, Qt.BottomDockWidgetArea)
+        self._dock("Keyposes", self.keypose_panel, Qt.RightDockWidgetArea)
+        self._dock("Tempo", self.tempo_panel, Qt.RightDockWidgetArea)
+        self._dock("Style", self.style_panel, Qt.RightDockWidgetArea)
+        self._dock("Faults", self.fault_panel, Qt.RightDockWidgetArea)
+        self.tabifyDockWidget(self.docks["Keyposes"], self.docks["Tempo"])
+        self.tabifyDockWidget(self.docks["Tempo"], self.docks["Style"])
+        self.tabifyDockWidget(self.docks["Style"], self.docks["Faults"])
+        self.docks["Keyposes"].raise_()
+        self.resizeDocks([self.docks["Timeline"]], [420], Qt.Vertical)
+        self.resizeDocks([self.docks["Keyposes"]], [430], Qt.Horizontal)
+
+        self._build_actions()
+        self._build_toolbar()
+        self._build_status()
+
+        self._regen = QTimer(self)
+        self._regen.setSingleShot(True)
+        self._regen.setInterval(REGENERATE_DELAY_MS)
+        self._regen.timeout.connect(self.regenerate)
+        self._play = QTimer(self)
+        self._play.setInterval(PLAY_INTERVAL_MS)
+        self._play.timeout.connect(self._tick)
+
+        self.runner.started.connect(self._gen_started)
+        self.runner.progress.connect(self._gen_progress)
+        self.runner.finished.connect(self._generated)
+        self.runner.failed.connect(self._gen_failed)
+        self.runner.cancelled.connect(lambda: self._set_busy(False, "cancelled"))
+        self.export_runner.finished.connect(self._exported)
+        self.export_runner.failed.connect(lambda m: (self._set_busy(False), self.show_error(m)))
+        self.export_runner.progress.connect(self._gen_progress)
+        self.zmp_runner.finished.connect(self._zmp_ready)
+        self.audio_runner.finished.connect(self._audio_beats)
+        self.audio_runner.failed.connect(self.show_error)
+        self.render.bridge.failed.connect(lambda m: self.show_error(f"preview: {m}"))
+
+        self.timeline.cursorMoved.connect(self.set_cursor)
+        self.timeline.keyposeMoved.connect(self._marker_moved)
+        self.timeline.keyposeSelected.connect(self.keypose_panel.select)
+        self.timeline.loopChanged.connect(self._loop_changed)
+        self.preview.seek.connect(self.set_cursor)
+        self.preview.play_toggled.connect(self._play_toggled)
+        self.preview.loop.toggled.connect(self._loop_toggled)
+        self.fault_panel.seek.connect(self.set_cursor)
+        self.keypose_panel.add_requested.connect(self.add_keypose_at_cursor)
+        self.keypose_panel.delete_requested.connect(self.delete_keypose)
+        self.keypose_panel.lock_requested.connect(self.toggle_lock)
+        self.keypose_panel.view.clicked.connect(self._keypose_row_clicked)
+        self.tempo_panel.load_audio_requested.connect(self.load_audio)
+        self.tempo_panel.segment_requested.connect(self.add_tempo_change)
+        self.style_panel.add_file_requested.connect(self._add_style_file)
+
+        self._attach(self.document)
+        self.resize(1400, 900)
+        if project_path is not None:
+            self.open_project(project_path)
+        else:
+            self._refresh_all()
+
+    # ------------------------------------------------------------------ building
+    def _dock(self, title, widget, area):
+        dock = QDockWidget(title, self)
+        dock.setObjectName(title)
+        dock.setWidget(widget)
+        self.addDockWidget(area, dock)
+        self.docks[title] = dock
+        return dock
+
+    def _action(self, text, slot, shortcut=None, menu=None, checkable=False):
+        action = QAction(text, self)
+        if shortcut is not None:
+            shortcuts = shortcut if isinstance(shortcut, list) else [shortcut]
+            action.setShortcuts([QKeySequence(s) for s in shortcuts])
+            action.setShortcutContext(Qt.WindowShortcut)
+        action.setCheckable(checkable)
+        action.triggered.connect(slot)
+        self.addAction(action)
+        if menu is not None:
+            menu.addAction(action)
+        return action
+
+    def _build_actions(self):
+        bar = self.menuBar()
+        file = bar.addMenu("&File")
+        self._action("&New from capture…", self.new_from_capture, QKeySequence.New, file)
+        self._action("&Open…", lambda: self.open_dialog(), QKeySequence.Open, file)
+        self.recent_menu = file.addMenu("Open &recent")
+        self._action("&Save", self.save, QKeySequence.Save, file)
+        self._action("Save &as…", self.save_as, QKeySequence.SaveAs, file)
+        file.addSeparator()
+        self._action("&Export…", self.export_dialog, "Ctrl+E", file)
+        file.addSeparator()
+        self._action("&Quit", self.close, QKeySequence.Quit, file)
+        edit = bar.addMenu("&Edit")
+        self.undo_action = self.undo_group.createUndoAction(self, "&Undo")
+        self.undo_action.setShortcuts([QKeySequence("Ctrl+Z")])
+        self.redo_action = self.undo_group.createRedoAction(self, "&Redo")
+        self.redo_action.setShortcuts([QKeySequence("Ctrl+Shift+Z"), QKeySequence("Ctrl+Y")])
+        for a in (self.undo_action, self.redo_action):
+            a.setShortcutContext(Qt.WindowShortcut)
+            self.addAction(a)
+            edit.addAction(a)
+        edit.addSeparator()
+        self._action("Add &keypose at cursor", self.add_keypose_at_cursor, "K", edit)
+        self._action("&Delete keypose", self.delete_keypose, [QKeySequence.Delete, "Backspace"], edit)
+        self._action("&Lock / unlock keypose", self.toggle_lock, "L", edit)
+        edit.addSeparator()
+        self.snap_action = self._action("S&nap keyposes to beats", self._snap_toggled, "B",
+                                        edit, checkable=True)
+        play = bar.addMenu("&Play")
+        self._action("Play / pause", self.toggle_play, "Space", play)
+        self._action("Previous frame", lambda: self.step(-1), "Left", play)
+        self._action("Next frame", lambda: self.step(+1), "Right", play)
+        self._action("Back 1 s", lambda: self.set_cursor(self.cursor_s - 1.0), "Shift+Left", play)
+        self._action("Forward 1 s", lambda: self.set_cursor(self.cursor_s + 1.0), "Shift+Right", play)
+        self._action("To start", lambda: self.set_cursor(0.0), "Home", play)
+        play.addSeparator()
+        self._action("Generate now", self.regenerate, "Ctrl+R", play)
+        view = bar.addMenu("&View")
+        for dock in self.docks.values():
+            view.addAction(dock.toggleViewAction())
+        self._update_recent_menu()
+
+    def _build_toolbar(self):
+        from stylemotion.robot import available_robots
+
+        bar = QToolBar("Robot")
+        bar.setObjectName("robot-toolbar")
+        self.addToolBar(bar)
+        bar.addWidget(QLabel(" Robot "))
+        self.robot_box = QComboBox()
+        for name in available_robots():
+            self.robot_box.addItem(name)
+        self.robot_box.currentTextChanged.connect(self._robot_chosen)
+        bar.addWidget(self.robot_box)
+        bar.addWidget(QLabel("  Method "))
+        self.method_box = QComboBox()
+        self.method_box.addItems(["styles", "proportional"])
+        self.method_box.setToolTip("styles: the thesis' method; proportional: the baseline")
+        self.method_box.currentTextChanged.connect(
+            lambda m: m != self.document.project.method
+            and self.document.try_push(commands.SetMethod(m)))
+        bar.addWidget(self.method_box)
+
+    def _build_status(self):
+        self.progress = QProgressBar()
+        self.progress.setRange(0, 1000)
+        self.progress.setMaximumWidth(220)
+        self.progress.setVisible(False)
+        self.cancel_button = QPushButton("Cancel")
+        self.cancel_button.setVisible(False)
+        self.cancel_button.clicked.connect(self.cancel)
+        self.status_label = QLabel("")
+        self.statusBar().addWidget(self.status_label, 1)
+        self.statusBar().addPermanentWidget(self.progress)
+        self.statusBar().addPermanentWidget(self.cancel_button)
+
+    # ------------------------------------------------------------------ documents
+    @property
+    def project(self) -> Project:
+        return self.document.project
+
+    def _attach(self, document: Document):
+        self.undo_group.addStack(document.undo_stack)
+        self.undo_group.setActiveStack(document.undo_stack)
+        document.changed.connect(self._doc_changed)
+        document.error.connect(self.show_error)
+        document.undo_stack.cleanChanged.connect(lambda _c: self._update_title())
+
+    def set_document(self, document: Document):
+        old = self.document
+        self.runner.cancel(quiet=True)
+        old.changed.disconnect(self._doc_changed)
+        old.error.disconnect(self.show_error)
+        self.undo_group.removeStack(old.undo_stack)
+        self.document = document
+        document.setParent(self)
+        self._attach(document)
+        self.keypose_model.set_document(document)
+        self.tempo_model.set_document(document)
+        self.tempo_panel.set_document(document)
+        self.style_panel.set_document(document)
+        old.deleteLater()
+        self.view = None
+        self.fault_panel.set_report(None)
+        self.timeline.set_view(None)
+        self.timeline._has_range = False
+        self.cursor_s = 0.0
+        self._refresh_all()
+        self.regenerate()
+
+    def open_project(self, path) -> bool:
+        path = Path(path)
+        try:
+            if path.suffix.lower() != SUFFIX:
+                project = new_project(path, robot=self.project.robot)
+                document = Document(project, autosave_fallback=self.autosave_fallback)
+            else:
+                project = load_project(path)
+                document = Document(project, autosave_fallback=self.autosave_fallback)
+                recovered = self._recover(path, document)
+                if recovered is not None:
+                    document = recovered
+        except StylemotionError as error:
+            self.show_error(str(error))
+            return False
+        self.set_document(document)
+        if path.suffix.lower() == SUFFIX:
+            self._add_recent(path)
+        return True
+
+    def _recover(self, path: Path, document: Document) -> Document | None:
+        """An autosave newer than the project: offer it (the project file is untouched
+        until the person saves)."""
+        auto = autosave_path(path)
+        if not auto.exists() or auto.stat().st_mtime <= path.stat().st_mtime:
+            return None
+        if not self.ask_recover(path, auto):
+            return None
+        try:
+            recovered = load_project(auto)
+        except StylemotionError as error:
+            self.show_error(f"the autosave could not be read ({error}); opened the saved project")
+            return None
+        base = Document(document.project, autosave_fallback=self.autosave_fallback)
+        base.project.path = Path(os.path.abspath(path))
+        # The recovery itself is an undoable edit: undo gives back the saved version.
+        base.push(_Recover(recovered))
+        return base
+
+    def _ask_recover(self, path: Path, auto: Path) -> bool:
+        if not self.interactive:
+            return False
+        answer = QMessageBox.question(
+            self, "Recover unsaved changes?",
+            f"{path.name} has unsaved changes from an earlier session "
+            f"({time.ctime(auto.stat().st_mtime)}). Recover them?",
+            QMessageBox.Yes | QMessageBox.No, QMessageBox.Yes)
+        return answer == QMessageBox.Yes
+
+    def new_from_capture(self):
+        path, _ = QFileDialog.getOpenFileName(self, "New project from a capture", "",
+                                              CAPTURE_FILTER)
+        if path and self._maybe_save():
+            self.open_project(path)
+
+    def open_dialog(self):
+        path, _ = QFileDialog.getOpenFileName(self, "Open a project", "", PROJECT_FILTER)
+        if path and self._maybe_save():
+            self.open_project(path)
+
+    def save(self) -> bool:
+        if self.project.path is None:
+            return self.save_as()
+        return self._save_to(self.project.path)
+
+    def save_as(self) -> bool:
+        path, _ = QFileDialog.getSaveFileName(self, "Save the project as", "", PROJECT_FILTER)
+        if not path:
+            return False
+        if not path.lower().endswith(SUFFIX):
+            path += SUFFIX
+        return self._save_to(Path(path))
+
+    def _save_to(self, path: Path) -> bool:
+        try:
+            self.document.save(path)
+        except (StylemotionError, OSError) as error:
+            self.show_error(f"could not save: {error}")
+            return False
+        self._add_recent(path)
+        self._update_title()
+        self.status_label.setText(f"saved {path}")
+        return True
+
+    def _maybe_save(self) -> bool:
+        if not self.document.dirty or not self.interactive:
+            return True
+        answer = QMessageBox.question(
+            self, "Unsaved changes", f"Save the changes to {self.project.name}?",
+            QMessageBox.Save | QMessageBox.Discard | QMessageBox.Cancel, QMessageBox.Save)
+        if answer == QMessageBox.Cancel:
+            return False
+        return self.save() if answer == QMessageBox.Save else True
+
+    def closeEvent(self, event):
+        if not self._maybe_save():
+            event.ignore()
+            return
+        if self.document.dirty:
+            self.document.autosave()     # kept for recovery: "discard" in a crash-proof way
+        self._play.stop()
+        for runner in (self.runner, self.zmp_runner, self.export_runner, self.audio_runner):
+            runner.cancel(quiet=True)
+        self.render.close()
+        event.accept()
+
+    # recent files
+    def recent_files(self) -> list[str]:
+        value = self.settings.value("recent_files", [])
+        if isinstance(value, str):
+            value = [value]
+        return [str(v) for v in (value or [])]
+
+    def _add_recent(self, path):
+        path = str(Path(path).resolve())
+        files = [f for f in self.recent_files() if f != path]
+        self.settings.setValue("recent_files", [path] + files[:MAX_RECENT - 1])
+        self._update_recent_menu()
+
+    def _update_recent_menu(self):
+        self.recent_menu.clear()
+        for f in self.recent_files():
+            action = self.recent_menu.addAction(Path(f).name)
+            action.setToolTip(f)
+            action.triggered.connect(lambda _=False, f=f: self._maybe_save() and self.open_project(f))
+        self.recent_menu.setEnabled(bool(self.recent_files()))
+
+    # ------------------------------------------------------------------ document changes
+    def _doc_changed(self, what: str):
+        self._refresh_all(what)
+        if what in GENERATION_INPUTS:
+            self.runner.cancel(quiet=True)      # the running result is stale already
+            self._regen.start()
+
+    def _refresh_all(self, what: str = "all"):
+        self._update_title()
+        self.robot_box.blockSignals(True)
+        self.robot_box.setCurrentText(self.project.robot)
+        self.robot_box.blockSignals(False)
+        self.method_box.blockSignals(True)
+        self.method_box.setCurrentText(self.project.method)
+        self.method_box.blockSignals(False)
+        if what in ("all", "keyposes", "tempo"):
+            self._draw_keyposes()
+
+    def _update_title(self):
+        where = str(self.project.path) if self.project.path else "not saved"
+        self.setWindowTitle(f"{self.project.name}{' *' if self.document.dirty else ''} "
+                            f"— {where} — Stylemotion")
+
+    def _draw_keyposes(self):
+        self.timeline.set_keyposes([(self.to_out(k.time_s), k.source, k.locked)
+                                    for k in self.project.keyposes])
+
+    # time mapping: the x axis and the cursor are seconds of the generated motion
+    def to_out(self, t_src: float) -> float:
+        if self.view is None:
+            return float(t_src)
+        return float(self.view.warp.to_out(t_src))
+
+    def to_src(self, t_out: float) -> float:
+        if self.view is None:
+            return float(t_out)
+        return float(self.view.warp.to_src(t_out))
+
+    # ------------------------------------------------------------------ generation
+    def regenerate(self):
+        self._regen.stop()
+        if self.project.capture is None:
+            self.status_label.setText("no capture: File > New from capture")
+            return
+        self.runner.request(generation_job(self.project))
+
+    def cancel(self):
+        self.runner.cancel()
+        self.export_runner.cancel()
+
+    def _gen_started(self):
+        self._set_busy(True, "generating…")
+
+    def _set_busy(self, busy: bool, message: str = ""):
+        self.progress.setVisible(busy)
+        self.cancel_button.setVisible(busy)
+        if message:
+            self.status_label.setText(message)
+
+    def _gen_progress(self, fraction: float, message: str):
+        self.progress.setValue(int(1000 * fraction))
+        self.progress.setFormat(f"{message} %p%")
+
+    def _gen_failed(self, message: str):
+        self._set_busy(False, "generation failed")
+        self.show_error(message)
+
+    def _generated(self, data):
+        """Show a finished generation: the preview first (its frame renders in the
+        render thread meanwhile), then the timeline, then the tables — in separate
+        event-loop turns so no single step stalls the UI."""
+        self._set_busy(False)
+        self.view = data
+        self.generations += 1
+        generation = data.generation
+        self.preview.set_duration(data.duration_s)
+        if self._rendered_robot != generation.robot.name:
+            self.render.set_robot(generation.robot)
+            self._rendered_robot = generation.robot.name
+        self.render.set_motion(generation.motion)
+        self.set_cursor(self.cursor_s)
+        serial = self.generations
+        QTimer.singleShot(0, lambda: self._show_timeline(data, serial))
+
+    def _show_timeline(self, data, serial):
+        if serial != self.generations:
+            return
+        self.timeline.set_view(data)
+        self._draw_keyposes()
+        self.timeline.set_cursor(self.cursor_s)
+        QTimer.singleShot(0, lambda: self._show_tables(data, serial))
+
+    def _show_tables(self, data, serial):
+        if serial != self.generations:
+            return
+        self.shown_generation = serial
+        generation = data.generation
+        self.fault_panel.set_report(generation.report, generation.motion.rate_hz)
+        self.tempo_panel.set_source_bpm(getattr(generation.sequence, "tempo_bpm", None))
+        report = generation.report
+        remaining = sum(1 for f in report.get("faults", []) if not f.get("fixed", False))
+        self.status_label.setText(
+            f"generated in {data.compute_s:.2f} s: {data.duration_s:.2f} s of motion, "
+            f"{remaining} fault(s) remaining")
+        self.zmp_runner.request(lambda progress, cancel: (data, zmp_margin(generation)))
+
+    def _zmp_ready(self, result):
+        data, margin = result
+        if data is self.view and margin is not None:
+            data.zmp_margin_m = margin
+            self.timeline.set_zmp(data.times_s, margin)
+
+    # ------------------------------------------------------------------ cursor, playback
+    def set_cursor(self, time_s: float):
+        duration = self.view.duration_s if self.view is not None else 0.0
+        self.cursor_s = float(np.clip(time_s, 0.0, max(duration, 0.0)))
+        self.timeline.set_cursor(self.cursor_s)
+        self.preview.show_time(self.cursor_s)
+
+    def step(self, frames: int):
+        rate = self.view.motion.rate_hz if self.view is not None else 120.0
+        self.set_cursor(round(self.cursor_s * rate + frames) / rate)
+
+    def toggle_play(self):
+        self.preview.play.toggle()
+
+    def _play_toggled(self, on: bool):
+        if on:
+            if self.view is not None and self.cursor_s >= self.view.duration_s - 1e-6:
+                self.set_cursor(self.loop_range[0] if self.loop_range else 0.0)
+            self._play_clock = time.perf_counter()
+            self._play.start()
+        else:
+            self._play.stop()
+
+    def _tick(self):
+        now = time.perf_counter()
+        dt, self._play_clock = now - self._play_clock, now
+        if self.view is None:
+            return
+        t = self.cursor_s + dt
+        start, end = (self.loop_range if self.loop_range else (0.0, self.view.duration_s))
+        if t > end:
+            if self.loop_range:
+                t = start
+            else:
+                t = end
+                self.preview.play.setChecked(False)
+        self.set_cursor(t)
+
+    def _loop_toggled(self, on: bool):
+        self.timeline.set_loop_visible(on)
+        if not on:
+            self.loop_range = None
+
+    def _loop_changed(self, a: float, b: float):
+        if self.preview.loop.isChecked():
+            self.loop_range = (max(0.0, min(a, b)), max(a, b))
+
+    # ------------------------------------------------------------------ keypose edits
+    def add_keypose_at_cursor(self):
+        try:
+            self.keypose_model.add(self.to_src(self.cursor_s))
+        except StylemotionError as error:
+            self.show_error(str(error))
+
+    def _target_keypose(self) -> int | None:
+        row = self.keypose_panel.selected_row()
+        if row is not None:
+            return row
+        near = self.keypose_model.nearest(self.to_src(self.cursor_s))
+        if near is not None and abs(self.to_out(self.project.keyposes[near].time_s)
+                                    - self.cursor_s) <= DELETE_NEAR_S:
+            return near
+        return None
+
+    def delete_keypose(self):
+        row = self._target_keypose()
+        if row is None:
+            self.show_error("select a keypose (or put the cursor on one) to delete it")
+            return
+        try:
+            self.keypose_model.remove(row)
+        except StylemotionError as error:
+            self.show_error(str(error))
+
+    def toggle_lock(self):
+        row = self._target_keypose()
+        if row is None:
+            self.show_error("select a keypose (or put the cursor on one) to lock it")
+            return
+        try:
+            self.keypose_model.set_locked(row, not self.project.keyposes[row].locked)
+        except StylemotionError as error:
+            self.show_error(str(error))
+
+    def _marker_moved(self, index: int, out_time: float):
+        try:
+            new = self.keypose_model.move(index, self.to_src(out_time))
+            self.keypose_panel.select(new)
+        except StylemotionError as error:
+            self.show_error(str(error))
+            self._draw_keyposes()
+
+    def _keypose_row_clicked(self, index):
+        self.set_cursor(self.to_out(self.project.keyposes[index.row()].time_s))
+
+    def _snap_toggled(self, on: bool):
+        self.timeline.snap = bool(on)
+
+    def _robot_chosen(self, name: str):
+        if name and name != self.project.robot:
+            if not self.document.try_push(commands.SetRobot(name)):
+                self._refresh_all()
+
+    # ------------------------------------------------------------------ tempo, audio, style
+    def add_tempo_change(self):
+        kps = self.project.keyposes
+        if not kps:
+            self.show_error("the tempo map changes tempo at keyposes: add a keypose first")
+            return
+        src = self.to_src(self.cursor_s)
+        before = [i for i, k in enumerate(kps) if k.time_s <= src + 1e-6]
+        first = before[-1] if before else 0
+        try:
+            self.tempo_model.add(first, self.tempo_panel.ratio.value())
+        except StylemotionError as error:
+            self.show_error(str(error))
+
+    def load_audio(self, path=None):
+        if path is None:
+            path, _ = QFileDialog.getOpenFileName(
+                self, "Music for the beat grid", "", "Audio (*.wav *.flac *.ogg *.mp3);;All files (*)")
+            if not path:
+                return
+        path = Path(path).resolve()
+
+        def run(progress, cancel):
+            from stylemotion.beats import from_audio
+            return path, from_audio(path)
+        self.status_label.setText(f"finding the beats of {path.name}…")
+        self.audio_runner.request(run)
+
+    def _audio_beats(self, result):
+        path, beats = result
+        new = commands.Beats(tempo_bpm=None, offset_s=self.project.beats.offset_s,
+                             times_s=[float(t) for t in beats.times_s], audio=path)
+        if self.document.try_push(commands.SetBeats(new, f"beats from {path.name}")):
+            self.status_label.setText(f"{len(beats.times_s)} beats from {path.name} "
+                                      f"({beats.tempo_bpm:.1f} BPM)")
+
+    def _add_style_file(self):
+        path, _ = QFileDialog.getOpenFileName(self, "Style file", "", "All files (*)")
+        if path:
+            self.style_panel.add_file(path)
+
+    # ------------------------------------------------------------------ export
+    def default_export_settings(self) -> ExportSettings:
+        folder = (self.project.path.parent if self.project.path else Path.cwd()) / "export"
+        name = self.project.path.stem if self.project.path else "motion"
+        return ExportSettings(folder=folder, name=name)
+
+    def export_dialog(self):
+        dialog = ExportDialog(self.default_export_settings(), self)
+        if dialog.exec():
+            self.export(dialog.settings())
+
+    def export(self, settings: ExportSettings):
+        self._set_busy(True, "exporting…")
+        self.exported_files = None
+        self.export_runner.request(export_job(self.project, settings, reuse=self.view))
+
+    def _exported(self, paths):
+        self._set_busy(False)
+        self.exported_files = paths
+        self.status_label.setText(f"exported {len(paths)} file(s) to {Path(paths[0]).parent}"
+                                  if paths else "nothing exported")
+
+    # ------------------------------------------------------------------ errors
+    def show_error(self, message: str):
+        self.last_error = message
+        self.errors.append(message)
+        self.status_label.setText(message)
+        if not self.interactive:
+            print(f"stylemotion-app: {message}", file=sys.stderr)
+            return
+        box = QMessageBox(QMessageBox.Warning, "Stylemotion", message, QMessageBox.Ok, self)
+        box.setAttribute(Qt.WA_DeleteOnClose)
+        box.open()
+
+    # ------------------------------------------------------------------ headless helpers
+    def wait_generated(self, timeout_s: float = 300.0) -> bool:
+        """Process events until generation (and the first preview frame) is done."""
+        from PySide6.QtCore import QCoreApplication
+        self._regen_flush()
+        ok = self.runner.wait(timeout_s) and self.wait_frame(timeout_s=60.0)
+        deadline = time.perf_counter() + 10.0
+        while ok and self.shown_generation != self.generations and time.perf_counter() < deadline:
+            QCoreApplication.processEvents()
+            time.sleep(0.002)
+        return ok and self.shown_generation == self.generations
+
+    def wait_plots(self, timeout_s: float = 60.0) -> bool:
+        """Also the slow plot figures (the ZMP margin) of the shown generation."""
+        return self.zmp_runner.wait(timeout_s)
+
+    def _regen_flush(self):
+        if self._regen.isActive():
+            self.regenerate()
+
+    def wait_frame(self, timeout_s: float = 30.0) -> bool:
+        """Until the preview shows the frame at the cursor of the current motion."""
+        from PySide6.QtCore import QCoreApplication
+        deadline = time.perf_counter() + timeout_s
+        while time.perf_counter() < deadline:
+            QCoreApplication.processEvents()
+            if (self.view is not None and self.preview.last_image_time is not None
+                    and self.preview.shown_serial == self.render.serial
+                    and abs(self.preview.last_image_time - self.cursor_s) < 1e-9):
+                return True
+            time.sleep(0.005)
+        return False
+
+
+class _Recover(commands.ProjectCommand):
+    what = "all"
+
+    def __init__(self, recovered: Project):
+        super().__init__("recover unsaved changes")
+        self.recovered = recovered
+
+    def apply(self, project):
+        from app.document import restore, snapshot
+        restore(project, snapshot(self.recovered))

@@ -1,0 +1,335 @@
+"""The authoring window on the real sample project (pytest-qt, offscreen Qt, EGL MuJoCo).
+
+One window for the module (generation of the sample takes seconds); it works on a copy
+of projects/folk_dance.smproj in a temporary folder with the baseline (proportional)
+method so every regeneration is quick; the screenshot test runs the sample as shipped."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("PySide6")
+pytest.importorskip("pytestqt")
+
+from PySide6.QtCore import QEvent, QPoint, QPointF, QSettings, Qt  # noqa: E402
+from PySide6.QtGui import QImage, QMouseEvent  # noqa: E402
+from PySide6.QtTest import QTest  # noqa: E402
+from PySide6.QtWidgets import QApplication  # noqa: E402
+
+from stylemotion.project import load_project, save_project  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "projects" / "folk_dance.smproj"
+SIZE = (1400, 900)
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("app")
+    project = load_project(SAMPLE)
+    project.method = "proportional"
+    save_project(project, folder / "piece.smproj")
+    return folder
+
+
+@pytest.fixture(scope="module")
+def window(qapp, workdir):
+    from app.window import MainWindow
+    settings = QSettings(str(workdir / "settings.ini"), QSettings.IniFormat)
+    w = MainWindow(workdir / "piece.smproj", settings=settings, interactive=False)
+    w.resize(*SIZE)
+    w.show()
+    assert w.wait_generated(300), w.errors
+    yield w
+    w.document.undo_stack.setClean()
+    w.close()
+
+
+def _regenerated(window, before: int) -> None:
+    assert window.wait_generated(120), window.errors
+    assert window.generations > before
+
+
+def _array(image: QImage) -> np.ndarray:
+    image = image.convertToFormat(QImage.Format_RGB888)
+    w, h = image.width(), image.height()
+    data = np.frombuffer(image.constBits(), np.uint8, count=image.bytesPerLine() * h)
+    return data.reshape(h, image.bytesPerLine())[:, :3 * w].reshape(h, w, 3).copy()
+
+
+def _region(window, widget) -> tuple[slice, slice]:
+    top_left = widget.mapTo(window, QPoint(0, 0))
+    return (slice(top_left.y(), top_left.y() + widget.height()),
+            slice(top_left.x(), top_left.x() + widget.width()))
+
+
+def _drag(viewport, start: QPoint, end: QPoint, steps: int = 8) -> None:
+    """Press, move with the button held (QTest.mouseMove carries no buttons), release."""
+    QTest.mousePress(viewport, Qt.LeftButton, Qt.NoModifier, start)
+    for k in range(1, steps + 1):
+        p = start + (end - start) * (k / steps)
+        event = QMouseEvent(QEvent.MouseMove, QPointF(p), QPointF(viewport.mapToGlobal(p)),
+                            Qt.NoButton, Qt.LeftButton, Qt.NoModifier)
+        QApplication.sendEvent(viewport, event)
+        QTest.qWait(5)
+    QTest.mouseRelease(viewport, Qt.LeftButton, Qt.NoModifier, end)
+
+
+def test_generation_fills_every_view(window):
+    view = window.view
+    report = view.generation.report
+    assert len(window.timeline.markers) == len(window.project.keyposes) == 17
+    assert window.fault_model.rowCount() == (len(report["faults"])
+                                             + len(report["modifications"]))
+    assert window.fault_model.rowCount() > 0
+    assert view.duration_s == pytest.approx(report["duration_s"], abs=1e-6)
+    assert set(view.speed) == {"legs", "waist", "arms"}
+    assert view.speed_bound == pytest.approx(0.65) and view.angle_bound == pytest.approx(0.8)
+    assert {b[0] for b in view.robot_bars} == {"legs", "waist", "arms"}
+    assert window.preview.last_image is not None and window.preview.last_image.std() > 5
+
+
+def test_clicking_a_fault_moves_the_cursor(window):
+    rows = [r for r in range(window.fault_model.rowCount())
+            if (window.fault_model.time_of(r) or 0) > 1.0]
+    assert rows
+    row = rows[len(rows) // 2]
+    index = window.fault_model.index(row, 0)
+    view = window.fault_panel.view
+    view.scrollTo(index)
+    QTest.mouseClick(view.viewport(), Qt.LeftButton, Qt.NoModifier,
+                     view.visualRect(index).center())
+    assert window.cursor_s == pytest.approx(window.fault_model.time_of(row), abs=1e-9)
+    assert window.timeline.cursor.value() == pytest.approx(window.cursor_s)
+
+
+def test_dragging_a_marker_moves_the_keypose_and_changes_the_motion(window):
+    from app import commands
+    # With one tempo for the whole piece the baseline method ignores the keyposes; a
+    # tempo change at a keypose makes its time matter to the motion. The keypose is a
+    # manual one: the pipeline re-detects unlocked detected keyposes on every run, so a
+    # moved detected keypose comes back at its old time (see the report).
+    kps = window.project.keyposes
+    index = window.keypose_model.add(0.5 * (kps[8].time_s + kps[9].time_s))
+    assert index == 9
+    window.document.push(commands.SetTempoMap([(0, 1.0), (index, 1.2)]))
+    _regenerated(window, window.generations)
+    old_time = window.project.keyposes[index].time_s
+    old_q = window.view.motion.q.copy()
+    n_before = window.generations
+    timeline = window.timeline
+    timeline.tracks.setXRange(0, window.view.duration_s, padding=0)
+    QApplication.processEvents()
+    t_out = window.to_out(old_time)
+    assert timeline.markers[index].value() == pytest.approx(t_out)
+    start = timeline.mapFromScene(timeline.marker_scene_pos(index, 0.3))
+    end = timeline.mapFromScene(timeline.view_to_scene(t_out + 0.4, 0.3))
+    assert end.x() - start.x() > 10
+    expected = window.to_src(t_out + 0.4)
+    _drag(timeline.viewport(), start, end)
+    moved = window.project.keyposes[index]
+    assert moved.time_s == pytest.approx(expected, abs=0.05)
+    assert moved.time_s - old_time > 0.3
+    assert moved.source == "manual"
+    assert window.document.undo_stack.undoText().startswith(f"move keypose {index + 1}")
+    _regenerated(window, n_before)
+    assert window.view.project.keyposes[index].time_s == pytest.approx(moved.time_s)
+    new_q = window.view.motion.q
+    assert new_q.shape != old_q.shape or np.abs(new_q - old_q).max() > 1e-3
+    # undo puts the keypose back exactly and regenerates the old motion
+    window.document.undo_stack.undo()
+    assert window.project.keyposes[index].time_s == old_time
+    _regenerated(window, window.generations)
+    assert np.array_equal(window.view.motion.q, old_q)
+    window.document.undo_stack.undo()
+    window.document.undo_stack.undo()
+    assert window.project.tempo_map == [] and len(window.project.keyposes) == 17
+    _regenerated(window, window.generations)
+
+
+def test_a_locked_marker_does_not_move(window):
+    window.keypose_model.set_locked(2, True)
+    _regenerated(window, window.generations)
+    old = window.project.copy()
+    timeline = window.timeline
+    start = timeline.mapFromScene(timeline.marker_scene_pos(2, 0.3))
+    _drag(timeline.viewport(), start, start + QPoint(60, 0))
+    assert window.project == old
+    window.document.undo_stack.undo()
+    assert not window.project.keyposes[2].locked
+
+
+def test_tempo_change_regenerates_and_the_preview_changes(window):
+    window.set_cursor(6.0)
+    assert window.wait_frame()
+    before_image = window.preview.last_image.copy()
+    duration = window.view.duration_s
+    n_before = window.generations
+    window.tempo_panel.ratio.setValue(1.25)          # as typed in the Tempo panel
+    assert window.project.tempo == 1.25
+    _regenerated(window, n_before)
+    assert window.view.duration_s == pytest.approx(duration / 1.25, abs=0.02)
+    assert window.cursor_s == 6.0 and window.preview.last_image_time == 6.0
+    after = window.preview.last_image.astype(int)
+    assert np.abs(after - before_image).mean() > 0.5
+    assert (np.abs(after - before_image).max(axis=2) > 30).mean() > 0.002
+    window.document.undo_stack.undo()
+    assert window.project.tempo == 1.0
+    _regenerated(window, window.generations)
+
+
+def test_keyboard_shortcuts(window):
+    window.activateWindow()
+    window.set_cursor(1.25)
+    n = len(window.project.keyposes)
+    QTest.keyClick(window, Qt.Key_K)
+    assert len(window.project.keyposes) == n + 1
+    assert any(abs(window.to_out(k.time_s) - 1.25) < 1e-6 for k in window.project.keyposes)
+    QTest.keyClick(window, Qt.Key_Z, Qt.ControlModifier)
+    assert len(window.project.keyposes) == n
+    QTest.keyClick(window, Qt.Key_Z, Qt.ControlModifier | Qt.ShiftModifier)
+    assert len(window.project.keyposes) == n + 1
+    QTest.keyClick(window, Qt.Key_Delete)
+    assert len(window.project.keyposes) == n
+    QTest.keyClick(window, Qt.Key_Right)
+    assert window.cursor_s == pytest.approx(1.25 + 1 / 120)
+    QTest.keyClick(window, Qt.Key_Left)
+    QTest.keyClick(window, Qt.Key_Left)
+    assert window.cursor_s == pytest.approx(1.25 - 1 / 120)
+    QTest.keyClick(window, Qt.Key_Space)
+    assert window.preview.play.isChecked()
+    QTest.qWait(300)
+    QTest.keyClick(window, Qt.Key_Space)
+    assert not window.preview.play.isChecked()
+    assert window.cursor_s > 1.25 + 0.1
+    _regenerated(window, window.generations - 1)
+
+
+def test_a_new_edit_cancels_the_stale_run(window):
+    n_before = window.generations
+    window.document.push(__import__("app.commands", fromlist=["x"]).SetTempo(1.1))
+    window.regenerate()
+    first = window.runner.current
+    window.document.push(__import__("app.commands", fromlist=["x"]).SetTempo(0.9))
+    window.regenerate()
+    assert first.cancelled and window.runner.current is not first
+    _regenerated(window, n_before)
+    assert window.generations == n_before + 1          # only the newest run is shown
+    assert window.view.project.tempo == 0.9
+    window.document.undo_stack.undo()
+    _regenerated(window, window.generations)
+    assert window.project.tempo == 1.0
+
+
+def test_export_from_the_app_matches_the_cli_byte_for_byte(window, workdir):
+    from app.export_dialog import ExportDialog
+    from stylemotion.cli import main as cli_main
+    from stylemotion.export import FORMAT_NAMES, output_paths
+
+    window.document.save()
+    dialog = ExportDialog(window.default_export_settings(), window)
+    for check in dialog.checks.values():
+        check.setChecked(True)
+    dialog.rate.setValue(60.0)
+    dialog.folder.setText(str(workdir / "from_app"))
+    dialog.name.setText("dance")
+    settings = dialog.settings()
+    assert settings.formats == list(FORMAT_NAMES) and not settings.allow_faults
+    # The baseline leaves ZMP faults: safety first, as the CLI, nothing is exported ...
+    window.export(settings)
+    assert window.export_runner.wait(300)
+    assert window.exported_files is None and "refusing to export" in window.last_error
+    assert not any(p.exists() for p in output_paths(workdir / "from_app" / "dance",
+                                                    FORMAT_NAMES))
+    # ... unless the person says so, which the report records.
+    dialog.allow.setChecked(True)
+    window.export(dialog.settings())
+    assert window.export_runner.wait(300), window.errors
+    assert window.exported_files, window.errors
+    code = cli_main(["generate", str(window.project.path), "-o",
+                     str(workdir / "from_cli" / "dance.csv"), "--format", ",".join(FORMAT_NAMES),
+                     "--rate", "60", "--report", str(workdir / "from_cli" / "dance.report.json"),
+                     "--allow-faults"])
+    assert code == 0
+    app_files = output_paths(workdir / "from_app" / "dance", FORMAT_NAMES)
+    cli_files = output_paths(workdir / "from_cli" / "dance", FORMAT_NAMES)
+    assert sorted(map(str, window.exported_files)) == sorted(
+        map(str, app_files + [workdir / "from_app" / "dance.report.json"]))
+    for a, b in zip(app_files, cli_files):
+        assert a.read_bytes() == b.read_bytes(), a.name
+    reports = [json.loads((workdir / d / "dance.report.json").read_text())
+               for d in ("from_app", "from_cli")]
+    for r in reports:
+        r.pop("compute_s"), r.pop("timings_s")      # wall-clock figures
+    assert reports[0] == reports[1]
+    assert reports[0]["exported_despite_faults"] is True and reports[0]["faults_remaining"] > 0
+
+
+def test_autosave_and_recovery(window, qapp, workdir):
+    from app.document import autosave_path
+    from app.window import MainWindow
+    window.document.save()
+    window.keypose_model.add(0.4)
+    assert window.document.autosave() == autosave_path(window.project.path)
+    expected = window.project.copy()
+    settings = QSettings(str(workdir / "settings.ini"), QSettings.IniFormat)
+    asked = []
+    other = MainWindow(window.project.path, settings=settings, interactive=False,
+                       ask_recover=lambda p, a: asked.append(a) or True)
+    try:
+        assert asked == [autosave_path(window.project.path)]
+        assert other.project == expected and other.document.dirty
+        other.document.undo_stack.undo()           # the recovery is itself undoable
+        assert other.project == load_project(window.project.path)
+    finally:
+        other.runner.cancel(quiet=True)
+        other.document.undo_stack.setClean()
+        other.close()
+    window.document.undo_stack.undo()
+    window.document.save()
+    assert not autosave_path(window.project.path).exists()
+    assert str(window.project.path.resolve()) in window.recent_files()
+
+
+def test_a_bad_file_never_replaces_the_open_project(window, workdir):
+    broken = workdir / "broken.smproj"
+    broken.write_text('{"format_version": 2, "name": "x", "keyposes": [{"time_s": -1}]}')
+    before = window.project.copy()
+    assert not window.open_project(broken)
+    assert "keyposes[0].time_s" in window.last_error
+    assert window.project == before
+
+
+def test_screenshot_shows_markers_and_the_robot(window, workdir):
+    """`stylemotion-app --screenshot` on the sample as shipped (the thesis' method)."""
+    from app.main import main
+    from app.timeline import MARKER_COLOURS
+    from stylemotion.sim.render import Renderer
+    from stylemotion.sim.scene import scene
+
+    out = workdir / "shot.png"
+    assert main(["--screenshot", str(out), "--size", f"{SIZE[0]}x{SIZE[1]}", str(SAMPLE)]) == 0
+    shot = _array(QImage(str(out)))
+    assert shot.shape[:2] == (SIZE[1], SIZE[0])
+    # Same size and layout as the module's window: its widgets give the regions.
+    ry, rx = _region(window, window.preview.image)
+    preview = shot[ry, rx].astype(int)
+    ty, tx = _region(window, window.timeline)
+    timeline = shot[ty, tx].astype(int)
+
+    # The preview shows the robot: its white shell, which an empty scene lacks.
+    def white(img):
+        return (img.min(axis=2) > 200).mean()
+    with Renderer(scene(window.view.generation.robot), 480, 360) as empty:
+        empty.show_robot = False
+        empty_frame = empty.frame().astype(int)
+    assert white(empty_frame) < 0.001
+    assert white(preview) > 0.01
+    # The timeline shows one orange column per detected keypose.
+    orange = (np.abs(timeline - np.array(MARKER_COLOURS["detected"])).max(axis=2) < 30)
+    columns = np.flatnonzero(orange.sum(axis=0) > 40)
+    groups = np.split(columns, np.flatnonzero(np.diff(columns) > 2) + 1)
+    assert len(groups) == len(load_project(SAMPLE).keyposes) == 17
