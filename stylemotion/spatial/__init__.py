@@ -1,0 +1,1 @@
+"""Spatial (person-specific) motion style, THESIS-NOTES §F / thesis ch. 4."""

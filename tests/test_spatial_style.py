@@ -1,0 +1,80 @@
+"""Style parameters: JSON round trip, rejected demonstrations, blending, CLI."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from stylemotion import samples
+from stylemotion.spatial.style import blend, extract_style, load_style
+from stylemotion.spatial.taskmodel import NoFit, RAISE_HAND, RINGTOSS, Track, track_from_capture
+
+
+@pytest.fixture(scope="module")
+def throws():
+    return {p: [track_from_capture(c, f"{p}_{i}") for i, c in enumerate(samples.ring_toss(p, 6, 3))]
+            for p in ("A", "C")}
+
+
+def test_a_still_demo_is_reported_not_dropped(throws):
+    still = Track("still", 120.0, np.repeat(throws["A"][0].points[:1], 200, 0),
+                  throws["A"][0].arm_length)
+    style = extract_style(RINGTOSS, throws["A"] + [still], "A")
+    assert len(style.demonstrations) == 6
+    assert [r["demo"] for r in style.rejected] == ["still"]
+    assert style.rejected[0]["reason"]
+    with pytest.raises(NoFit):
+        RAISE_HAND.segment(still)
+
+
+def test_json_round_trip(throws, tmp_path):
+    style = extract_style(RINGTOSS, throws["A"], "A")
+    back = load_style(style.save(tmp_path / "a.json"))
+    for name, ts in style.tasks.items():
+        np.testing.assert_allclose(back.tasks[name].mean, ts.mean)
+        np.testing.assert_allclose(back.tasks[name].variance, ts.variance)
+    assert back.demonstrations == style.demonstrations
+    data = json.loads((tmp_path / "a.json").read_text())
+    assert set(data["samples"]) == set(style.demonstrations)
+
+
+def test_blends(throws):
+    a = extract_style(RINGTOSS, throws["A"], "A")
+    c = extract_style(RINGTOSS, throws["C"], "C")
+    for method in ("wasserstein", "mixture"):
+        b0, b1 = blend(a, c, 0.0, method), blend(a, c, 1.0, method)
+        np.testing.assert_allclose(b0.tasks["RELEASE"].mean, a.tasks["RELEASE"].mean, atol=1e-12)
+        np.testing.assert_allclose(b1.tasks["RELEASE"].variance, c.tasks["RELEASE"].variance,
+                                   rtol=1e-9)
+    half_w, half_m = blend(a, c, 0.5, "wasserstein"), blend(a, c, 0.5, "mixture")
+    ta, tc = a.tasks["RELEASE"], c.tasks["RELEASE"]
+    # the mixture widens by the spread of the means; the W2 blend does not
+    assert np.all(half_m.tasks["RELEASE"].variance >= half_w.tasks["RELEASE"].variance - 1e-12)
+    assert np.all(half_w.tasks["RELEASE"].variance <= np.maximum(ta.variance, tc.variance) + 1e-12)
+    # a blended demonstration sits between its parents in likelihood
+    skills = {t: a.tasks[t].mean + 0.5 * a.tasks[t].deviation(c.tasks[t].mean)
+              for t in a.tasks}       # halfway, on the circle for the angles
+    assert half_w.log_likelihood(skills) > max(a.log_likelihood(skills), c.log_likelihood(skills))
+
+
+def test_cli_extract_classify_blend(tmp_path, capsys):
+    from stylemotion.capture.bvh_write import save_bvh
+    from stylemotion.cli import main
+    files = {}
+    for p in ("A", "C"):
+        files[p] = [str(save_bvh(c, tmp_path / f"{p}{i}.bvh"))
+                    for i, c in enumerate(samples.ring_toss(p, 5, 11))]
+        assert main(["style", "extract", *files[p][:4], "--task", "ringtoss",
+                     "-o", str(tmp_path / f"{p}.json")]) == 0
+    capsys.readouterr()
+    assert main(["style", "classify", files["A"][4], files["C"][4], "--styles",
+                 str(tmp_path / "A.json"), str(tmp_path / "C.json"), "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["style"] for r in rows] == ["A", "C"]
+    assert set(rows[0]["log_likelihood"]) == {"A", "C"}
+    assert main(["style", "blend", str(tmp_path / "A.json"), str(tmp_path / "C.json"),
+                 "--weight", "0.3", "-o", str(tmp_path / "AC.json")]) == 0
+    assert load_style(tmp_path / "AC.json").metadata["blend"]["weight"] == 0.3
+    assert main(["style", "blend", str(tmp_path / "A.json"), str(tmp_path / "C.json"),
+                 "--weight", "3", "-o", str(tmp_path / "x.json")]) == 2
