@@ -1,5 +1,5 @@
 """Export: the dialog, and the export itself — the same calls, in the same order, as
-``stylemotion generate`` (pipeline.generate, export.export, cli.generate.write_report),
+``stylemotion generate`` (pipeline.generate, export.export, export.report.write_report),
 so the files are byte for byte the CLI's for the same project and settings."""
 from __future__ import annotations
 
@@ -36,26 +36,24 @@ class ExportSettings:
 def export_generation(generation, settings: ExportSettings, compute_s: float) -> list[Path]:
     """Write the report and files as the CLI does; refuse (StylemotionError) a motion
     with faults left unless ``allow_faults``, which is then written into the report."""
-    from stylemotion.cli.generate import write_report
+    from stylemotion.export.report import check_faults, write_report
     from stylemotion.export import export
 
     if not settings.formats:
         raise StylemotionError("choose at least one format to export")
     report = dict(generation.report)
     report["compute_s"] = round(compute_s, 4)
-    remaining = [f for f in report.get("faults", []) if not f.get("fixed", False)]
-    report["faults_remaining"] = len(remaining)
-    report["exported_despite_faults"] = bool(remaining) and settings.allow_faults
+    refusal = check_faults(report, settings.allow_faults)
     Path(settings.folder).mkdir(parents=True, exist_ok=True)
     written = []
     if settings.report_path is not None:
         write_report(report, settings.report_path)
         written.append(settings.report_path)
-    if remaining and not settings.allow_faults:
-        kinds = sorted({f.get("kind", "?") for f in remaining})
+    if refusal:
         raise StylemotionError(
-            f"refusing to export: {len(remaining)} fault(s) remain ({', '.join(kinds)}). "
-            "See the Faults panel, or tick 'Export despite faults' (the report will say so)")
+            refusal.replace("see the report, or pass --allow-faults",
+                            "see the Faults panel, or tick 'Export despite faults' "
+                            "(the report will say so)"))
     return written + export(generation.motion, generation.robot, settings.stem,
                             settings.formats, rate_hz=settings.rate_hz)
 

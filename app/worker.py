@@ -160,7 +160,7 @@ class _Job(QRunnable):
         try:
             result = self.function(lambda f, m: signals.progress.emit(token, f, str(m)),
                                    lambda: token.cancelled)
-        except (pipeline.Cancelled, KeyboardInterrupt):
+        except pipeline.Cancelled:
             signals.cancelled.emit(token)
         except StylemotionError as error:
             signals.failed.emit(token, str(error))

@@ -25,3 +25,8 @@ class StylemotionError(Exception):
         elif self.where:
             prefix = f"{self.where}: "
         return prefix + self.message
+
+
+class Cancelled(Exception):
+    """Long work stopped because its caller asked (a progress callback returned False,
+    or the cancel flag was set). Not an error: nothing is written."""

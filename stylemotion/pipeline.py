@@ -18,14 +18,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from stylemotion.errors import StylemotionError
+from stylemotion.errors import Cancelled, StylemotionError  # noqa: F401  (re-exported)
 from stylemotion.motion import RobotMotion
 
 Progress = Callable[[float, str], None]
-
-
-class Cancelled(Exception):
-    """Raised inside the pipeline when the caller's cancel flag is set."""
 
 
 @dataclass
@@ -142,11 +138,11 @@ class Pipeline:
         key = (name, json.dumps(overrides, sort_keys=True))
         return key, self._robots.get(key, lambda: load_robot(name, overrides or None))
 
-    def retargeted(self, capture_key, capture, robot_key, robot):
+    def retargeted(self, capture_key, capture, robot_key, robot, progress=None):
         from stylemotion.retarget import retarget
 
         key = (capture_key, robot_key)
-        return key, self._retargeted.get(key, lambda: retarget(capture, robot))
+        return key, self._retargeted.get(key, lambda: retarget(capture, robot, progress))
 
     def sequence(self, project, capture_key, capture, source_key, source_motion):
         from stylemotion.tasks import analyse
@@ -196,8 +192,9 @@ class Pipeline:
         robot_key, robot_model = self.robot(project, robot)
         lap("robot")
         check(0.15, "retargeting at the source tempo")
-        source_key, source_motion = self.retargeted(capture_key, capture, robot_key,
-                                                    robot_model)
+        source_key, source_motion = self.retargeted(
+            capture_key, capture, robot_key, robot_model,
+            progress=_stage(check, 0.15, 0.45, "retargeting at the source tempo"))
         lap("retarget")
         check(0.45, "recognising tasks and keyposes")
         sequence_key, sequence = self.sequence(project, capture_key, capture, source_key,
@@ -211,7 +208,7 @@ class Pipeline:
                      if project.tempo_map else project.tempo)
         check(0.6, "scaling to the tempo")
         result = scale(choreography, robot_model, tempo, method=method or project.method,
-                       progress=lambda f, m: check(0.6 + 0.4 * f, m), cancel=cancel)
+                       progress=_stage(check, 0.6, 1.0, "scaling to the tempo"), cancel=cancel)
         lap("scale")
         report = dict(result.report)
         report.setdefault("robot", robot_model.name)
@@ -221,6 +218,15 @@ class Pipeline:
         return Generation(motion=result.motion, report=report, capture=capture,
                           sequence=sequence, source_motion=source_motion, robot=robot_model,
                           timings_s=timings)
+
+
+def _stage(check, start: float, end: float, message: str):
+    """A core stage's progress(done, total) mapped onto [start, end] of the whole run;
+    ``check`` raises Cancelled when the caller cancelled."""
+    def progress(done, total):
+        check(start + (end - start) * min(done / max(total, 1), 1.0), message)
+        return True
+    return progress
 
 
 def _beats_key(project):

@@ -7,7 +7,6 @@ unless ``--allow-faults`` is given, and then the report says so.
 """
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path
@@ -48,29 +47,10 @@ def formats_for(output: Path, text: str | None) -> list[str]:
     return ["csv"]
 
 
-def write_report(report: dict, path: Path) -> None:
-    from stylemotion.export.atomic import atomic_write
-
-    with atomic_write(path, "w", encoding="utf-8") as handle:
-        json.dump(report, handle, indent=2, default=_jsonable)
-        handle.write("\n")
-
-
-def _jsonable(value):
-    import numpy as np
-
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, Path):
-        return str(value)
-    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
-
-
 def run(args) -> int:
     from stylemotion import pipeline
     from stylemotion.export import export
+    from stylemotion.export.report import check_faults, write_report
 
     if args.tempo is not None and not args.tempo > 0:
         raise StylemotionError(f"--tempo must be a positive ratio, not {args.tempo}")
@@ -80,16 +60,11 @@ def run(args) -> int:
     result = pipeline.generate(project, tempo=args.tempo, method=args.method)
     report = dict(result.report)
     report["compute_s"] = round(time.perf_counter() - started, 4)
-    remaining = [f for f in report.get("faults", []) if not f.get("fixed", False)]
-    report["faults_remaining"] = len(remaining)
-    report["exported_despite_faults"] = bool(remaining) and args.allow_faults
+    refusal = check_faults(report, args.allow_faults)
     if args.report:
         write_report(report, args.report)
-    if remaining and not args.allow_faults:
-        kinds = sorted({f.get("kind", "?") for f in remaining})
-        print(f"stylemotion: refusing to export: {len(remaining)} fault(s) remain "
-              f"({', '.join(kinds)}); see the report, or pass --allow-faults",
-              file=sys.stderr)
+    if refusal:
+        print(f"stylemotion: {refusal}", file=sys.stderr)
         return 1
     stem = args.output.with_suffix("")
     written = export(result.motion, result.robot, stem, formats, rate_hz=args.rate)

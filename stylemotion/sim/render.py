@@ -26,7 +26,7 @@ ensure_gl_backend()
 import mujoco  # noqa: E402  (after the GL back-end is chosen)
 import numpy as np  # noqa: E402
 
-from stylemotion.errors import StylemotionError  # noqa: E402
+from stylemotion.errors import Cancelled, StylemotionError  # noqa: E402
 from stylemotion.motion import RobotMotion  # noqa: E402
 from stylemotion.sim.scene import (MAX_RENDER_SIZE, SOLE_GEOMS, qpos_from_motion,  # noqa: E402
                                    scene)
@@ -264,7 +264,7 @@ def render_video(motion: RobotMotion, robot, path, *, fps: float = 30.0,
                     motion, times, zmp=zmp, support=show_support), start=1):
                 writer.append_data(image)
                 if progress is not None and progress(done, len(times)) is False:
-                    raise KeyboardInterrupt
+                    raise Cancelled("rendering cancelled")
         os.replace(tmp, path)
     finally:
         if tmp.exists():

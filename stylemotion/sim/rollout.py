@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from stylemotion.errors import StylemotionError
+from stylemotion.errors import Cancelled, StylemotionError
 from stylemotion.motion import Fault, RobotMotion
 from stylemotion.sim.scene import lowest_sole_point, qpos_from_motion, scene, scene_info
 from stylemotion.balance import zmp_from_motion
@@ -150,7 +150,7 @@ def rollout(motion: RobotMotion, robot, feedforward: bool = False, *, fixed_base
 
     ``feedforward`` adds the planned motion's inverse-dynamics joint torques to the
     servos (see :func:`_feedforward`). ``progress(done_s, total_s)`` may return False to cancel
-    (KeyboardInterrupt)."""
+    (stylemotion.errors.Cancelled)."""
     if motion.n_frames < 2:
         raise StylemotionError("the physics check needs a motion of at least two frames")
     model = scene(robot, fixed_base=fixed_base)
@@ -279,7 +279,7 @@ def rollout(motion: RobotMotion, robot, feedforward: bool = False, *, fixed_base
                 if stop_on_fall:
                     break
         if progress is not None and k % 120 == 0 and progress(k / rate, motion.duration_s) is False:
-            raise KeyboardInterrupt
+            raise Cancelled("physics check cancelled")
     max_slip = float(np.nanmax(slip_series)) if np.isfinite(slip_series).any() else 0.0
 
     err = np.linalg.norm(zmp_meas - zmp_plan, axis=1)
