@@ -135,7 +135,7 @@ def retarget(capture, robot, progress=None, *, contact_settings: ContactSettings
              solver_settings: SolverSettings | None = None) -> RobotMotion:
     """The capture on ``robot`` (a RobotModel): a RobotMotion at the capture's rate,
     joint columns in ``robot.joint_names`` order, with faults. ``progress(done, total)``
-    is called as frames are solved; returning False cancels (KeyboardInterrupt)."""
+    is called as frames are solved; returning False cancels (stylemotion.errors.Cancelled)."""
     return retarget_with_details(capture, robot, progress, contact_settings=contact_settings,
                                  solver_settings=solver_settings)[0]
 

@@ -20,6 +20,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from stylemotion.errors import Cancelled
 import pinocchio as pin
 
 from stylemotion.retarget import contacts as contact_mod
@@ -364,6 +366,6 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
         root_of[k] = current_root
         if progress is not None and (k % step_limit == 0 or k == F - 1):
             if progress(k + 1, F) is False:
-                raise KeyboardInterrupt
+                raise Cancelled("retargeting cancelled")
     return IKResult(qfull=qfull, band_active=band_active, speed_active=speed_active,
                     floor_active=floor_active, solves=total_solves, root=root_of, late_landing=late)
