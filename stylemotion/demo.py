@@ -33,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
 
     from stylemotion import pipeline
-    from stylemotion.export.report import write_report
+    from stylemotion.export.report import check_faults, write_report
     from stylemotion.export import export
 
     project = pipeline.project_from_input(SAMPLE_PROJECT)
@@ -48,14 +48,19 @@ def main(argv: list[str] | None = None) -> int:
     _done(t, f"{capture.n_frames} frames at {capture.rate_hz:g} Hz, "
              f"height {capture.metadata.get('height_m', float('nan')):.2f} m")
 
-    for robot_name in ("talos", "g1"):
+    # TALOS only for now: temporal scaling on G1 is not there yet (issue 5).
+    for robot_name in ("talos",):
         t = _step(f"generate on {robot_name} at tempo {project.tempo:g} and 1.5")
         for tempo in (project.tempo, 1.5):
             result = pipe.generate(project, robot=robot_name, tempo=tempo)
             stem = out / f"folk_dance_{robot_name}_x{tempo:g}"
-            written = export(result.motion, result.robot, stem, ["csv", "seq", "npz"])
-            write_report(result.report, stem.with_suffix(".report.json"))
-            r = result.report
+            r = dict(result.report)
+            refusal = check_faults(r, allow_faults=False)   # the product's safety rule
+            write_report(r, stem.with_suffix(".report.json"))
+            written = [] if refusal else export(result.motion, result.robot, stem,
+                                                ["csv", "seq", "npz"])
+            if refusal:
+                print(f"   x{tempo:g}: {refusal}")
             print(f"   x{tempo:g}: angle ratio {r.get('max_angle_ratio', float('nan')):.3f}, "
                   f"speed ratio {r.get('max_velocity_ratio', float('nan')):.3f}, "
                   f"{len(r.get('modifications', []))} modifications -> "
@@ -63,13 +68,12 @@ def main(argv: list[str] | None = None) -> int:
         _done(t, "generated")
 
         t = _step(f"render and simulate on {robot_name}")
-        from stylemotion.sim import render as sim_render
-        from stylemotion.sim import rollout as sim_rollout
+        from stylemotion.sim import render_still, rollout
 
         still = out / f"folk_dance_{robot_name}.png"
-        sim_render.render_still(result.motion, result.robot, still,
+        render_still(result.motion, result.robot, still,
                                 time_s=result.motion.duration_s / 2)
-        report = sim_rollout.rollout(result.motion, result.robot)
+        report = rollout(result.motion, result.robot)
         write_report(report.to_dict(), out / f"folk_dance_{robot_name}_x1.5.sim.json")
         _done(t, f"{still.name}; robot {'FELL' if report.fell else 'stayed up'}")
     print(f"\nDemo outputs in {out.resolve()}")
