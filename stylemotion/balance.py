@@ -305,15 +305,25 @@ def compensate_waist(waist_xy: np.ndarray, zmp_of, desired: np.ndarray, com_heig
     """Nishiwaki's iterative ZMP compensation of the horizontal waist trajectory.
 
     zmp_of(waist_xy) -> (F, 2): the whole-body ZMP of the motion rebuilt with that waist
-    (the caller re-solves the legs). Returns (waist_xy, zmp, history of RMS errors)."""
+    (the caller re-solves the legs). Returns (waist_xy, zmp, history of RMS errors).
+
+    Guard: a pass whose error grows (or is not finite) is not taken and the passes
+    stop: a frame the legs cannot reach corrupts its ZMP, and feeding that back
+    diverges (errors of 1e29 were seen). The best waist so far is returned; the
+    history still records the rejected pass, so the caller can see it happened."""
     waist = np.asarray(waist_xy, float).copy()
     zmp = zmp_of(waist)
     history = [float(np.sqrt(np.mean(np.sum((zmp - desired) ** 2, axis=1))))]
+    best = history[0]
     for _ in range(iterations):
-        if history[-1] < tol_m:
+        if best < tol_m or not np.isfinite(best):
             break
-        waist = waist + cart_table_correction(desired - zmp, com_height, dt,
+        trial = waist + cart_table_correction(desired - zmp, com_height, dt,
                                               fix_start=fix_start, fix_end=fix_end)
-        zmp = zmp_of(waist)
-        history.append(float(np.sqrt(np.mean(np.sum((zmp - desired) ** 2, axis=1)))))
+        z = zmp_of(trial)
+        err = float(np.sqrt(np.mean(np.sum((z - desired) ** 2, axis=1))))
+        history.append(err)
+        if not np.isfinite(err) or err >= best:
+            break
+        waist, zmp, best = trial, z, err
     return waist, zmp, history

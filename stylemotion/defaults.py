@@ -7,3 +7,13 @@ SPEED_FRACTION = 0.65      # joint speeds within 65 % of the URDF velocity limit
 GRAVITY = 9.81             # m/s^2 (the ring-toss model of §F uses 9.8; see spatial)
 NORMAL_STEP_HEIGHT_M = None        # None: a normal step of the captured height (eq. 3.13's h)
 STYLISTIC_STEP_THRESHOLD_M = 0.03  # captured mid point this far from the normal one: stylistic
+# Temporal scaling (THESIS-NOTES §D), robot side.
+ROBOT_STEP_HEIGHT_M = 0.05         # eq. 3.13's h for a normal robot step (sole above floor)
+MIN_STEP_S = 0.12                  # a STEP is never retimed shorter than this
+STRIDE_FLOOR = 0.03                # stride scale below which a STEP becomes standing still
+SQUAT_DEPTH_FLOOR = 0.3            # a SQUAT's depth is reduced to this fraction before ...
+SQUAT_EXPAND_STEPS = 2             # ... its period is expanded this many times, then removed
+SPEED_PLAN_MARGIN = 0.97           # plans aim at this fraction of the speed bound
+LEG_CLEARANCE_M = 0.005            # capsule pairs closer than this count as a collision
+ZMP_PLAN_MARGIN_M = 0.04           # the desired ZMP keeps this far inside a sole
+INSPECTOR_ITERATIONS = 25          # cap of the fault inspector loop

@@ -9,7 +9,7 @@ import argparse
 import importlib
 import sys
 
-from stylemotion.errors import StylemotionError
+from stylemotion.errors import Cancelled, StylemotionError
 
 # Module names under stylemotion.cli, one per sub-command (or group of them).
 COMMAND_MODULES = (
@@ -18,8 +18,12 @@ COMMAND_MODULES = (
     "beats",
     "sample",
     "retarget",
+    "style",
     "render",
     "simulate",
+    "batch",
+    "generate",
+    "live",
 )
 
 
@@ -42,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     except StylemotionError as error:
         print(f"stylemotion: error: {error}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, Cancelled):
         print("stylemotion: cancelled", file=sys.stderr)
         return 130
 

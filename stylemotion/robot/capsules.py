@@ -39,6 +39,11 @@ def capsule_from_config(entry: dict) -> Capsule:
                    a=np.asarray(entry["a"], dtype=float), b=np.asarray(entry["b"], dtype=float))
 
 
+# Below these the closed form answers instead of fcl (see ``distance``).
+DEGENERATE_LENGTH_M = 1e-6
+FCL_MIN_GAP_M = 1e-3
+
+
 def _axis_rotation(axis: np.ndarray) -> np.ndarray:
     """A rotation taking z onto ``axis`` (fcl capsules lie along their local z)."""
     z = axis / np.linalg.norm(axis)
@@ -60,7 +65,18 @@ def fcl_object(radius: float, p: np.ndarray, q: np.ndarray) -> fcl.CollisionObje
 def distance(radius_a: float, pa: np.ndarray, qa: np.ndarray,
              radius_b: float, pb: np.ndarray, qb: np.ndarray) -> float:
     """Signed distance between two world capsules: > 0 apart, <= 0 overlapping
-    (minus the penetration depth)."""
+    (minus the penetration depth).
+
+    Guard: python-fcl aborts the whole process (an uncaught C++ std::logic_error in
+    its GJK/EPA) on degenerate capsules (zero length) and on touching or overlapping
+    ones, and Python cannot catch that. Those cases never reach fcl: the closed-form
+    segment-segment distance minus the radii is exact for capsules (and gives the
+    penetration depth while the axes do not cross)."""
+    pa, qa, pb, qb = (np.asarray(v, dtype=float) for v in (pa, qa, pb, qb))
+    closed = segment_distance(pa, qa, pb, qb) - radius_a - radius_b
+    degenerate = min(np.linalg.norm(qa - pa), np.linalg.norm(qb - pb)) < DEGENERATE_LENGTH_M
+    if degenerate or closed < FCL_MIN_GAP_M or not np.isfinite(closed):
+        return float(closed)
     request = fcl.DistanceRequest(enable_signed_distance=True)
     result = fcl.DistanceResult()
     return float(fcl.distance(fcl_object(radius_a, pa, qa), fcl_object(radius_b, pb, qb),

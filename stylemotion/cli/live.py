@@ -1,0 +1,127 @@
+"""`stylemotion live INPUT --robot talos --schedule "0:0.85,9:1.0,14:1.2" -o OUT.csv`
+
+The quasi-online run (thesis experiment 3.4.4): the dance generated keypose segment by
+keypose segment (stylemotion.temporal.online), each at the tempo the schedule gives
+from its first keypose on, grafted continuously. INPUT is a capture (BVH, C3D) or a
+project (.smproj). ``--schedule`` pairs are "keypose index:tempo ratio".
+
+``--audio FILE`` takes the tempo from music instead: the beats are tracked
+(stylemotion.beats.from_audio), and each segment plays at the music's tempo at the
+time the segment starts (music and dance start together) divided by the capture's own
+tempo (its beat grid's median BPM); it runs through the live session
+(stylemotion.temporal.live) fed with the audio's tempo map, so a change larger than
+the generator allows is approached in allowed steps.
+
+The report (``--report``) has ``segments``: [{first_keypose, last_keypose, tempo,
+start_s, end_s, compute_s, ...}] with times in the output motion, and
+``max_angle_ratio`` / ``max_velocity_ratio`` of the whole grafted motion.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from stylemotion.errors import StylemotionError
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "live", help="segment-by-segment generation for a changing tempo",
+        description=__doc__.split("\n\n")[0])
+    p.add_argument("input", type=Path, help="capture (.bvh, .c3d) or project (.smproj)")
+    p.add_argument("--robot", help="talos or g1 (default: the project's, else talos)")
+    p.add_argument("--schedule", default=None,
+                   help='"keypose:tempo,..." e.g. "0:0.85,9:1.0,14:1.2" (default: the '
+                        "project's tempo map, else its tempo)")
+    p.add_argument("--audio", type=Path, help="take the tempo from this music file")
+    p.add_argument("--max-change", type=float, default=0.5,
+                   help="largest tempo change between segments (default 0.5 = ±50 %%)")
+    p.add_argument("--window", action="store_true",
+                   help="plan only a window around each segment (faster per segment)")
+    p.add_argument("-o", "--output", type=Path, required=True, help="output CSV")
+    p.add_argument("--report", type=Path, help="write the JSON report here")
+    p.set_defaults(func=run)
+
+
+def parse_schedule(text: str) -> list[tuple[int, float]]:
+    entries = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        try:
+            k, s = part.split(":")
+            entries.append((int(k), float(s)))
+        except ValueError:
+            raise StylemotionError(f"schedule entry '{part}' is not keypose:tempo "
+                                   "(e.g. 9:1.0)") from None
+    if not entries:
+        raise StylemotionError("the schedule is empty; give keypose:tempo pairs")
+    for k, s in entries:
+        if k < 0 or not s > 0:
+            raise StylemotionError(f"schedule entry {k}:{s}: the keypose index must be >= 0 "
+                                   "and the tempo a positive ratio")
+    return sorted(entries)
+
+
+def audio_feed(path, chor) -> tuple[list[tuple[float, float]], dict]:
+    """Timed tempo updates (time_s, ratio) from music, and what was measured."""
+    import numpy as np
+
+    from stylemotion import beats as beats_mod
+
+    music = beats_mod.from_audio(path)
+    grid = np.asarray(chor.beats_s, float)
+    if len(grid) < 3:
+        raise StylemotionError("the capture has no beat grid to compare the music's tempo "
+                               "with; set the project's beats")
+    capture_bpm = float(60.0 / np.median(np.diff(grid)))
+    feed = [(0.0 if i == 0 else float(t), float(bpm) / capture_bpm)
+            for i, (t, bpm) in enumerate(music.tempo_map())]
+    return feed, {"audio": str(path), "capture_bpm": round(capture_bpm, 4),
+                  "music_tempo_map": [[round(t, 4), round(b, 4)] for t, b in music.tempo_map()]}
+
+
+def run(args) -> int:
+    from stylemotion import pipeline
+    from stylemotion.export.report import write_report
+    from stylemotion.export.csv_motion import write_csv
+    from stylemotion.temporal.live import LiveSession
+    from stylemotion.temporal.online import OnlineGenerator, schedule_tempo
+
+    project = pipeline.project_from_input(args.input, robot=args.robot)
+    started = time.perf_counter()
+    gen = OnlineGenerator(project, project.robot, max_change=args.max_change,
+                          window=args.window)
+    extra = {}
+    if args.audio is not None:
+        if args.schedule:
+            raise StylemotionError("give --schedule or --audio, not both")
+        feed, extra = audio_feed(args.audio, gen.chor)
+        motion = LiveSession(gen, feed, initial_tempo=feed[0][1]).run()
+    else:
+        if args.schedule:
+            schedule = parse_schedule(args.schedule)
+        elif project.tempo_map:
+            schedule = [(s.first_keypose, s.tempo) for s in project.tempo_map]
+        else:
+            schedule = [(0, float(project.tempo))]
+        beyond = [k for k, _ in schedule if k >= gen.n_keyposes]
+        if beyond:
+            raise StylemotionError(f"schedule keypose {beyond[0]} does not exist: the dance "
+                                   f"has keyposes 0..{gen.n_keyposes - 1}")
+        motion = gen.run(lambda j: schedule_tempo(schedule, j))
+    report = gen.report()
+    report.update(extra)
+    report["project"] = project.name
+    report["n_keyposes"] = gen.n_keyposes
+    report["planning"] = "window" if args.window else "full"
+    report["total_s"] = round(time.perf_counter() - started, 4)
+    path = write_csv(motion, args.output)
+    if args.report:
+        write_report(report, args.report)
+    print(f"{path}: {len(gen.segments)} segments, tempi {sorted(set(gen.tempi))}, "
+          f"max angle ratio {report['max_angle_ratio']:.3f}, "
+          f"max speed ratio {report['max_velocity_ratio']:.3f}", file=sys.stdout)
+    return 0

@@ -1,0 +1,95 @@
+"""The fault inspector (Fig. 3.24): each physical bound is one limit object that finds
+its own faults in a RobotMotion; the inspector runs them.
+
+Limits: stylemotion.robot.limits.AngleLimit and SpeedLimit (joint band and speed
+bound), CollisionLimit below (the seven leg capsule pairs of §D), and
+stylemotion.balance.ZmpLimit (ZMP inside the support polygon). The temporal scaling
+(stylemotion.temporal.scaling) loops reconstruct -> IK -> ``inspect`` -> refine.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from stylemotion import defaults
+from stylemotion.motion import Fault, RobotMotion
+from stylemotion.robot.limits import AngleLimit, SpeedLimit
+
+
+def _runs(mask):
+    padded = np.concatenate([[False], np.asarray(mask, bool), [False]])
+    edges = np.flatnonzero(padded[1:] != padded[:-1])
+    return list(zip(edges[::2], edges[1::2]))
+
+
+class CollisionLimit:
+    """No leg capsule pair of §D closer than ``clearance_m`` (0: touching is the limit).
+
+    Distances of all frames come from the batched segment distance (exact for
+    capsules); the closest frame of each fault is confirmed with python-fcl through
+    RobotModel.capsule_distance, which is the figure reported."""
+
+    kind = "collision"
+
+    def __init__(self, clearance_m: float = 0.0):
+        self.clearance_m = clearance_m
+        self._cache = {}
+
+    def _tools(self, robot):
+        key = id(robot)
+        if key not in self._cache:
+            from stylemotion.temporal.kinematics import BatchKinematics, LegCapsules
+            kin = BatchKinematics(robot)
+            self._cache[key] = (kin, LegCapsules(robot, kin))
+        return self._cache[key]
+
+    def distances(self, motion: RobotMotion, robot) -> tuple[np.ndarray, list]:
+        """(F, P) pair distances and the pair names."""
+        from stylemotion.temporal.kinematics import quat_to_matrix
+        kin, caps = self._tools(robot)
+        robot.check_joint_names(motion.joint_names)
+        R, p = kin.joint_poses(motion.base_pos, quat_to_matrix(motion.base_quat), motion.q,
+                               joints=caps.joints)
+        return caps.distances(R, p), caps.pairs
+
+    def min_distance(self, motion: RobotMotion, robot) -> float:
+        """The smallest pair distance over the motion, confirmed by python-fcl."""
+        d, pairs = self.distances(motion, robot)
+        f, k = np.unravel_index(np.argmin(d), d.shape)
+        qfull = robot.configuration(motion.base_pos[f], motion.base_quat[f], motion.q[f])
+        return float(robot.capsule_distance(qfull, *pairs[k]))
+
+    def find_faults(self, motion: RobotMotion, robot, distances=None) -> list[Fault]:
+        if distances is None:
+            d, pairs = self.distances(motion, robot)
+        else:
+            d, pairs = distances
+        faults = []
+        for k, (a, b) in enumerate(pairs):
+            for start, end in _runs(d[:, k] < self.clearance_m):
+                f = start + int(np.argmin(d[start:end, k]))
+                qfull = robot.configuration(motion.base_pos[f], motion.base_quat[f], motion.q[f])
+                value = float(robot.capsule_distance(qfull, a, b))
+                faults.append(Fault(kind="collision", start_frame=int(start),
+                                    end_frame=int(end - 1), subject=f"{a}/{b}",
+                                    value=value, bound=self.clearance_m, fixed=False,
+                                    note=f"{a} and {b} {abs(value) * 100:.1f} cm "
+                                         f"{'apart' if value > 0 else 'inside each other'} "
+                                         f"at {f / motion.rate_hz:.2f} s"))
+        return faults
+
+
+def default_limits():
+    from stylemotion.balance import ZmpLimit
+    return [AngleLimit(), SpeedLimit(), CollisionLimit(), ZmpLimit()]
+
+
+def inspect(motion: RobotMotion, robot, limits=None) -> list[Fault]:
+    """Every fault of every limit, sorted by time."""
+    faults = []
+    for limit in limits if limits is not None else default_limits():
+        faults.extend(limit.find_faults(motion, robot))
+    return sorted(faults, key=lambda f: (f.start_frame, f.kind, f.subject))
+
+
+__all__ = ["AngleLimit", "SpeedLimit", "CollisionLimit", "default_limits", "inspect",
+           "defaults"]

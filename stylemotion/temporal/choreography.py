@@ -1,0 +1,188 @@
+"""Choreography: the task sequence in robot space, at the source timing.
+
+``build_choreography(sequence, source_motion, robot)`` measures every skill parameter
+of the TaskSequence on the motion retargeted at the source tempo (so positions are the
+robot's soles and base, not the performer's ankles and pelvis):
+
+* RobotStep per STEP: times, start/landing sole position and yaw, middle point (normal
+  step, eq. 3.12-3.13 with ``defaults.ROBOT_STEP_HEIGHT_M``, or stylistic: the robot
+  sole at the captured middle time), swing height. Landing positions are the *targets*
+  of the plan: the temporal scaling shrinks each STEP toward its start (eq. 3.3) and
+  the next STEP of that foot starts wherever the foot actually is.
+* RobotSquat per SQUAT: the base height profile (standing minus depth, min-jerk with
+  zero speed and acceleration at the keyposes and ends), depth measured on the robot.
+* the base orientation track and the feet's heading (to re-yaw the base when a STEP's
+  turn is shrunk), the upper-body hierarchical B-spline, the keypose times.
+* unsupported intervals (jumps, a knee on the floor): the robot holds a STAND there
+  (its feet stay where they are); ``modifications`` says so.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from stylemotion import defaults
+from stylemotion.errors import StylemotionError
+from stylemotion.temporal.kinematics import BatchKinematics, quat_to_matrix, yaw_of
+
+
+@dataclass
+class RobotStep:
+    index: int
+    foot: str                  # the swinging foot
+    t0: float
+    tf: float
+    r0: np.ndarray             # (3,) sole at lift-off as measured (z = 0)
+    yaw0: float
+    rf: np.ndarray             # (3,) landing target (z = 0)
+    yawf: float
+    t1: float                  # middle point (eq. 3.11)
+    r1: np.ndarray
+    height: float              # swing height h (sole above the floor at the middle point)
+    stylistic: bool
+    # the stylistic middle point as an offset from the straight start-landing line at
+    # fraction u of the swing, so it follows a shrunk stride (eq. 3.3) and height (3.4)
+    mid_u: float = 0.5
+    mid_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    @property
+    def label(self) -> str:
+        return f"STEP {self.index + 1} ({self.foot})"
+
+
+@dataclass
+class RobotSquat:
+    index: int
+    time_s: float
+    start_s: float
+    end_s: float
+    depth_m: float
+    start_depth_m: float = 0.0
+    end_depth_m: float = 0.0
+
+    @property
+    def label(self) -> str:
+        return f"SQUAT {self.index + 1}"
+
+
+@dataclass
+class Choreography:
+    robot: str
+    rate_hz: float
+    duration_s: float
+    steps: list[RobotStep]
+    stands: list[tuple[float, float]]
+    squats: list[RobotSquat]
+    standing_height_m: float       # base z when standing
+    keyposes_s: np.ndarray
+    upper: object                  # HierarchicalSpline of the robot's upper-body joints
+    base_rot: np.ndarray           # (F, 3, 3) source base orientation
+    heading: np.ndarray            # (F,) mean yaw of the feet in the source motion
+    start_feet: dict               # side -> (pos (3,), yaw) at t = 0
+    source_motion: object          # the retargeted RobotMotion (baseline, other joints)
+    modifications: list = field(default_factory=list)
+    beats_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.base_rot.shape[0])
+
+
+def _unwrap_near(value: float, ref: float) -> float:
+    return ref + float(np.angle(np.exp(1j * (value - ref))))
+
+
+def build_choreography(sequence, source_motion, robot) -> Choreography:
+    """Robot-space elements of ``sequence`` (a TaskSequence) measured on
+    ``source_motion`` (the capture retargeted onto ``robot`` at the source tempo)."""
+    if sequence.upper is None:
+        raise StylemotionError("the task sequence has no upper-body splines: analyse the "
+                               "capture together with its retargeted robot motion")
+    robot.check_joint_names(source_motion.joint_names)
+    motion = source_motion
+    rate = motion.rate_hz
+    n = motion.n_frames
+    kin = BatchKinematics(robot)
+    base_rot = quat_to_matrix(motion.base_quat)
+    R, p = kin.joint_poses(motion.base_pos, base_rot, motion.q)
+    feet = {}
+    for side in ("left", "right"):
+        Rf, pf = kin.frame_poses(R, p, robot.role_frame(f"{side}_foot"))
+        feet[side] = (pf, np.unwrap(yaw_of(Rf)))
+
+    def at(track, t):
+        return np.interp(t, motion.times, track)
+
+    def pos_at(side, t):
+        pf = feet[side][0]
+        return np.array([at(pf[:, k], t) for k in range(3)])
+
+    h_normal = float(robot.config.get("temporal", {}).get("step_height_m",
+                                                          defaults.ROBOT_STEP_HEIGHT_M))
+    steps = []
+    for k, s in enumerate(sorted(sequence.steps, key=lambda s: s.start_s)):
+        side = s.foot
+        r0 = pos_at(side, s.start_s)
+        rf = pos_at(side, s.end_s)
+        r0[2] = rf[2] = 0.0
+        yaw0 = float(at(feet[side][1], s.start_s))
+        yawf = float(at(feet[side][1], s.end_s))
+        i0, i1 = int(round(s.start_s * rate)), int(round(s.end_s * rate))
+        z = feet[side][0][i0:i1 + 1, 2]
+        measured_h = float(z.max()) if len(z) else h_normal
+        if s.stylistic:
+            t1 = float(s.mid_time_s)
+            r1 = pos_at(side, t1)
+            r1[2] = max(r1[2], 0.01)
+            u = (t1 - s.start_s) / max(s.end_s - s.start_s, 1e-9)
+            offset = r1 - (r0 + u * (rf - r0))
+            height = float(r1[2])
+        else:
+            t1 = 0.5 * (s.start_s + s.end_s)
+            height = h_normal
+            r1 = np.array([(r0[0] + rf[0]) / 2, (r0[1] + rf[1]) / 2, height])
+            u, offset = 0.5, np.array([0.0, 0.0, height])
+        steps.append(RobotStep(index=k, foot=side, t0=float(s.start_s), tf=float(s.end_s),
+                               r0=r0, yaw0=yaw0, rf=rf, yawf=yawf, t1=t1, r1=r1,
+                               height=height if s.stylistic else h_normal,
+                               stylistic=bool(s.stylistic), mid_u=float(u),
+                               mid_offset=offset))
+        del measured_h
+
+    # Base height: standing level and each squat's depth measured on the robot's base.
+    base_z = motion.base_pos[:, 2]
+    standing = float(np.percentile(base_z, 98.0))
+    src_stand = sequence.middle.standing_height_m
+    squats = []
+    for k, q in enumerate(sorted(sequence.squats, key=lambda q: q.time_s)):
+        depth = standing - float(at(base_z, q.time_s))
+        if depth <= 0.005:
+            continue
+        ratio = depth / max(q.depth_m, 1e-6)
+        squats.append(RobotSquat(index=len(squats), time_s=float(q.time_s),
+                                 start_s=float(q.start_s), end_s=float(q.end_s),
+                                 depth_m=depth, start_depth_m=q.start_depth_m * ratio,
+                                 end_depth_m=q.end_depth_m * ratio))
+    del src_stand
+
+    mods = []
+    for u in sequence.unsupported:
+        mods.append({"task": f"unsupported {u.start_s:.2f}-{u.end_s:.2f} s", "phase": "build",
+                     "what": "held STAND", "by": 0.0,
+                     "note": f"{u.reason}: the robot keeps both feet down and only the upper "
+                             "body and waist move"})
+    stands = [(float(s.start_s), float(s.end_s)) for s in sequence.stands]
+    heading = 0.5 * (feet["left"][1] + feet["right"][1])
+    start_feet = {side: (np.array([feet[side][0][0, 0], feet[side][0][0, 1], 0.0]),
+                         float(feet[side][1][0])) for side in ("left", "right")}
+    return Choreography(robot=robot.name, rate_hz=rate, duration_s=motion.duration_s,
+                        steps=steps, stands=stands, squats=squats,
+                        standing_height_m=standing,
+                        keyposes_s=np.asarray(sequence.keypose_times_s, float),
+                        upper=sequence.upper, base_rot=base_rot, heading=heading,
+                        start_feet=start_feet, source_motion=motion, modifications=mods,
+                        beats_s=np.asarray(sequence.beats_s, float))
+
+
+__all__ = ["Choreography", "RobotStep", "RobotSquat", "build_choreography", "replace"]

@@ -1,0 +1,130 @@
+"""Lower body: feet rebuilt from the STEP skill parameters at the new timing.
+
+A foot stands exactly where it landed (sole flat on z = 0, its landing yaw) until its
+next STEP; the swing follows eq. 3.11 through start, middle and landing point. Each
+STEP carries a stride scale alpha (Phase 3b, eq. 3.3-3.4): it lands at
+r0 + alpha (target - r0) with height alpha h, r0 being wherever the foot actually is,
+so a shrunk STEP is caught up by the next one toward the dance's original floor
+pattern, and alpha -> 0 is standing still (always feasible).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from stylemotion.tasks.steps import swing_trajectory
+from stylemotion.temporal.kinematics import rot_z
+
+
+def _minjerk(u):
+    u = np.clip(u, 0.0, 1.0)
+    return u ** 3 * (10 - 15 * u + 6 * u ** 2)
+
+
+@dataclass
+class StepPlan:
+    """The skill parameters of one STEP as the scaling has them now."""
+    step: object               # the RobotStep (source parameters, never modified)
+    t0: float
+    tf: float
+    alpha: float = 1.0         # stride / height scale (eq. 3.3-3.4)
+    target: np.ndarray = None  # landing target (source landing + collision shifts)
+    mid_shift: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    removed: bool = False      # alpha fell below the floor: the foot stays down
+    # as rebuilt (filled by feet()):
+    r0: np.ndarray = None
+    rf: np.ndarray = None
+    yaw0: float = 0.0
+    yawf: float = 0.0
+
+    def __post_init__(self):
+        if self.target is None:
+            self.target = self.step.rf.copy()
+
+    @property
+    def foot(self) -> str:
+        return self.step.foot
+
+    def middle(self, r0, rf):
+        """(t1, r1) from the current parameters."""
+        s = self.step
+        u = s.mid_u if s.stylistic else 0.5
+        t1 = self.t0 + u * (self.tf - self.t0)
+        if s.stylistic:
+            r1 = r0 + u * (rf - r0) + self.alpha * s.mid_offset
+        else:
+            r1 = np.array([(r0[0] + rf[0]) / 2, (r0[1] + rf[1]) / 2, self.alpha * s.height])
+        r1 = r1 + self.alpha * self.mid_shift
+        r1[2] = max(r1[2], 0.0)
+        return t1, r1
+
+
+@dataclass
+class Feet:
+    pos: dict          # side -> (F, 3) sole position
+    yaw: dict          # side -> (F,)
+    contact: np.ndarray  # (F, 2) bool (left, right)
+    swing: np.ndarray    # (F,) 0 both down, 1 left swings, 2 right swings
+
+    def rot(self, side):
+        return rot_z(self.yaw[side])
+
+
+def feet(plans: list[StepPlan], start_feet: dict, times: np.ndarray) -> Feet:
+    """Sole poses of both feet at ``times`` from the STEP plans (in time order)."""
+    n = len(times)
+    dt = times[1] - times[0] if n > 1 else 1.0
+    pos, yaw = {}, {}
+    contact = np.ones((n, 2), bool)
+    swing = np.zeros(n, int)
+    cur = {side: (np.array(p, float), float(y)) for side, (p, y) in start_feet.items()}
+    for side in ("left", "right"):
+        pos[side] = np.empty((n, 3))
+        yaw[side] = np.empty(n)
+    last = {"left": 0, "right": 0}
+    for plan in sorted(plans, key=lambda p: p.t0):
+        side = plan.foot
+        r0, y0 = cur[side]
+        if plan.removed:
+            rf, yf = r0.copy(), y0
+        else:
+            rf = r0 + plan.alpha * (plan.target - r0)
+            rf[2] = 0.0
+            yf0 = y0 + float(np.angle(np.exp(1j * (plan.step.yawf - y0))))
+            yf = y0 + plan.alpha * (yf0 - y0)
+        plan.r0, plan.rf, plan.yaw0, plan.yawf = r0, rf, y0, yf
+        i0 = int(np.clip(np.ceil(plan.t0 / dt - 1e-9), 0, n))
+        i1 = int(np.clip(np.floor(plan.tf / dt + 1e-9), 0, n - 1))
+        pos[side][last[side]:i0] = r0
+        yaw[side][last[side]:i0] = y0
+        if i1 >= i0 and not plan.removed:
+            t = times[i0:i1 + 1]
+            t1, r1 = plan.middle(r0, rf)
+            traj = swing_trajectory(plan.t0, r0, t1, r1, plan.tf, rf, t)
+            traj[:, 2] = np.maximum(traj[:, 2], 0.0)
+            pos[side][i0:i1 + 1] = traj
+            u = (t - plan.t0) / max(plan.tf - plan.t0, 1e-9)
+            yaw[side][i0:i1 + 1] = y0 + (yf - y0) * _minjerk(u)
+            # in the air strictly between lift-off and landing
+            inside = (t > plan.t0 + 1e-9) & (t < plan.tf - 1e-9)
+            k = 0 if side == "left" else 1
+            contact[i0:i1 + 1, k] &= ~inside
+            swing[i0:i1 + 1][inside] = 1 + k
+        elif i1 >= i0:
+            pos[side][i0:i1 + 1] = r0
+            yaw[side][i0:i1 + 1] = y0
+        last[side] = max(i1 + 1, i0)
+        cur[side] = (rf, yf)
+    for side in ("left", "right"):
+        pos[side][last[side]:] = cur[side][0]
+        yaw[side][last[side]:] = cur[side][1]
+    return Feet(pos=pos, yaw=yaw, contact=contact, swing=swing)
+
+
+def alpha_of(E: float, floor: float = 0.5) -> float:
+    """Phase 3b's alpha(E): joint speeds of a STEP grow about linearly with its stride
+    at a fixed duration, so 1/E would just remove the excess; the plan margin takes a
+    little more, and ``floor`` keeps each pass from shrinking more than half (speeds
+    also carry parts that do not scale with the stride, so the loop re-measures)."""
+    return float(np.clip(0.97 / max(E, 1e-9), floor, 1.0))

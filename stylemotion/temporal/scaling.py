@@ -1,0 +1,688 @@
+"""Temporal scaling of a Choreography to a tempo (THESIS-NOTES §D, thesis §3.3.1, §3.4.1).
+
+``scale(choreography, robot, tempo)`` runs the whole algorithm:
+
+1. keypose-anchored time warp (timeline.TimeWarp); lower-body Phase 1 (task times
+   divided by s per group, MNSI); SQUAT times divided by s (and free-fall check);
+   upper body: Shiratori's layer attenuation (upper.attenuate).
+2. the fault inspector loop (Fig. 3.24): reconstruct (feet from the STEP parameters,
+   waist height from the SQUATs, waist orientation from the warped source, upper body
+   from the splines) -> leg IK -> inspect (speed, reach, leg collisions) -> refine:
+   Phase 2/3a/3b for STEPs (velocity excess ratio E, eq. 3.1-3.2; re-timing inside
+   the group; stride and height x alpha(E), eq. 3.3-3.4), depth -> period -> removal
+   for SQUATs, the minimal swing-foot translation for collisions (collision.py).
+   The ZMP filter (Nishiwaki's compensation from Algorithm 3.1's initial waist) is
+   skipped while faults remain, then applied; if it re-creates a fault the loop goes
+   on with the filter in every pass.
+3. a final check of the finished motion with the limit objects; a speed fault left
+   anywhere is removed by time-local attenuation and reported, never hidden.
+
+``method="proportional"`` is the baseline: the retargeted motion resampled at t*s
+(Choreonoid's time-scale ratio), inspected the same way, not refined.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from stylemotion import balance, defaults
+from stylemotion.errors import Cancelled, StylemotionError
+from stylemotion.motion import Fault, RobotMotion
+from stylemotion.robot.limits import AngleLimit, SpeedLimit
+from stylemotion.temporal import collision as collision_mod
+from stylemotion.temporal import lower, middle, upper
+from stylemotion.temporal.kinematics import (BatchKinematics, LegCapsules, LegIK,
+                                             matrix_to_quat, quat_to_matrix, rot_z)
+from stylemotion.temporal.timeline import LowerTimeline, TimeWarp
+
+DEBUG = False
+FAULT_RATIO = 0.985      # inside the loop a speed above this x bound is a fault
+REACH_TOL_M = 0.002      # a foot the leg IK misses by more than this is a fault
+ZMP_WARM_START = True     # the ZMP filter starts from the previous pass's correction
+# Refinement passes before the ZMP filter is forced on: a budget counted in passes, not
+# seconds, so that the same inputs give the same motion on any machine and under any
+# load (the CLI, the app and batch workers must write identical files).
+LOOP_BUDGET_PASSES = 12
+
+
+@dataclass
+class ScalingResult:
+    motion: RobotMotion
+    report: dict
+
+
+_TOOLS: dict = {}
+
+
+def tools(robot):
+    """Batched kinematics, leg IK and leg capsules of a robot (cached per model)."""
+    key = id(robot)
+    if key not in _TOOLS or _TOOLS[key][0].robot is not robot:
+        kin = BatchKinematics(robot)
+        _TOOLS[key] = (kin, LegIK(robot, kin), LegCapsules(robot, kin))
+    return _TOOLS[key]
+
+
+# ------------------------------------------------------------------ the state
+
+
+class _Plan:
+    """Everything the loop refines, and how to rebuild the motion from it."""
+
+    def __init__(self, chor, robot, warp: TimeWarp):
+        self.chor, self.robot, self.warp = chor, robot, warp
+        self.kin, self.ik, self.caps = tools(robot)
+        self.rate = chor.rate_hz
+        n = int(np.floor(warp.duration_out * self.rate + 1e-9)) + 1
+        self.times = np.arange(n) / self.rate
+        self.src = warp.to_src(self.times)
+        self.mods: list[dict] = list(chor.modifications)
+        names = robot.joint_names
+        self.leg_cols = self.ik.leg_columns
+        self.upper_cols = [names.index(j) for j in chor.upper.joint_names]
+        self.other_cols = [k for k in range(len(names))
+                           if k not in self.leg_cols and k not in self.upper_cols]
+        self.vbound = robot.safe_velocity.copy()
+        # Lower body, Phase 1: every task time through the keypose-anchored warp ...
+        step_times = [(float(warp.to_out(s.t0)), float(warp.to_out(s.tf))) for s in chor.steps]
+        self.timeline = LowerTimeline(step_times, warp.out)
+        # ... and no STAND shorter than MNSI (half at the ends of a group).
+        self.mods += self.timeline.enforce_mnsi()
+        self.steps = [lower.StepPlan(step=s, t0=t[0], tf=t[1])
+                      for s, t in zip(chor.steps, self.timeline.times)]
+        self.squats = middle.plan_squats(chor.squats, warp)
+        self._squat_free_fall()
+        self._upper_body()
+        self._source_tracks()
+        self.q_prev = None
+        self.dip = np.zeros(len(self.times))
+
+    # ---------------------------------------------------------- middle body
+    def _squat_free_fall(self):
+        g = defaults.GRAVITY
+        for p in self.squats:
+            while not p.removed and middle.max_acceleration(p, self.rate) > 0.9 * g:
+                what, by = middle.reduce(p, 0.85, self.warp.duration_out, self.squats)
+                self.mods.append({"task": p.label, "phase": "middle", "what": what,
+                                  "by": round(by, 4),
+                                  "reason": "waist acceleration beyond free fall"})
+
+    # ---------------------------------------------------------- upper body
+    def _upper_body(self):
+        spline = self.chor.upper
+        bound = self.vbound[self.upper_cols] * defaults.SPEED_PLAN_MARGIN
+        weights, changes = upper.attenuate(spline, self.warp, self.times, bound)
+        self.layer_weights = weights
+        for g, j, w in changes:
+            layers = [(f"layer {k + 1}" if k else "layer 1 beyond the keyposes") + f" x{w[k]:.2f}"
+                      for k in range(len(w)) if w[k] < 1 - 1e-6]
+            self.mods.append({"task": f"upper body segment {g + 1}", "phase": "upper",
+                              "what": "layer weights", "joint": spline.joint_names[j],
+                              "by": round(float(np.prod(w)), 4), "layers": layers})
+        q_up = upper.evaluate(spline, self.warp, self.times, weights, bound)
+        lo, hi = self.robot.safe_lower[self.upper_cols], self.robot.safe_upper[self.upper_cols]
+        q_up = np.clip(q_up, lo, hi)
+        # [temporal] upper_accel_limit (rad/s^2, robot.toml): the arms may not whip
+        # faster than the ZMP can bear (light robots); smoothed where they would.
+        amax = self.robot.config.get("temporal", {}).get("upper_accel_limit")
+        if amax:
+            q_up, change = upper.limit_acceleration(q_up, float(amax), self.rate)
+            for j in np.flatnonzero(change > 1e-4):
+                self.mods.append({"task": f"upper body {spline.joint_names[j]}",
+                                  "phase": "upper", "what": "acceleration smoothing "
+                                  f"(beyond {float(amax):g} rad/s^2)",
+                                  "by": round(float(change[j]), 4)})
+            q_up = np.clip(q_up, lo, hi)
+        # Where even the keypose skeleton is too fast (the new tempo leaves less time
+        # between two keyposes than the joint needs), time-local attenuation: the joint
+        # arrives as close to the keypose as its speed bound allows, and that is reported.
+        vdt = bound / self.rate
+        kp_frames = np.clip(np.round(self.warp.keyposes_out * self.rate).astype(int), 0,
+                            len(self.times) - 1)
+        for k in np.flatnonzero((np.abs(np.diff(q_up, axis=0)) > vdt).any(axis=0)):
+            before = q_up[:, k].copy()
+            q_up[:, k] = upper.rate_limit(q_up[:, k:k + 1], vdt[k:k + 1])[:, 0]
+            err = float(np.abs(q_up[kp_frames, k] - before[kp_frames]).max()) if len(kp_frames) else 0.0
+            self.mods.append({"task": f"upper body {spline.joint_names[k]}", "phase": "upper",
+                              "what": "time-local speed attenuation (keypose skeleton too fast)",
+                              "by": round(float(np.abs(q_up[:, k] - before).max()), 4),
+                              "keypose_error_rad": round(err, 4)})
+        self.q_upper = q_up
+
+    def _source_tracks(self):
+        m = self.chor.source_motion
+        t_src = m.times
+        self.q_src = np.stack([np.interp(self.src, t_src, m.q[:, k])
+                               for k in range(m.q.shape[1])], axis=1)
+        rots = Rotation.from_matrix(self.chor.base_rot)
+        self.base_rot_src = Slerp(t_src, rots)(np.clip(self.src, 0, t_src[-1])).as_matrix()
+        self.heading_src = np.interp(self.src, t_src, self.chor.heading)
+
+    # ---------------------------------------------------------- reconstruction
+    def feet(self):
+        for plan, t in zip(self.steps, self.timeline.times):
+            plan.t0, plan.tf = t
+        return lower.feet(self.steps, self.chor.start_feet, self.times)
+
+    def base_height(self):
+        return (self.chor.standing_height_m - middle.depth(self.squats, self.times)
+                - self.dip)
+
+    def lower_waist(self, frames, resid, too_far):
+        """Add a smooth dip of the waist height over each run of ``frames`` (a foot out
+        of reach there), as deep as the miss plus a margin; a rise where the leg cannot
+        fold enough (the foot is too close to the hip)."""
+        half = int(round(0.25 * self.rate))
+        n = len(self.times)
+        padded = np.concatenate([[False], frames, [False]])
+        edges = np.flatnonzero(padded[1:] != padded[:-1])
+        for a, b in zip(edges[::2], edges[1::2]):
+            amount = min(1.5 * float(resid[a:b].max()) + 0.004, 0.05)
+            if too_far[a:b].sum() < 0:
+                amount = -amount
+            lo, hi = max(a - half, 0), min(b + half, n)
+            t = np.arange(lo, hi)
+            ramp_in = np.clip((t - lo) / max(a - lo, 1), 0, 1)
+            ramp_out = np.clip((hi - 1 - t) / max(hi - 1 - b, 1), 0, 1)
+            u = np.minimum(ramp_in, ramp_out)
+            bump = u ** 3 * (10 - 15 * u + 6 * u ** 2)
+            self.dip[lo:hi] += amount * bump     # a repeated miss digs deeper
+            self.mods.append({"task": f"waist {a / self.rate:.2f}-{b / self.rate:.2f} s",
+                              "phase": "middle", "what": "waist lowered to reach the feet"
+                              if amount > 0 else "waist raised (legs fully folded)",
+                              "by": round(amount, 4)})
+
+    def base_rotation(self, feet):
+        heading = 0.5 * (feet.yaw["left"] + feet.yaw["right"])
+        return rot_z(heading - self.heading_src) @ self.base_rot_src
+
+    def initial_waist(self, feet):
+        c = middle.sole_centres(feet, self.robot)
+        steps = []
+        for p in self.steps:
+            if p.removed:
+                continue
+            t1, _ = p.middle(p.r0, p.rf)
+            steps.append((p.t0, t1, p.foot))
+        # the base sits above the feet as in the source standing posture
+        return balance.initial_waist(self.times, c["left"], c["right"], steps) + self.base_offset
+
+    @property
+    def base_offset(self):
+        if not hasattr(self, "_base_offset"):
+            m = self.chor.source_motion
+            kin = self.kin
+            R, p = kin.joint_poses(m.base_pos[:1], self.chor.base_rot[:1], m.q[:1])
+            com = kin.com(R, p)[0]
+            # put the CoM (not the base origin) over the feet: base - CoM offset
+            self._base_offset = (m.base_pos[0, :2] - com[:2])
+        return self._base_offset
+
+    def solve(self, feet, waist_xy):
+        base_pos = np.column_stack([waist_xy, self.base_height()])
+        base_rot = self.base_rotation(feet)
+        q0 = np.empty((len(self.times), self.robot.n_joints))
+        q0[:, self.upper_cols] = self.q_upper
+        q0[:, self.other_cols] = self.q_src[:, self.other_cols]
+        q0[:, self.leg_cols] = (self.q_prev[:, self.leg_cols] if self.q_prev is not None
+                                else self.q_src[:, self.leg_cols])
+        foot_pos = feet.pos
+        foot_rot = {s: feet.rot(s) for s in ("left", "right")}
+        q, resid = self.ik.solve(base_pos, base_rot, foot_pos, foot_rot, q0,
+                                 iterations=8 if self.q_prev is not None else 20)
+        self.q_prev = q
+        return base_pos, base_rot, q, resid
+
+    def zmp_of_factory(self, feet):
+        def zmp_of(waist_xy):
+            base_pos, base_rot, q, _ = self.solve(feet, waist_xy)
+            R, p = self.kin.joint_poses(base_pos, base_rot, q)
+            return self.kin.zmp(R, p, 1.0 / self.rate)
+        return zmp_of
+
+
+# ------------------------------------------------------------------ inspection
+
+
+def _speed_ratio(q: np.ndarray, rate: float, bound: np.ndarray) -> np.ndarray:
+    """(F, N) |qdot| / bound, backward differences (as SpeedLimit)."""
+    r = np.zeros_like(q)
+    if len(q) > 1:
+        r[1:] = np.abs(np.diff(q, axis=0)) * rate / bound
+        r[0] = r[1]
+    return r
+
+
+def support_margins(zmp, feet, robot) -> np.ndarray:
+    """(F,) signed distance of the ZMP to the support polygon (> 0 inside): exact per
+    rectangle in single support; in double support the larger rectangle margin, and
+    the convex hull (balance.polygon_margin) where the ZMP is outside both soles."""
+    sole = robot.sole
+    n = len(zmp)
+    rect = np.full((n, 2), -np.inf)
+    corners = {}
+    for k, side in enumerate(("left", "right")):
+        c, s = np.cos(feet.yaw[side]), np.sin(feet.yaw[side])
+        d = zmp - feet.pos[side][:, :2]
+        lx, ly = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
+        ox = np.maximum(sole["x_min"] - lx, lx - sole["x_max"])
+        oy = np.maximum(sole["y_min"] - ly, ly - sole["y_max"])
+        outside = np.hypot(np.maximum(ox, 0), np.maximum(oy, 0))
+        inside = np.minimum(-ox, -oy)
+        m = np.where((ox <= 0) & (oy <= 0), inside, -outside)
+        rect[:, k] = np.where(feet.contact[:, k], m, -np.inf)
+        loc = robot.sole_corners_local[:, :2]
+        corners[side] = (feet.pos[side][:, None, :2]
+                         + np.stack([c[:, None] * loc[None, :, 0] - s[:, None] * loc[None, :, 1],
+                                     s[:, None] * loc[None, :, 0] + c[:, None] * loc[None, :, 1]],
+                                    axis=-1))
+    out = rect.max(axis=1)
+    both = feet.contact.all(axis=1) & (out < 0)
+    for f in np.flatnonzero(both):
+        poly = balance.convex_hull_2d(np.concatenate([corners["left"][f], corners["right"][f]]))
+        out[f] = balance.polygon_margin(zmp[f], poly)
+    return out
+
+
+@dataclass
+class _Inspection:
+    ratio: np.ndarray        # (F, N) speed / safe bound
+    resid: np.ndarray        # (F, 2)
+    distances: np.ndarray    # (F, P)
+    speed_frames: np.ndarray
+    reach_frames: np.ndarray
+    collision_frames: np.ndarray
+
+    @property
+    def clean(self) -> bool:
+        return not (self.speed_frames.any() or self.reach_frames.any()
+                    or self.collision_frames.any())
+
+
+def _inspect(plan: _Plan, base_pos, base_rot, q, resid) -> _Inspection:
+    ratio = _speed_ratio(q, plan.rate, plan.vbound)
+    R, p = plan.kin.joint_poses(base_pos, base_rot, q, joints=plan.caps.joints)
+    d = plan.caps.distances(R, p)
+    speed = ratio[:, plan.leg_cols].max(axis=1) > FAULT_RATIO
+    reach = resid.max(axis=1) > REACH_TOL_M
+    coll = d.min(axis=1) < defaults.LEG_CLEARANCE_M
+    return _Inspection(ratio, resid, d, speed, reach, coll)
+
+
+# ------------------------------------------------------------------ refinement
+
+
+def _stride(sp) -> float:
+    s = sp.step
+    return float(np.linalg.norm(np.asarray(s.rf)[:2] - np.asarray(s.r0)[:2]))
+
+
+def _refine(plan: _Plan, ins: _Inspection, feet, iteration: int) -> bool:
+    """Refine skill parameters for the faults found; False when nothing could change."""
+    rate = plan.rate
+    n = len(plan.times)
+    leg_ratio = ins.ratio[:, plan.leg_cols].max(axis=1)
+    changed = False
+    covered = np.zeros(n, bool)
+    E = {}
+    spans = {}
+    for j, sp in enumerate(plan.steps):
+        if sp.removed:
+            continue
+        a = max(int(np.floor(sp.t0 * rate)), 0)
+        b = min(int(np.ceil(sp.tf * rate)) + 2, n)
+        spans[j] = (a, b)
+        e = float(leg_ratio[a:b].max()) if b > a else 0.0
+        E[j] = e
+        if e > FAULT_RATIO:
+            covered[a:b] = True
+    # Phase 3a / 3b in descending order of the velocity excess ratio
+    for j in sorted((j for j in E if E[j] > FAULT_RATIO), key=lambda j: -E[j]):
+        sp = plan.steps[j]
+        label = sp.step.label
+        factor = plan.timeline.lengthen(j, E[j], E, defaults.SPEED_PLAN_MARGIN)
+        if factor > 1.005:
+            plan.mods.append({"task": label, "phase": "3a", "what": "duration",
+                              "by": round(factor, 4), "E": round(E[j], 4)})
+            changed = True
+            continue
+        a = lower.alpha_of(E[j])
+        sp.alpha *= a
+        if sp.alpha < defaults.STRIDE_FLOOR:
+            sp.removed = True
+            plan.mods.append({"task": label, "phase": "3b", "what": "step removed "
+                              "(the foot stays down; the upper body dances)", "by": 0.0,
+                              "E": round(E[j], 4)})
+        else:
+            plan.mods.append({"task": label, "phase": "3b", "what": "stride and swing height",
+                              "by": round(a, 4), "total": round(sp.alpha, 4),
+                              "E": round(E[j], 4)})
+        changed = True
+    # Faults no STEP explains: the SQUAT that holds them (middle body)
+    # A foot out of the leg's reach (knee at its band with the waist where balance
+    # put it): lower the waist there, smoothly (middle body).
+    reach = ins.reach_frames.copy()
+    if reach.any() and getattr(plan, "zmp_on", False) and plan.robot.config.get(
+            "temporal", {}).get("stride_for_reach", False):
+        # With the balancing waist over the stance foot, a swing foot beyond the
+        # swing leg's reach (a narrow ankle-roll band, G1) is a stride the robot
+        # cannot make: Phase 3b shrinks that STEP (eq. 3.4's alpha) rather than the
+        # balance giving way.
+        for j, (a, b) in spans.items():
+            sp = plan.steps[j]
+            col = 0 if sp.foot == "left" else 1
+            hit = reach[a:b] & (ins.resid[a:b, col] > REACH_TOL_M)
+            if not hit.any():
+                continue
+            miss = float(ins.resid[a:b, col].max())
+            a_fac = float(np.clip(1.0 - 2.0 * miss / max(_stride(sp), 1e-3), 0.6, 0.92))
+            sp.alpha *= a_fac
+            if sp.alpha < defaults.STRIDE_FLOOR:
+                sp.removed = True
+            plan.mods.append({"task": sp.step.label, "phase": "3b",
+                              "what": "step removed (out of reach under the balancing waist)"
+                              if sp.removed else "stride (out of reach under the balancing waist)",
+                              "by": round(a_fac, 4), "total": round(sp.alpha, 4),
+                              "miss_m": round(miss, 4)})
+            reach[a:b] = False
+            changed = True
+        # a miss while both feet are down (the waist swaying between wide feet): the
+        # STEP that landed last before it set that stance width; it gives way
+        last = {}
+        for f in np.flatnonzero(reach):
+            t = f / rate
+            done = [j for j in spans if plan.steps[j].tf <= t + 1e-9]
+            if done:
+                last.setdefault(max(done, key=lambda j: plan.steps[j].tf), []).append(f)
+        for j, frames in last.items():
+            sp = plan.steps[j]
+            miss = float(ins.resid[frames].max())
+            a_fac = float(np.clip(1.0 - 2.0 * miss / max(_stride(sp), 1e-3), 0.6, 0.92))
+            sp.alpha *= a_fac
+            if sp.alpha < defaults.STRIDE_FLOOR:
+                sp.removed = True
+            plan.mods.append({"task": sp.step.label, "phase": "3b",
+                              "what": "step removed (stance too wide for the balancing waist)"
+                              if sp.removed else "stride (stance too wide for the balancing waist)",
+                              "by": round(a_fac, 4), "total": round(sp.alpha, 4),
+                              "miss_m": round(miss, 4)})
+            reach[frames] = False
+            changed = True
+    if reach.any():
+        plan.lower_waist(reach, ins.resid.max(axis=1), plan.ik.too_far)
+        changed = True
+    rest = ins.speed_frames & ~covered
+    if rest.any():
+        for sq in plan.squats:
+            if sq.removed:
+                continue
+            a, b = int(np.floor(sq.start_s * rate)), int(np.ceil(sq.end_s * rate)) + 1
+            if not rest[a:b].any():
+                continue
+            e = max(float(leg_ratio[a:b][rest[a:b]].max()), 1.0)
+            factor = float(np.clip(0.95 / e, 0.6, 0.9))
+            what, by = middle.reduce(sq, factor, plan.warp.duration_out, plan.squats)
+            plan.mods.append({"task": sq.label, "phase": "middle", "what": what,
+                              "by": round(by, 4), "E": round(e, 4)})
+            rest[a:b] = False
+            changed = True
+    # Self-collision of the legs: the minimal swing-foot translation (QP)
+    if ins.collision_frames.any():
+        changed |= collision_mod.resolve(plan, ins, feet)
+    return changed
+
+
+# ------------------------------------------------------------------ the loop
+
+
+def _check_cancel(progress, cancel, done, total):
+    if cancel is not None and (cancel.is_set() if hasattr(cancel, "is_set") else cancel()):
+        raise Cancelled("temporal scaling cancelled")
+    if progress is not None and progress(done, total) is False:
+        raise Cancelled("temporal scaling cancelled")
+
+
+def scale(choreography, robot, tempo, method: str = "styles", progress=None,
+          cancel=None) -> ScalingResult:
+    """The choreography at ``tempo`` (a float s, or [(first_keypose_index, s), ...])
+    on ``robot``. ``progress(done, total)`` returning False, or ``cancel()`` /
+    ``cancel.is_set()`` true, cancels (stylemotion.errors.Cancelled)."""
+    started = time.perf_counter()
+    if choreography.robot != robot.name:
+        raise StylemotionError(f"the choreography was built for robot {choreography.robot}, "
+                               f"not {robot.name}")
+    if method not in ("styles", "proportional"):
+        raise StylemotionError(f"unknown scaling method '{method}' (styles or proportional)")
+    warp = TimeWarp.build(choreography.keyposes_s, choreography.duration_s, tempo)
+    if method == "proportional":
+        return _proportional(choreography, robot, warp, tempo, started)
+    plan = _Plan(choreography, robot, warp)
+    cap = defaults.INSPECTOR_ITERATIONS
+    zmp_on = False
+    waist = None
+    zmp_history = []
+    iterations = 0
+    # The loop's budget: a choreographer waits seconds, not minutes. When it runs out
+    # the loop ends with what it has; the final guard and the report then say honestly
+    # what is left (faults are listed, never hidden).
+    budget = LOOP_BUDGET_PASSES
+    stopped = None
+    ins = None
+    zmp_delta = None
+    last_pass = False
+    for iteration in range(cap):
+        if (iteration and ins is not None and not last_pass and iteration >= budget):
+            stopped = (f"budget of {budget} refinement passes used up"
+                       + ("" if ins.clean else " with faults left"))
+            if zmp_history:
+                break
+            zmp_on, last_pass = True, True    # the ZMP filter still runs, once
+        iterations = iteration + 1
+        _check_cancel(progress, cancel, iteration, cap)
+        feet = plan.feet()
+        plan.zmp_on = zmp_on
+        if zmp_on:
+            desired = _desired(plan, feet)
+            waist0 = plan.initial_waist(feet)
+            com_h = _com_height(plan)
+            # warm start: the previous pass's correction carried onto the new
+            # Algorithm 3.1 waist; the refinement since then was local, so it is most
+            # of the answer (fewer IK + ZMP passes)
+            waist, zmp_history = middle.compensate(
+                waist0, plan.zmp_of_factory(feet), desired, com_h, 1.0 / plan.rate,
+                warm=None if zmp_delta is None or not ZMP_WARM_START else waist0 + zmp_delta)
+            zmp_delta = waist - waist0
+            if robot.config.get("temporal", {}).get("ease_for_reach", robot.name == "g1"):
+                waist = _keep_reach(plan, feet, waist0, waist)
+        else:
+            waist = plan.initial_waist(feet)
+        base_pos, base_rot, q, resid = plan.solve(feet, waist)
+        if DEBUG:
+            print("iter", iteration, "zmp_on", zmp_on, "hist", zmp_history, "base max", np.abs(base_pos).max())
+        ins = _inspect(plan, base_pos, base_rot, q, resid)
+        if last_pass:
+            break
+        if DEBUG:
+            print("   speed", ins.speed_frames.sum(), "reach", ins.reach_frames.sum(), "coll", ins.collision_frames.sum(), "max", ins.ratio[:, plan.leg_cols].max(), np.flatnonzero(ins.speed_frames)[:10], "resid", resid.max())
+        if ins.clean:
+            if zmp_on:
+                break
+            zmp_on = True          # faults gone: now the ZMP filter, then inspect again
+            continue
+        if not _refine(plan, ins, feet, iteration):
+            stopped = f"nothing left to refine after {iterations} iterations"
+            break
+    else:
+        if not (ins.clean and zmp_on):
+            stopped = f"iteration cap {cap} reached with faults left"
+    if stopped is not None:
+        plan.mods.append({"task": "fault inspector loop", "phase": "loop",
+                          "what": "stopped early", "by": iterations, "reason": stopped})
+    return _finish(plan, feet, base_pos, base_rot, q, ins, tempo, started, iterations,
+                   zmp_history)
+
+
+def _keep_reach(plan, feet, waist0, waist, passes: int = 4):
+    """Where the compensated waist takes a foot out of the legs' reach (an ankle at its
+    band), pull the waist back toward Algorithm 3.1's (reachable) one there, smoothly;
+    the ZMP margin pays, and the final report measures it."""
+    lam = np.ones(len(waist))
+    half = int(round(0.2 * plan.rate))
+    for _ in range(passes):
+        w = waist0 + lam[:, None] * (waist - waist0)
+        _, _, _, resid = plan.solve(feet, w)
+        bad = resid.max(axis=1) > REACH_TOL_M * 0.5
+        if not bad.any():
+            return w
+        grow = np.convolve(bad.astype(float), np.ones(2 * half + 1), mode="same") > 0
+        target = np.where(grow, 0.5 * lam, lam)
+        kernel = np.hanning(2 * half + 1)
+        kernel /= kernel.sum()
+        lam = np.minimum(lam, np.convolve(np.pad(target, half, mode="edge"), kernel,
+                                          mode="valid"))
+        plan.mods.append({"task": "waist", "phase": "middle",
+                          "what": "ZMP compensation eased to keep the feet in reach",
+                          "by": round(float(lam.min()), 4)})
+    return waist0 + lam[:, None] * (waist - waist0)
+
+
+def _desired(plan, feet):
+    """Desired ZMP: balance.desired_zmp over the sole centres; with the robot.toml
+    option [temporal] zmp_inner_point = true (experimental, for G1) over, per foot, the
+    point of its sole nearest
+    the feet's midpoint, ``[temporal] zmp_plan_margin_m`` (default
+    defaults.ZMP_PLAN_MARGIN_M, at most 40 % of the sole) inside its edge: as safe as the
+    sole centre for balance, and the waist sways less (robots with a narrow ankle-roll
+    band, G1, cannot carry the waist over a sole's centre)."""
+    robot = plan.robot
+    if not robot.config.get("temporal", {}).get("zmp_inner_point", False):
+        c = middle.sole_centres(feet, robot)
+        return balance.desired_zmp(plan.times, c["left"], c["right"], feet.swing)
+    sole = robot.sole
+    margin = float(robot.config.get("temporal", {}).get("zmp_plan_margin_m",
+                                                        defaults.ZMP_PLAN_MARGIN_M))
+    mid = 0.5 * (feet.pos["left"][:, :2] + feet.pos["right"][:, :2])
+    pts = {}
+    for side in ("left", "right"):
+        c, s = np.cos(feet.yaw[side]), np.sin(feet.yaw[side])
+        d = mid - feet.pos[side][:, :2]
+        lx, ly = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
+        mx = min(margin, 0.4 * (sole["x_max"] - sole["x_min"]))
+        my = min(margin, 0.4 * (sole["y_max"] - sole["y_min"]))
+        lx = np.clip(lx, sole["x_min"] + mx, sole["x_max"] - mx)
+        ly = np.clip(ly, sole["y_min"] + my, sole["y_max"] - my)
+        pts[side] = feet.pos[side][:, :2] + np.column_stack([c * lx - s * ly, s * lx + c * ly])
+    return balance.desired_zmp(plan.times, pts["left"], pts["right"], feet.swing)
+
+
+def _com_height(plan) -> float:
+    m = plan.chor.source_motion
+    R, p = plan.kin.joint_poses(m.base_pos[:1], plan.chor.base_rot[:1], m.q[:1])
+    return float(plan.kin.com(R, p)[0, 2])
+
+
+# ------------------------------------------------------------------ finishing
+
+
+def _finish(plan, feet, base_pos, base_rot, q, ins, tempo, started, iterations, zmp_history):
+    robot = plan.robot
+    rate = plan.rate
+    # The final guard: the speed bound holds in every frame, whatever the loop left.
+    vdt = robot.safe_velocity / rate * (1 - 1e-4)
+    over = np.abs(np.diff(q, axis=0)) > vdt
+    if over.any():
+        for k in np.flatnonzero(over.any(axis=0)):
+            frames = np.flatnonzero(over[:, k])
+            before = float((np.abs(np.diff(q[:, k])) / vdt[k]).max())
+            q[:, k] = upper.rate_limit(q[:, k:k + 1], vdt[k:k + 1])[:, 0]
+            plan.mods.append({"task": f"joint {robot.joint_names[k]}", "phase": "final",
+                              "what": "time-local speed attenuation", "by": round(1 / before, 4),
+                              "frames": [int(frames[0]), int(frames[-1])]})
+    motion = RobotMotion(rate_hz=rate, base_pos=base_pos, base_quat=matrix_to_quat(base_rot),
+                         joint_names=robot.joint_names, q=q)
+    R, p = plan.kin.joint_poses(base_pos, base_rot, q)
+    zmp_planned = plan.kin.zmp(R, p, 1.0 / rate)
+    motion.metadata["zmp"] = zmp_planned
+    motion.metadata["contact"] = feet.contact.copy()
+    motion.metadata["robot"] = robot.name
+    report = _report(plan.chor, robot, motion, feet, plan.warp, tempo, "styles", plan.mods,
+                     iterations, started, resid=ins.resid)
+    report["zmp_filter_rms_m"] = [round(h, 5) for h in zmp_history]
+    report["loop_stopped"] = next((m["reason"] for m in plan.mods
+                                   if m.get("phase") == "loop"), None)
+    return ScalingResult(motion=motion, report=report)
+
+
+def _report(chor, robot, motion, feet, warp, tempo, method, mods, iterations, started,
+            resid=None) -> dict:
+    zmp = balance.zmp_from_motion(motion, robot)
+    motion.metadata["zmp_measured"] = zmp
+    margins = support_margins(zmp, feet, robot)
+    zlimit = balance.ZmpLimit()
+    faults = (AngleLimit().find_faults(motion, robot) + SpeedLimit().find_faults(motion, robot)
+              + zlimit.find_faults(motion, robot, margins=margins))
+    from stylemotion.faults import CollisionLimit
+    climit = CollisionLimit()
+    kin, _, caps = tools(robot)
+    R, p = kin.joint_poses(motion.base_pos, quat_to_matrix(motion.base_quat), motion.q,
+                           joints=caps.joints)
+    d = caps.distances(R, p)
+    faults += climit.find_faults(motion, robot, distances=(d, caps.pairs))
+    f, k = np.unravel_index(np.argmin(d), d.shape)
+    qfull = robot.configuration(motion.base_pos[f], motion.base_quat[f], motion.q[f])
+    min_dist = float(robot.capsule_distance(qfull, *caps.pairs[k]))
+    if resid is not None and resid.max() > REACH_TOL_M:
+        f = int(np.argmax(resid.max(axis=1)))
+        faults.append(Fault(kind="reach", start_frame=f, end_frame=f, subject="feet",
+                            value=float(resid.max()), bound=REACH_TOL_M, fixed=False,
+                            note="a foot misses its planned pose"))
+    motion.faults = sorted(faults, key=lambda x: (x.start_frame, x.kind, x.subject))
+    return {
+        "tempo": tempo if np.isscalar(tempo) else [list(map(float, e)) for e in tempo],
+        "robot": robot.name,
+        "method": method,
+        "duration_s": round(motion.duration_s, 6),
+        "keyposes_source_s": [round(float(t), 6) for t in warp.src[1:-1]],
+        "keyposes_output_s": [round(float(t), 6) for t in warp.keyposes_out],
+        "max_angle_ratio": round(AngleLimit().max_ratio(motion, robot), 6),
+        "max_velocity_ratio": round(SpeedLimit().max_ratio(motion, robot), 6),
+        "angle_bound": round(float(np.max((robot.safe_upper - robot.centre) / robot.half_range)), 6),
+        "velocity_bound": round(float(np.max(robot.safe_velocity / robot.velocity_limit)), 6),
+        "zmp_min_margin_m": round(float(margins.min()), 6),
+        "min_leg_distance_m": round(min_dist, 6),
+        "modifications": mods,
+        "faults": [x.to_dict(motion.rate_hz) for x in motion.faults],
+        "compute_s": round(time.perf_counter() - started, 4),
+        "iterations": iterations,
+    }
+
+
+def _proportional(chor, robot, warp, tempo, started) -> ScalingResult:
+    """The baseline: the retargeted motion resampled at t*s, inspected, not refined."""
+    m = chor.source_motion
+    rate = m.rate_hz
+    n = int(np.floor(warp.duration_out * rate + 1e-9)) + 1
+    times = np.arange(n) / rate
+    src = np.clip(warp.to_src(times), 0, m.times[-1])
+    q = np.stack([np.interp(src, m.times, m.q[:, k]) for k in range(m.q.shape[1])], axis=1)
+    base_pos = np.stack([np.interp(src, m.times, m.base_pos[:, k]) for k in range(3)], axis=1)
+    base_rot = Slerp(m.times, Rotation.from_matrix(chor.base_rot))(src).as_matrix()
+    motion = RobotMotion(rate_hz=rate, base_pos=base_pos, base_quat=matrix_to_quat(base_rot),
+                         joint_names=robot.joint_names, q=q)
+    kin, _, _ = tools(robot)
+    R, p = kin.joint_poses(base_pos, base_rot, q)
+    pos, yaw = {}, {}
+    from stylemotion.temporal.kinematics import yaw_of
+    for side in ("left", "right"):
+        Rf, pf = kin.frame_poses(R, p, robot.role_frame(f"{side}_foot"))
+        pos[side], yaw[side] = pf, yaw_of(Rf)
+    contact = np.column_stack([pos[s][:, 2] < 0.005 for s in ("left", "right")])
+    feet = lower.Feet(pos=pos, yaw=yaw, contact=contact, swing=np.zeros(n, int))
+    motion.metadata["zmp"] = kin.zmp(R, p, 1.0 / rate)
+    motion.metadata["contact"] = contact
+    motion.metadata["robot"] = robot.name
+    report = _report(chor, robot, motion, feet, warp, tempo, "proportional", [], 0, started)
+    return ScalingResult(motion=motion, report=report)

@@ -1,0 +1,258 @@
+"""On-line generation for a changing tempo (issue 6): keypose segments grafted at
+tempo changes stay inside the joint band and speed bound, with a continuous joint
+speed at the grafts; the Pollard filter; live mode equals the quasi-online run."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from stylemotion.capture.bvh_write import save_bvh
+from stylemotion.errors import StylemotionError
+from stylemotion.export.csv_motion import read_csv, write_csv
+from stylemotion.project import new_project
+from stylemotion.robot.limits import AngleLimit, SpeedLimit
+from stylemotion.samples import folk_dance
+from stylemotion.temporal.live import LiveSession
+from stylemotion.temporal.online import (OnlineGenerator, choreography_of, pollard_track,
+                                         quintic, schedule_tempo)
+
+SCHEDULE = [(0, 0.85), (3, 1.0), (6, 1.2)]
+
+
+@pytest.fixture(scope="module")
+def project(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("online")
+    sample = folk_dance(bpm=100, cycles=2, seed=0)
+    return new_project(save_bvh(sample.capture, folder / "folk.bvh"), robot="talos")
+
+
+@pytest.fixture(scope="module")
+def chor(project):
+    return choreography_of(project, "talos")
+
+
+@pytest.fixture(scope="module")
+def quasi(chor, tmp_path_factory):
+    """The schedule 0.85 -> 1.0 -> 1.2 segment by segment, written and read back."""
+    choreography, robot = chor
+    gen = OnlineGenerator(choreography=choreography, robot=robot)
+    motion = gen.run(lambda j: schedule_tempo(SCHEDULE, j))
+    path = write_csv(motion, tmp_path_factory.mktemp("online_csv") / "live.csv")
+    return gen, motion, read_csv(path)
+
+
+def test_grafted_csv_stays_inside_the_band_and_speed_bound(quasi):
+    gen, _, back = quasi
+    robot = gen.robot
+    assert gen.done and len(gen.segments) == gen.n_keyposes + 1
+    assert sorted(set(gen.tempi)) == [0.85, 1.0, 1.2]
+    assert AngleLimit().max_ratio(back, robot) <= 0.8 + 1e-6
+    assert SpeedLimit().max_ratio(back, robot) <= 0.65 + 1e-6
+    assert not AngleLimit().find_faults(back, robot) and not SpeedLimit().find_faults(back, robot)
+
+
+def test_segments_tile_the_output_time_at_the_schedule_keyposes(quasi, chor):
+    gen, motion, back = quasi
+    choreography, _ = chor
+    segs = gen.segments
+    assert segs[0].start_s == 0.0
+    for a, b in zip(segs[:-1], segs[1:]):
+        assert b.start_s == pytest.approx(a.end_s)
+        assert b.first_frame == a.first_frame + a.n_frames
+    # each segment lasts its source span divided by its tempo
+    anchors = np.concatenate([[0.0], gen.keyposes_s, [choreography.duration_s]])
+    for s in segs:
+        span = anchors[s.last_keypose + 1] - anchors[s.first_keypose + 1]
+        # (the last ends on the scaled motion's last frame)
+        tol = 1.0 / motion.rate_hz if s is segs[-1] else 1e-6
+        assert s.end_s - s.start_s == pytest.approx(span / s.tempo, abs=tol)
+    assert back.n_frames == motion.n_frames == sum(s.n_frames for s in segs)
+    assert back.duration_s == pytest.approx(segs[-1].end_s, abs=1.0 / motion.rate_hz)
+
+
+def test_joint_speed_is_continuous_at_the_grafts(quasi):
+    gen, _, back = quasi
+    v = np.diff(back.q, axis=0) * back.rate_hz
+    dv = np.abs(np.diff(v, axis=0)).max(axis=1)    # dv[i]: speed change into frame i + 1
+    grafts = [s.first_frame for s in gen.segments[1:]]
+    near = np.zeros(len(dv), bool)
+    for f in grafts:
+        near[max(f - 3, 0):f + 2] = True
+    elsewhere = dv[~near].max()
+    for f in grafts:
+        assert dv[max(f - 3, 0):f + 2].max() <= 1.2 * elsewhere, f"graft at frame {f}"
+
+
+def test_zmp_stays_in_the_support_polygon_including_the_blends(quasi):
+    """The bound of the temporal-scaling tests (1 cm), over the whole grafted motion and
+    over each graft's quintic blend interval."""
+    from stylemotion import balance
+
+    gen, _, back = quasi
+    zmp = balance.zmp_from_motion(back, gen.robot)
+    margins = balance.zmp_margins(zmp, balance.support_track(back, gen.robot))
+    assert margins[2:-2].min() >= -0.01
+    for s in gen.segments[1:]:
+        n = int(round(s.graft_jump["blend_s"] * back.rate_hz))
+        assert n > 10 and margins[s.first_frame:s.first_frame + n].min() >= -0.01
+
+
+def test_tempo_changes_were_really_grafted(quasi):
+    """The grafts at tempo changes met a real jump (so the test above means something)."""
+    gen, _, _ = quasi
+    changed = [s for s in gen.segments[1:] if s.tempo != gen.tempi[s.index - 1]]
+    assert [s.first_keypose for s in changed] == [3, 6]
+    for s in changed:
+        assert s.graft_jump["waist_m"] > 1e-3 or s.graft_jump["legs_rad"] > 1e-3
+
+
+@pytest.fixture(scope="module")
+def windowed(chor):
+    choreography, robot = chor
+    gen = OnlineGenerator(choreography=choreography, robot=robot, window=True)
+    plans = []
+    while not gen.done:
+        gen.next_segment(schedule_tempo(SCHEDULE, len(gen.segments)))
+        plans.append(gen.last_plan)
+    return gen, gen.motion(), plans
+
+
+def test_window_planning_keeps_bounds_grafts_and_balance(windowed):
+    from stylemotion import balance
+
+    gen, m, plans = windowed
+    robot = gen.robot
+    assert sum(p.startswith("window") for p in plans) >= len(plans) - 1
+    assert m.duration_s == pytest.approx(gen.segments[-1].end_s, abs=1 / m.rate_hz)
+    assert AngleLimit().max_ratio(m, robot) <= 0.8 + 1e-6
+    assert SpeedLimit().max_ratio(m, robot) <= 0.65 + 1e-6
+    v = np.diff(m.q, axis=0) * m.rate_hz
+    dv = np.abs(np.diff(v, axis=0)).max(axis=1)
+    grafts = [s.first_frame for s in gen.segments[1:]]
+    near = np.zeros(len(dv), bool)
+    for f in grafts:
+        near[max(f - 3, 0):f + 2] = True
+    for f in grafts:
+        assert dv[max(f - 3, 0):f + 2].max() <= 1.2 * dv[~near].max()
+    margins = balance.zmp_margins(balance.zmp_from_motion(m, robot),
+                                  balance.support_track(m, robot))
+    assert margins[2:-2].min() >= -0.01
+
+
+def test_pollard_filter_stays_in_band_and_speed_bound_and_converges():
+    dt = 1 / 120
+    t = np.arange(0, 3, dt)
+    lo, hi, vmax = np.array([-1.0]), np.array([1.0]), np.array([2.0])
+    target = (1.3 * np.sin(2 * np.pi * 0.4 * t))[:, None]      # runs beyond the band
+    out = pollard_track(target, dt, np.array([0.5]), np.array([-1.5]), lo, hi, vmax)
+    assert out.max() <= hi[0] + 1e-12 and out.min() >= lo[0] - 1e-12
+    steps = np.abs(np.diff(np.vstack([[0.5], out]), axis=0)) / dt
+    assert steps.max() <= vmax[0] + 1e-9
+    # a reachable target (inside the band, slow): the filter converges onto it
+    slow = (0.5 * np.sin(2 * np.pi * 0.3 * t))[:, None]
+    out = pollard_track(slow, dt, np.array([-0.3]), np.array([1.0]), lo, hi, vmax)
+    err = np.abs(out - slow)[:, 0]
+    assert err[0] > 0.2 and err[len(t) // 2:].max() < 2e-3
+    # started on the target's own state, it follows it closely from the first frame
+    same = pollard_track(slow, dt, slow[0] - (slow[1] - slow[0]), (slow[1] - slow[0]) / dt,
+                         lo, hi, vmax)
+    assert np.abs(same - slow).max() < 2e-3
+
+
+def test_quintic_blend_is_smooth():
+    u = np.linspace(0, 1, 1001)
+    r = quintic(u)
+    assert r[0] == 0 and r[-1] == 1 and np.all(np.diff(r) >= 0)
+    d = np.gradient(r, u)
+    assert abs(d[0]) < 1e-2 and abs(d[-1]) < 1e-2 and d.max() == pytest.approx(1.875, abs=1e-3)
+
+
+def test_live_session_matches_the_quasi_online_run(chor, quasi):
+    """Tempo updates arriving mid-performance (between keyposes 2-3 and 5-6) give the
+    same motion as the schedule 0.85 -> 1.0 at keypose 3 -> 1.2 at keypose 6."""
+    choreography, robot = chor
+    gen_q, motion_q, _ = quasi
+    segs = gen_q.segments
+    t3 = 0.5 * (segs[3].start_s + segs[4].start_s)     # keypose 2 .. keypose 3
+    t6 = 0.5 * (segs[6].start_s + segs[7].start_s)
+    feed = iter([(0.0, 0.85), (t3, 1.0), (t6, 1.2)])
+    received = []
+    gen = OnlineGenerator(choreography=choreography, robot=robot)
+    session = LiveSession(gen, feed, on_segment=lambda m, info: received.append((m, info)))
+    motion = session.start().join(timeout=300)
+    assert [info.tempo for _, info in received] == gen_q.tempi
+    assert [m.n_frames for m, _ in received] == [s.n_frames for s in segs]
+    assert motion.n_frames == motion_q.n_frames
+    assert np.abs(motion.q - motion_q.q).max() < 1e-9
+    assert np.abs(motion.base_pos - motion_q.base_pos).max() < 1e-9
+
+
+def test_a_fifty_percent_jump_works_and_a_larger_one_is_refused(chor, quasi):
+    choreography, robot = chor
+    gen_q, motion_q, _ = quasi
+    gen = OnlineGenerator(choreography=choreography, robot=robot, cache=dict(gen_q.cache))
+    for _ in range(3):
+        gen.next_segment(0.85)
+    with pytest.raises(StylemotionError, match="more than"):
+        gen.next_segment(0.85 * 1.6)
+    gen.next_segment(0.85 * 1.5)
+    gen.next_segment(0.85 * 1.5)
+    m = gen.motion()
+    assert AngleLimit().max_ratio(m, robot) <= 0.8 + 1e-6
+    assert SpeedLimit().max_ratio(m, robot) <= 0.65 + 1e-6
+    v = np.diff(m.q, axis=0) * m.rate_hz
+    dv = np.abs(np.diff(v, axis=0)).max(axis=1)
+    f = gen.segments[3].first_frame
+    assert dv[f - 3:f + 2].max() <= 1.2 * np.abs(np.diff(np.diff(motion_q.q, axis=0)
+                                                        * m.rate_hz, axis=0)).max()
+
+
+def test_cli_live_writes_csv_and_segment_report(project, tmp_path):
+    from stylemotion.cli import main
+
+    out, rep = tmp_path / "live.csv", tmp_path / "live.json"
+    code = main(["live", str(project.capture), "--robot", "talos",
+                 "--schedule", "0:0.85,3:1.0,6:1.2", "-o", str(out), "--report", str(rep)])
+    assert code == 0
+    report = json.loads(rep.read_text())
+    back = read_csv(out)
+    segs = report["segments"]
+    assert [s["tempo"] for s in segs][:4] == [0.85] * 4 and segs[-1]["tempo"] == 1.2
+    assert {"first_keypose", "last_keypose", "tempo", "start_s", "end_s", "compute_s"} <= set(segs[0])
+    assert segs[-1]["end_s"] == pytest.approx(back.duration_s, abs=1 / back.rate_hz)
+    assert report["max_angle_ratio"] <= 0.8 + 1e-6 and report["max_velocity_ratio"] <= 0.65 + 1e-6
+    assert main(["live", str(project.capture), "--schedule", "0:0.85,3:2.0",
+                 "-o", str(out)]) == 2
+    assert main(["live", str(project.capture), "--schedule", "40:1.0", "-o", str(out)]) == 2
+
+
+def test_cli_live_takes_the_tempo_from_music(project, tmp_path):
+    """Synthesised clicks at 85 BPM, then 102 BPM from 6 s, on the 100 BPM dance: the
+    segments play at 0.85 and then 1.02 of the capture's tempo."""
+    from stylemotion.beats import synth_clicks
+    from stylemotion.cli import main
+
+    audio = synth_clicks(tmp_path / "music.wav", [(0.0, 85.0), (6.0, 102.0)], 16.0)
+    del audio
+    out, rep = tmp_path / "live.csv", tmp_path / "live.json"
+    assert main(["live", str(project.capture), "--audio", str(tmp_path / "music.wav"),
+                 "-o", str(out), "--report", str(rep)]) == 0
+    report = json.loads(rep.read_text())
+    tempi = [s["tempo"] for s in report["segments"]]
+    assert report["capture_bpm"] == pytest.approx(100.0, rel=0.02)
+    assert tempi[0] == pytest.approx(0.85, rel=0.02) and tempi[-1] == pytest.approx(1.02, rel=0.02)
+    # the change lands on the first segment that starts after it
+    first_fast = next(s for s in report["segments"] if s["tempo"] > 0.95)
+    assert 6.0 - 0.6 <= first_fast["start_s"] <= 6.0 + 1.6
+    assert report["max_angle_ratio"] <= 0.8 + 1e-6 and report["max_velocity_ratio"] <= 0.65 + 1e-6
+
+
+def test_tempo_maps_reproduce_the_segment_tempi():
+    from stylemotion.temporal import segment_tempi
+    from stylemotion.temporal.online import tempo_map_for
+
+    tempi = [0.85, 0.85, 0.85, 0.85, 1.0, 1.0, 1.0, 1.2, 1.2, 1.2]
+    assert list(segment_tempi(9, tempo_map_for(tempi))) == tempi
+    assert [schedule_tempo(SCHEDULE, j) for j in range(10)] == tempi
