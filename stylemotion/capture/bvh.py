@@ -16,6 +16,7 @@ from scipy.spatial.transform import Rotation
 from stylemotion.capture import normalise
 from stylemotion.capture.mapping import END, resolve_bvh
 from stylemotion.capture.model import Capture
+from stylemotion.capture.guard import reader_errors
 from stylemotion.errors import StylemotionError
 from stylemotion.skeleton import COMMON_JOINTS, JOINT_INDEX
 
@@ -59,20 +60,12 @@ def load(path, *, units: str | None = None, up_axis: str | None = None, mapping=
     if options:
         raise StylemotionError(f"unknown option(s) for BVH import: {', '.join(sorted(options))}",
                                path=path)
-    try:
+    with reader_errors("BVH", path):
         text = _read_text(path)
         hierarchy, motion_line = parse_hierarchy(text, path=path)
         motion = parse_motion(text, hierarchy, motion_line, path=path)
         return _to_capture(path, hierarchy, motion, units=units, up_axis=up_axis,
                            mapping=mapping, rate_hz=rate_hz or normalise.RATE_HZ)
-    except StylemotionError:
-        raise
-    except MemoryError:
-        raise StylemotionError("the BVH file is too large to load in memory", path=path) from None
-    except Exception as error:  # a reader bug must still reach the user as words
-        raise StylemotionError(
-            f"internal error while reading the BVH file ({type(error).__name__}: {error}); "
-            "please report it with the file", path=path) from error
 
 
 # ---------------------------------------------------------------- text -> structure

@@ -30,6 +30,7 @@ from stylemotion.capture import normalise
 from stylemotion.capture.c3d_check import check
 from stylemotion.capture.mapping import norm_name, presets, read_toml
 from stylemotion.capture.model import Capture
+from stylemotion.capture.guard import reader_errors
 from stylemotion.errors import StylemotionError
 from stylemotion.skeleton import COMMON_JOINTS, JOINT_INDEX
 
@@ -55,16 +56,8 @@ def load(path, mapping=None, max_gap_s: float = MAX_GAP_S, *, units: str | None 
     except (TypeError, ValueError):
         raise StylemotionError(f"max_gap_s must be a number of seconds, not {max_gap_s!r}",
                                path=path) from None
-    try:
+    with reader_errors("C3D", path):
         return _load(path, mapping, max_gap_s, units, up_axis, rate_hz or normalise.RATE_HZ)
-    except StylemotionError:
-        raise
-    except MemoryError:
-        raise StylemotionError("the C3D file is too large to load in memory", path=path) from None
-    except Exception as error:  # a reader bug must still reach the user as words
-        raise StylemotionError(
-            f"internal error while reading the C3D file ({type(error).__name__}: {error}); "
-            "please report it with the file", path=path) from error
 
 
 def _load(path: Path, mapping, max_gap_s, units, up_axis, rate_hz) -> Capture:

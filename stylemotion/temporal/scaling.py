@@ -377,16 +377,8 @@ def _refine(plan: _Plan, ins: _Inspection, feet, iteration: int) -> bool:
             hit = reach[a:b] & (ins.resid[a:b, col] > REACH_TOL_M)
             if not hit.any():
                 continue
-            miss = float(ins.resid[a:b, col].max())
-            a_fac = float(np.clip(1.0 - 2.0 * miss / max(_stride(sp), 1e-3), 0.6, 0.92))
-            sp.alpha *= a_fac
-            if sp.alpha < defaults.STRIDE_FLOOR:
-                sp.removed = True
-            plan.mods.append({"task": sp.step.label, "phase": "3b",
-                              "what": "step removed (out of reach under the balancing waist)"
-                              if sp.removed else "stride (out of reach under the balancing waist)",
-                              "by": round(a_fac, 4), "total": round(sp.alpha, 4),
-                              "miss_m": round(miss, 4)})
+            _shrink_for_reach(plan, sp, float(ins.resid[a:b, col].max()),
+                              "out of reach under the balancing waist")
             reach[a:b] = False
             changed = True
         # a miss while both feet are down (the waist swaying between wide feet): the
@@ -399,16 +391,8 @@ def _refine(plan: _Plan, ins: _Inspection, feet, iteration: int) -> bool:
                 last.setdefault(max(done, key=lambda j: plan.steps[j].tf), []).append(f)
         for j, frames in last.items():
             sp = plan.steps[j]
-            miss = float(ins.resid[frames].max())
-            a_fac = float(np.clip(1.0 - 2.0 * miss / max(_stride(sp), 1e-3), 0.6, 0.92))
-            sp.alpha *= a_fac
-            if sp.alpha < defaults.STRIDE_FLOOR:
-                sp.removed = True
-            plan.mods.append({"task": sp.step.label, "phase": "3b",
-                              "what": "step removed (stance too wide for the balancing waist)"
-                              if sp.removed else "stride (stance too wide for the balancing waist)",
-                              "by": round(a_fac, 4), "total": round(sp.alpha, 4),
-                              "miss_m": round(miss, 4)})
+            _shrink_for_reach(plan, sp, float(ins.resid[frames].max()),
+                              "stance too wide for the balancing waist")
             reach[frames] = False
             changed = True
     if reach.any():
@@ -436,6 +420,19 @@ def _refine(plan: _Plan, ins: _Inspection, feet, iteration: int) -> bool:
 
 
 # ------------------------------------------------------------------ the loop
+
+
+def _shrink_for_reach(plan, sp, miss: float, why: str) -> None:
+    """Phase 3b for a foot the legs miss by ``miss`` metres: shrink the STEP's stride in
+    proportion to the miss (removed below the stride floor), and record it."""
+    a_fac = float(np.clip(1.0 - 2.0 * miss / max(_stride(sp), 1e-3), 0.6, 0.92))
+    sp.alpha *= a_fac
+    if sp.alpha < defaults.STRIDE_FLOOR:
+        sp.removed = True
+    plan.mods.append({"task": sp.step.label, "phase": "3b",
+                      "what": f"step removed ({why})" if sp.removed else f"stride ({why})",
+                      "by": round(a_fac, 4), "total": round(sp.alpha, 4),
+                      "miss_m": round(miss, 4)})
 
 
 def _check_cancel(progress, cancel, done, total):
