@@ -132,6 +132,33 @@ def polygon_margin(point: np.ndarray, polygon: np.ndarray) -> float:
     return d if inside else -d
 
 
+def hull_margins(points: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """polygon_margin(point[b], convex_hull_2d(points[b])) for B point sets at once:
+    points (B, n, 2), point (B, 2) -> (B,).
+
+    The hull's edges are the point pairs with every other point on their left (a
+    tolerance of 1e-12 m keeps the edges through collinear corners, the usual case of
+    two soles side by side); inside is on the left of all of them, and the distance
+    is to the nearest of them (collinear pairs overlap on the same boundary)."""
+    P = np.round(np.asarray(points, float), 12)     # as convex_hull_2d
+    x = np.asarray(point, float)
+    n = P.shape[1]
+    ia, ib = np.nonzero(~np.eye(n, dtype=bool))
+    A = P[:, ia]
+    E = P[:, ib] - A                                           # (B, m, 2)
+    L = np.sqrt((E ** 2).sum(axis=-1))
+    rel = P[:, None, :, :] - A[:, :, None, :]                  # (B, m, n, 2)
+    cross = E[..., None, 0] * rel[..., 1] - E[..., None, 1] * rel[..., 0]
+    edge = (L > 1e-12) & (cross >= -1e-12 * L[..., None]).all(axis=-1)
+    rp = x[:, None, :] - A
+    side = E[..., 0] * rp[..., 1] - E[..., 1] * rp[..., 0]     # < 0: outside that edge
+    t = np.clip((rp * E).sum(axis=-1) / np.maximum(L ** 2, 1e-18), 0, 1)
+    dist = np.sqrt(((rp - t[..., None] * E) ** 2).sum(axis=-1))
+    d = np.where(edge, dist, np.inf).min(axis=1)
+    inside = ~(edge & (side < 0)).any(axis=1)
+    return np.where(inside, d, -d)
+
+
 @dataclass
 class SupportTrack:
     """Which feet touch the floor at each frame and their sole corners.

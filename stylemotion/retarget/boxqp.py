@@ -73,3 +73,77 @@ def solve_box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     np.clip(x, lo, hi, out=x)
     state = np.where(x <= lo + tol, -1, np.where(x >= hi - tol, 1, 0)).astype(np.int8)
     return x, state, solves
+
+
+def solve_box_qp_batch(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                       max_iter: int = 25, tol: float = 1e-12
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """solve_box_qp for B independent problems at once (H (B, n, n); g, lo, hi (B, n)),
+    started from no active bound. Each problem takes exactly the pivoting steps
+    solve_box_qp takes on it; one batched linear solve per step serves all of them
+    (the batched leg IK has a few hundred such frames per pass; one Python call each
+    cost more than the rest of the pass). Returns (x (B, n), active (B, n), solves (B,)).
+
+    The reduced system H_FF x_F = g_F - H_FB x_B of each problem is solved embedded in
+    a full-size one whose bound rows are identity rows, so that problems with
+    different free sets share one call."""
+    H, g = np.asarray(H, float), np.asarray(g, float)
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    B, n = g.shape
+    state = np.zeros((B, n), dtype=np.int8)
+    x_out = np.empty((B, n))
+    solves = np.full(B, max_iter)
+    best, grace = np.full(B, n + 1), np.full(B, 3)
+    gtol = tol + 1e-12 * (np.abs(g).max(axis=1) + np.abs(H).max(axis=(1, 2))
+                          * np.maximum(np.abs(lo).max(axis=1), np.abs(hi).max(axis=1)))
+    diag = np.arange(n)
+    todo = np.arange(B)
+    for it in range(1, max_iter + 1):
+        st, Ht, gt, lt, ht = state[todo], H[todo], g[todo], lo[todo], hi[todo]
+        at_lo, at_hi = st < 0, st > 0
+        free = ~(at_lo | at_hi)
+        xb = np.where(at_lo, lt, np.where(at_hi, ht, 0.0))
+        rhs = np.where(free, gt - np.einsum("bij,bj->bi", Ht, xb), xb)
+        M = Ht * (free[:, :, None] & free[:, None, :])
+        M[:, diag, diag] += ~free
+        x = np.linalg.solve(M, rhs[:, :, None])[:, :, 0]
+        grad = np.einsum("bij,bj->bi", Ht, x) - gt
+        below = free & (x < lt - tol)
+        above = free & (x > ht + tol)
+        gt_ = gtol[todo][:, None]
+        wrong = (at_lo & (grad < -gt_)) | (at_hi & (grad > gt_))
+        bad = below | above | wrong
+        count = bad.sum(axis=1)
+        ok = count == 0
+        x_out[todo[ok]] = x[ok]
+        solves[todo[ok]] = it
+        # Judice & Pires' safeguard per problem (see solve_box_qp)
+        b_t, g_t = best[todo], grace[todo]
+        better = count < b_t
+        spend = ~better & (g_t > 0)
+        murty = ~better & ~spend & ~ok
+        best[todo[better]] = count[better]
+        grace[todo[better]] = 3
+        grace[todo[spend]] -= 1
+        if murty.any():
+            last = n - 1 - np.argmax(bad[:, ::-1], axis=1)
+            only = np.zeros_like(bad)
+            only[np.arange(len(todo)), last] = True
+            only |= ~murty[:, None]
+            below, above, wrong = below & only, above & only, wrong & only
+        st[below] = -1
+        st[above] = 1
+        st[wrong] = 0
+        state[todo] = st
+        todo = todo[~ok]
+        if not len(todo):
+            return x_out, state, solves
+    # Not settled (degenerate pivoting): the single-problem fallback, one by one.
+    from scipy.optimize import lsq_linear
+    for b in todo:
+        L = np.linalg.cholesky(H[b])
+        xb = lsq_linear(L.T, np.linalg.solve(L, g[b]), bounds=(lo[b], hi[b]), method="bvls").x
+        np.clip(xb, lo[b], hi[b], out=xb)
+        x_out[b] = xb
+        state[b] = np.where(xb <= lo[b] + tol, -1, np.where(xb >= hi[b] - tol, 1, 0))
+    return x_out, state, solves

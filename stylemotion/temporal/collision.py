@@ -46,12 +46,10 @@ def _distances_at(plan, frames, window):
     """Min distance per pair over ``frames`` after rebuilding the motion."""
     feet = plan.feet()
     waist = plan.initial_waist(feet)
-    q_keep = plan.q_prev
-    base_pos, base_rot, q, _ = plan.solve(feet, waist)
-    plan.q_prev = q_keep
-    sl = slice(window[0], window[1])
-    R, p = plan.kin.joint_poses(base_pos[sl], base_rot[sl], q[sl], joints=plan.caps.joints)
-    d = plan.caps.distances(R, p)
+    # the leg IK of the window's frames only (per frame, as a whole solve gives them)
+    base_pos, base_rot, q, _ = plan.solve(feet, waist, window=slice(window[0], window[1]))
+    R, p, _ = plan.kin.joint_poses_cl(base_pos, base_rot, q, joints=plan.caps.joints)
+    d = plan.caps.distances_cl(R, p)
     return d[frames - window[0]].min(axis=0)
 
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from stylemotion.defaults import GRAVITY
-from stylemotion.retarget.boxqp import solve_box_qp
+from stylemotion.retarget.boxqp import solve_box_qp_batch
 from stylemotion.robot.capsules import LEG_COLLISION_PAIRS
 
 _AXES = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2}
@@ -81,6 +81,38 @@ def yaw_of(rot: np.ndarray) -> np.ndarray:
     return np.arctan2(rot[..., 1, 0], rot[..., 0, 0])
 
 
+# The kernels below keep frames on the LAST axis ("component layout": a rotation is
+# (3, 3, F), a point (3, F)), so every arithmetic step is one numpy call on contiguous
+# rows of F values. numpy's stacked 3x3 matmul over (F, 3, 3) costs ~0.3 ms per call
+# for a thousand frames, the same work here a few microseconds.
+_PLANES = [(1, 2), (2, 0), (0, 1)]
+
+
+def _to_cl(rot: np.ndarray) -> np.ndarray:
+    """(F, 3, 3) -> (3, 3, F) contiguous."""
+    return np.ascontiguousarray(np.moveaxis(rot, 0, -1))
+
+
+def _rotate_cols(A: np.ndarray, axis: int, c: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """A @ axis_rotation(axis, angle) for A (3, 3, F): only two columns change."""
+    i, j = _PLANES[axis]
+    out = np.empty_like(A)
+    out[:, axis] = A[:, axis]
+    out[:, i] = A[:, i] * c + A[:, j] * s
+    out[:, j] = A[:, j] * c - A[:, i] * s
+    return out
+
+
+def _place(R: np.ndarray, p: np.ndarray, rot: np.ndarray | None, pos: np.ndarray):
+    """(R rot, p + R pos) in component layout; ``rot`` None for the identity."""
+    return (R if rot is None else np.matmul(rot.T, R)), p + pos @ R
+
+
+def _cross_cl(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return np.stack([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2],
+                     u[0] * v[1] - u[1] * v[0]])
+
+
 class BatchKinematics:
     """Tree forward kinematics of a RobotModel over many frames."""
 
@@ -93,6 +125,8 @@ class BatchKinematics:
                                     for j in range(2, model.njoints)]
         self.col = [None, None] + [int(model.joints[j].idx_q) - 7 for j in range(2, model.njoints)]
         self.pl_rot = [np.array(model.jointPlacements[j].rotation) for j in range(model.njoints)]
+        # placements without rotation skip a product (None = identity)
+        self.pl_rot_cl = [None if np.array_equal(r, np.eye(3)) else r for r in self.pl_rot]
         self.pl_pos = [np.array(model.jointPlacements[j].translation) for j in range(model.njoints)]
         self.mass = np.array([model.inertias[j].mass for j in range(model.njoints)])
         self.lever = np.array([np.array(model.inertias[j].lever) for j in range(model.njoints)])
@@ -114,24 +148,37 @@ class BatchKinematics:
 
     def joint_poses(self, base_pos, base_rot, q, joints=None):
         """World (R (F, nj, 3, 3), p (F, nj, 3)) of the joints (all, or ``joints`` and
-        their ancestors). Joint 1 is the free flyer = the base."""
+        their ancestors; the others are zero). Joint 1 is the free flyer = the base."""
+        Rc, pc, needed = self.joint_poses_cl(base_pos, base_rot, q, joints)
         F = len(q)
         R = np.zeros((F, self.njoints, 3, 3))
         p = np.zeros((F, self.njoints, 3))
-        R[:, 1] = base_rot
-        p[:, 1] = base_pos
-        needed = range(2, self.njoints)
+        for j in [1] + needed:
+            R[:, j] = np.moveaxis(Rc[j], -1, 0)
+            p[:, j] = pc[j].T
+        return R, p
+
+    def joint_poses_cl(self, base_pos, base_rot, q, joints=None):
+        """joint_poses in component layout: (R (nj, 3, 3, F), p (nj, 3, F), the joints
+        computed besides the base)."""
+        F = len(q)
+        needed = list(range(2, self.njoints))
         if joints is not None:
             keep = set()
             for j in joints:
                 keep.update(self.chain(j))
             needed = sorted(keep)
+        R = np.zeros((self.njoints, 3, 3, F))
+        p = np.zeros((self.njoints, 3, F))
+        R[1] = _to_cl(base_rot)
+        p[1] = np.asarray(base_pos).T
+        qT = np.asarray(q).T
+        cos, sin = np.cos(qT), np.sin(qT)
         for j in needed:
-            par = self.parents[j]
-            Rp = R[:, par]
-            p[:, j] = p[:, par] + Rp @ self.pl_pos[j]
-            R[:, j] = Rp @ (self.pl_rot[j] @ axis_rotation(self.axis[j], q[:, self.col[j]]))
-        return R, p
+            par, col = self.parents[j], self.col[j]
+            A, p[j] = _place(R[par], p[par], self.pl_rot_cl[j], self.pl_pos[j])
+            R[j] = _rotate_cols(A, self.axis[j], cos[col], sin[col])
+        return R, p, needed
 
     def frame_poses(self, R, p, name: str):
         j, fr, fp = self.frame(name)
@@ -142,28 +189,88 @@ class BatchKinematics:
         """(F, 2) ZMP on z = 0 of the multi-body motion given by the joint poses:
         link CoM accelerations plus the rate of each link's spin momentum (finite
         differences as balance.zmp_from_motion)."""
-        # massless links carry nothing; the spin uses the body-frame angular velocity
-        # (R^T Rdot), so R I R^T w = R (I w_body): one batched 3x3 product, not three
-        links = np.arange(1, self.njoints)
-        links = links[self.mass[links] > 0]
-        m = self.mass[links]
-        Rl = R[:, links]
-        c = p[:, links] + np.einsum("fjab,jb->fja", Rl, self.lever[links])
-        v = np.gradient(c, dt, axis=0)
-        a = np.gradient(v, dt, axis=0)
-        Rdot = np.gradient(Rl, dt, axis=0)
-        W = np.einsum("fjba,fjbc->fjac", Rl, Rdot)
-        wb = 0.5 * np.stack([W[..., 2, 1] - W[..., 1, 2], W[..., 0, 2] - W[..., 2, 0],
-                             W[..., 1, 0] - W[..., 0, 1]], axis=-1)
-        spin = np.einsum("fjab,jbc,fjc->fa", Rl, self.inertia[links], wb, optimize=True)
-        dspin = np.gradient(spin, dt, axis=0)
-        fz = (m * (a[..., 2] + GRAVITY)).sum(axis=1)
+        return self.zmp_cl(np.moveaxis(R, 0, -1), np.moveaxis(p, 0, -1), dt)
+
+    def zmp_cl(self, R, p, dt: float) -> np.ndarray:
+        """zmp from joint poses in component layout (R (nj, 3, 3, F), p (nj, 3, F))."""
+        # massless links carry nothing
+        links = self._massive
+        m = self.mass[links][:, None]
+        Rl = R[links]
+        c = p[links] + np.einsum("jabf,jb->jaf", Rl, self.lever[links])
+        v = np.gradient(c, dt, axis=-1)
+        a = np.gradient(v, dt, axis=-1)
+        spin = self._spin(Rl, self.inertia[links], dt)                      # (3, F)
+        dspin = np.gradient(spin, dt, axis=-1)
+        mz = m * (a[:, 2] + GRAVITY)
+        fz = mz.sum(axis=0)
         fz = np.maximum(fz, 1e-6 * self.total_mass * GRAVITY)
-        x = ((m * (a[..., 2] + GRAVITY) * c[..., 0]).sum(1) - (m * a[..., 0] * c[..., 2]).sum(1)
-             - dspin[:, 1]) / fz
-        y = ((m * (a[..., 2] + GRAVITY) * c[..., 1]).sum(1) - (m * a[..., 1] * c[..., 2]).sum(1)
-             + dspin[:, 0]) / fz
+        x = ((mz * c[:, 0]).sum(0) - (m * a[:, 0] * c[:, 2]).sum(0) - dspin[1]) / fz
+        y = ((mz * c[:, 1]).sum(0) - (m * a[:, 1] * c[:, 2]).sum(0) + dspin[0]) / fz
         return np.column_stack([x, y])
+
+    def zmp_split(self, base_rot, height, q, moving, dt: float) -> dict:
+        """The part of ``zmp_cl`` that only the base's horizontal position moves.
+
+        While the ZMP filter shifts the waist horizontally (legs re-solved, upper body,
+        base height and base rotation unchanged), every link outside ``moving`` (joint
+        ids) is carried by a pure translation d(t) = (x, y, 0): its CoM is u + d, its
+        rotation and spin do not change. The ZMP sums are then the moving links' terms
+        plus aggregates of the others: sum m(u''z+g), sum m(u''z+g)u, sum m u'' uz,
+        sum m uz and their spin rate, computed here once."""
+        F = len(q)
+        links = self._massive
+        fixed = links[~np.isin(links, moving)]
+        R, p, _ = self.joint_poses_cl(np.column_stack([np.zeros(F), np.zeros(F), height]),
+                                      base_rot, q, joints=[j for j in fixed if j > 1])
+        m = self.mass[fixed][:, None]
+        Rl = R[fixed]
+        u = p[fixed] + np.einsum("jabf,jb->jaf", Rl, self.lever[fixed])
+        acc = np.gradient(np.gradient(u, dt, axis=-1), dt, axis=-1)
+        mz = m * (acc[:, 2] + GRAVITY)
+        return {"moving": links[np.isin(links, moving)], "S0": mz.sum(axis=0),
+                "S1": (mz[:, None] * u[:, :2]).sum(axis=0),
+                "S2": (m[:, None] * acc[:, :2] * u[:, 2:3]).sum(axis=0),
+                "S3": (m * u[:, 2]).sum(axis=0),
+                "spin": self._spin(Rl, self.inertia[fixed], dt)}
+
+    def zmp_moving(self, split: dict, R, p, waist_xy, dt: float) -> np.ndarray:
+        """zmp_cl of the whole body from ``split`` (zmp_split) and the poses of the
+        moving links (component layout), the waist at ``waist_xy`` (F, 2)."""
+        links = split["moving"]
+        m = self.mass[links][:, None]
+        Rl = R[links]
+        c = p[links] + np.einsum("jabf,jb->jaf", Rl, self.lever[links])
+        a = np.gradient(np.gradient(c, dt, axis=-1), dt, axis=-1)
+        d = np.asarray(waist_xy, float).T
+        dacc = np.gradient(np.gradient(d, dt, axis=-1), dt, axis=-1)
+        dspin = np.gradient(self._spin(Rl, self.inertia[links], dt) + split["spin"], dt, axis=-1)
+        mz = m * (a[:, 2] + GRAVITY)
+        fz = mz.sum(axis=0) + split["S0"]
+        fz = np.maximum(fz, 1e-6 * self.total_mass * GRAVITY)
+        num = ((mz[:, None] * c[:, :2]).sum(axis=0) - (m[:, None] * a[:, :2] * c[:, 2:3]).sum(axis=0)
+               + split["S1"] + d * split["S0"] - split["S2"] - dacc * split["S3"])
+        x = (num[0] - dspin[1]) / fz
+        y = (num[1] + dspin[0]) / fz
+        return np.column_stack([x, y])
+
+    @staticmethod
+    def _spin(Rl, inertia, dt: float) -> np.ndarray:
+        """(3, F) sum of the links' spin momenta (rotations Rl (J, 3, 3, F), inertias
+        (J, 3, 3)). The spin uses the body-frame angular velocity (R^T Rdot), so
+        R I R^T w = R (I w_body): one batched 3x3 product, not three."""
+        Rdot = np.gradient(Rl, dt, axis=-1)
+
+        def w(i, k):     # W[i, k] - W[k, i] of W = R^T Rdot
+            return (Rl[:, :, i] * Rdot[:, :, k] - Rl[:, :, k] * Rdot[:, :, i]).sum(axis=1)
+        wb = 0.5 * np.stack([w(2, 1), w(0, 2), w(1, 0)], axis=1)          # (J, 3, F)
+        Iw = np.matmul(inertia, wb)
+        return (Rl * Iw[:, None]).sum(axis=(0, 2))
+
+    @property
+    def _massive(self) -> np.ndarray:
+        links = np.arange(1, self.njoints)
+        return links[self.mass[links] > 0]
 
     def com(self, R, p) -> np.ndarray:
         links = np.arange(1, self.njoints)
@@ -194,17 +301,21 @@ class LegIK:
         return self.legs["left"][1] + self.legs["right"][1]
 
     def _fk(self, side, base_rot, base_pos, qleg):
+        """Foot pose, joint axes and joint origins of a leg in component layout:
+        base_rot (3, 3, F), base_pos (3, F), qleg (F, 6) -> Rf (3, 3, F), pf (3, F),
+        axes [(3, F)], origins [(3, F)]."""
         chain, cols, fr, fp = self.legs[side]
         kin = self.kin
         R, p = base_rot, base_pos
+        qT = qleg.T
+        cos, sin = np.cos(qT), np.sin(qT)
         axes_w, pos_w = [], []
         for k, j in enumerate(chain):
-            p = p + R @ kin.pl_pos[j]
-            Rj = R @ kin.pl_rot[j]
-            axes_w.append(Rj[..., :, kin.axis[j]])
+            Rj, p = _place(R, p, kin.pl_rot_cl[j], kin.pl_pos[j])
+            axes_w.append(Rj[:, kin.axis[j]])
             pos_w.append(p)
-            R = Rj @ axis_rotation(kin.axis[j], qleg[:, k])
-        return R @ fr, p + R @ fp, axes_w, pos_w
+            R = _rotate_cols(Rj, kin.axis[j], cos[k], sin[k])
+        return np.matmul(fr.T, R), p + fp @ R, axes_w, pos_w
 
     def solve(self, base_pos, base_rot, foot_pos, foot_rot, q0, iterations: int = 8,
               tol: float = 1e-7):
@@ -215,55 +326,74 @@ class LegIK:
         q = np.array(q0, float, copy=True)
         resid = np.zeros((len(q), 2))
         self.too_far = np.zeros((len(q), 2))
+        Rb, pb = _to_cl(base_rot), np.ascontiguousarray(np.asarray(base_pos).T)
+        n = len(self.legs["left"][0])
+        damping = 1e-6 * np.eye(n)
         for s, side in enumerate(("left", "right")):
             chain, cols, fr, fp = self.legs[side]
             lo, hi = self.lo[cols], self.hi[cols]
             qleg = np.clip(q[:, cols], lo, hi)
-            Pt, Rt = foot_pos[side], foot_rot[side]
+            Pt = np.ascontiguousarray(np.asarray(foot_pos[side]).T)
+            Rt = _to_cl(foot_rot[side])
             # Only the frames not yet converged are iterated (an active set): warm
             # started, most frames are done after one or two steps.
             act = np.arange(len(q))
             stuck = np.zeros(len(q), int)
+            # foot and hip positions of the frames whose last FK was at their final q
+            # (converged), so that the closing FK below runs only on the others
+            pf_all, hip_all = np.empty((3, len(q))), np.empty((3, len(q)))
+            stale = np.ones(len(q), bool)
             for it in range(iterations):
                 qa = qleg[act]
-                Rf, pf, axes_w, pos_w = self._fk(side, base_rot[act], base_pos[act], qa)
-                ep = Pt[act] - pf
-                M = Rt[act] @ np.swapaxes(Rf, -1, -2)
-                er = 0.5 * np.stack([M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0],
-                                     M[:, 1, 0] - M[:, 0, 1]], axis=-1)
-                e = np.concatenate([ep, er], axis=1)
-                err = np.abs(e).max(axis=1)
+                full = len(act) == len(q)
+                Rf, pf, axes_w, pos_w = self._fk(side, Rb if full else Rb[..., act],
+                                                 pb if full else pb[:, act], qa)
+                Pa = Pt if full else Pt[:, act]
+                Ra = Rt if full else Rt[..., act]
+
+                def m(a, c):    # (Rt Rf^T)[a, c]
+                    return (Ra[a] * Rf[c]).sum(axis=0)
+                e = np.concatenate([Pa - pf, 0.5 * np.stack([m(2, 1) - m(1, 2), m(0, 2) - m(2, 0),
+                                                              m(1, 0) - m(0, 1)])])
+                err = np.abs(e).max(axis=0)
                 keep = err >= tol
+                done = act[~keep]
+                pf_all[:, done], hip_all[:, done] = pf[:, ~keep], pos_w[0][:, ~keep]
+                stale[done] = False
                 if not keep.any():
                     break
-                act, qa, pf, e, err = act[keep], qa[keep], pf[keep], e[keep], err[keep]
-                axes_w = [a[keep] for a in axes_w]
-                pos_w = [p_[keep] for p_ in pos_w]
-                J = np.empty((len(act), 6, len(chain)))
-                for k in range(len(chain)):
-                    J[:, :3, k] = np.cross(axes_w[k], pf - pos_w[k])
-                    J[:, 3:, k] = axes_w[k]
-                JT = np.swapaxes(J, 1, 2)
-                H = JT @ J + 1e-6 * np.eye(len(chain))
-                g = (JT @ e[:, :, None])[:, :, 0]
+                if not keep.all():
+                    act, qa, pf, e = act[keep], qa[keep], pf[:, keep], e[:, keep]
+                    axes_w = [a[:, keep] for a in axes_w]
+                    pos_w = [p_[:, keep] for p_ in pos_w]
+                J = np.empty((6, n, len(act)))
+                for k in range(n):
+                    J[:3, k] = _cross_cl(axes_w[k], pf - pos_w[k])
+                    J[3:, k] = axes_w[k]
+                H = np.einsum("ikf,ilf->fkl", J, J) + damping
+                g = np.einsum("ikf,if->fk", J, e)
                 dq = np.linalg.solve(H, g[:, :, None])[:, :, 0]
                 new = qa + dq
                 out = np.flatnonzero(((new < lo) | (new > hi)).any(axis=1))
-                for f in out:   # a bound binds: the box QP, warm from the clipped guess
-                    x, _, _ = solve_box_qp(H[f], g[f], lo - qa[f], hi - qa[f])
-                    new[f] = qa[f] + x
+                if len(out):    # a bound binds: the box QP (all such frames at once)
+                    x, _, _ = solve_box_qp_batch(H[out], g[out], lo - qa[out], hi - qa[out])
+                    new[out] = qa[out] + x
                 new = np.clip(new, lo, hi)
                 # a frame held by a bound that no longer moves is as good as it gets
                 moved = np.abs(new - qa).max(axis=1)
                 stuck[act] = np.where(moved < 1e-9, stuck[act] + 1, 0)
                 qleg[act] = new
+                stale[act] = True
                 act = act[stuck[act] < 2]
                 if not len(act):
                     break
-            Rf, pf, _, pos_w = self._fk(side, base_rot, base_pos, qleg)
-            resid[:, s] = np.linalg.norm(Pt - pf, axis=1)
-            hip = pos_w[0]
-            gap = np.linalg.norm(Pt - hip, axis=1) - np.linalg.norm(pf - hip, axis=1)
+            redo = np.flatnonzero(stale)
+            if len(redo):
+                _, pf_r, _, pos_r = self._fk(side, Rb[..., redo], pb[:, redo], qleg[redo])
+                pf_all[:, redo], hip_all[:, redo] = pf_r, pos_r[0]
+            pf, hip = pf_all, hip_all
+            resid[:, s] = np.linalg.norm(Pt - pf, axis=0)
+            gap = np.linalg.norm(Pt - hip, axis=0) - np.linalg.norm(pf - hip, axis=0)
             self.too_far[:, s] = np.where(resid[:, s] > 1e-4, np.sign(gap), 0.0)
             q[:, cols] = qleg
         return q, resid
@@ -274,12 +404,17 @@ class LegIK:
 
 def segment_distances(p1, q1, p2, q2) -> np.ndarray:
     """Vectorised closest distance between segments p1-q1 and p2-q2 (F, 3 each)."""
+    return segment_distances_cl(p1.T, q1.T, p2.T, q2.T)
+
+
+def segment_distances_cl(p1, q1, p2, q2) -> np.ndarray:
+    """segment_distances in component layout (3, F each)."""
     d1, d2, r = q1 - p1, q2 - p2, p1 - p2
-    a = np.einsum("fi,fi->f", d1, d1)
-    e = np.einsum("fi,fi->f", d2, d2)
-    f = np.einsum("fi,fi->f", d2, r)
-    c = np.einsum("fi,fi->f", d1, r)
-    b = np.einsum("fi,fi->f", d1, d2)
+    a = (d1 * d1).sum(axis=0)
+    e = (d2 * d2).sum(axis=0)
+    f = (d2 * r).sum(axis=0)
+    c = (d1 * r).sum(axis=0)
+    b = (d1 * d2).sum(axis=0)
     denom = a * e - b * b
     eps = 1e-12
     s = np.where(denom > eps, np.clip((b * f - c * e) / np.maximum(denom, eps), 0, 1), 0.0)
@@ -287,7 +422,7 @@ def segment_distances(p1, q1, p2, q2) -> np.ndarray:
     s = np.where(t < 0, np.clip(-c / np.maximum(a, eps), 0, 1), np.where(
         t > 1, np.clip((b - c) / np.maximum(a, eps), 0, 1), s))
     t = np.clip(t, 0, 1)
-    return np.linalg.norm((p1 + d1 * s[:, None]) - (p2 + d2 * t[:, None]), axis=1)
+    return np.linalg.norm((p1 + d1 * s) - (p2 + d2 * t), axis=0)
 
 
 class LegCapsules:
@@ -316,9 +451,17 @@ class LegCapsules:
 
     def distances(self, R, p) -> np.ndarray:
         """(F, P) signed distances (> 0 apart) of the pairs."""
-        seg = self.segments(R, p)
-        out = np.empty((len(p), len(self.pairs)))
+        return self.distances_cl(np.moveaxis(R, 0, -1), np.moveaxis(p, 0, -1))
+
+    def distances_cl(self, R, p) -> np.ndarray:
+        """distances from joint poses in component layout (R (nj, 3, 3, F), p (nj, 3, F))."""
+        seg = {}
+        for n, c in self.caps.items():
+            fj, fr, fp = self.frames[n]
+            Rl, pl = _place(R[fj], p[fj], fr, fp)
+            seg[n] = (pl + c.a @ Rl, pl + c.b @ Rl)
+        out = np.empty((p.shape[-1], len(self.pairs)))
         for k, (a, b) in enumerate(self.pairs):
-            d = segment_distances(seg[a][0], seg[a][1], seg[b][0], seg[b][1])
+            d = segment_distances_cl(seg[a][0], seg[a][1], seg[b][0], seg[b][1])
             out[:, k] = d - self.caps[a].radius - self.caps[b].radius
         return out

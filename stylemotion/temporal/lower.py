@@ -101,11 +101,21 @@ def feet(plans: list[StepPlan], start_feet: dict, times: np.ndarray) -> Feet:
         if i1 >= i0 and not plan.removed:
             t = times[i0:i1 + 1]
             t1, r1 = plan.middle(r0, rf)
-            traj = swing_trajectory(plan.t0, r0, t1, r1, plan.tf, rf, t)
-            traj[:, 2] = np.maximum(traj[:, 2], 0.0)
+            # the inspector loop rebuilds the feet every pass and refines a few STEPs:
+            # the others' swings are kept from the last build (same inputs, same swing)
+            key = (plan.t0, t1, plan.tf, y0, yf, i0, i1, r0.tobytes(), r1.tobytes(),
+                   rf.tobytes())
+            cached = getattr(plan, "_swing", None)
+            if cached is not None and cached[0] is times and cached[1] == key:
+                traj, yaw_seg = cached[2], cached[3]
+            else:
+                traj = swing_trajectory(plan.t0, r0, t1, r1, plan.tf, rf, t)
+                traj[:, 2] = np.maximum(traj[:, 2], 0.0)
+                u = (t - plan.t0) / max(plan.tf - plan.t0, 1e-9)
+                yaw_seg = y0 + (yf - y0) * _minjerk(u)
+                plan._swing = (times, key, traj, yaw_seg)
             pos[side][i0:i1 + 1] = traj
-            u = (t - plan.t0) / max(plan.tf - plan.t0, 1e-9)
-            yaw[side][i0:i1 + 1] = y0 + (yf - y0) * _minjerk(u)
+            yaw[side][i0:i1 + 1] = yaw_seg
             # in the air strictly between lift-off and landing
             inside = (t > plan.t0 + 1e-9) & (t < plan.tf - 1e-9)
             k = 0 if side == "left" else 1

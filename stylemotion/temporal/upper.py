@@ -158,12 +158,29 @@ def rate_limit(q: np.ndarray, vdt: np.ndarray) -> np.ndarray:
 
 
 def _clamped_pass(x: list, v: float, backward: bool = False) -> list:
+    """y[k] = min(max(x[k], y[k-1] - v), y[k-1] + v) (backward: from the end).
+
+    Where x itself steps within v, y equals x, so the loop only walks the runs from
+    each step beyond v until y has caught x up again (the same float operations as a
+    loop over every frame, in a fraction of the time)."""
+    if backward:
+        return _clamped_pass(x[::-1], v)[::-1]
+    xa = np.asarray(x, float)
     y = list(x)
-    rng = range(len(y) - 2, -1, -1) if backward else range(1, len(y))
-    d = 1 if backward else -1
-    for k in rng:
-        prev = y[k + d]
-        y[k] = min(max(y[k], prev - v), prev + v)
+    starts = np.flatnonzero((xa[1:] < xa[:-1] - v) | (xa[1:] > xa[:-1] + v)) + 1
+    n, done = len(y), 0
+    for k in starts.tolist():
+        if k < done:
+            continue
+        prev = y[k - 1]
+        while k < n:
+            xk = y[k]
+            prev = min(max(xk, prev - v), prev + v)
+            y[k] = prev
+            k += 1
+            if prev == xk:
+                break
+        done = k
     return y
 
 
