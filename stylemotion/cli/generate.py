@@ -2,6 +2,14 @@
 
 INPUT is a capture (BVH, C3D) or a project (.smproj). The motion goes through
 ``stylemotion.pipeline.generate``, the same path the app and batch export use.
+
+``--audio FILE`` (instead of ``--tempo``) takes the tempo from music: the beats are
+tracked (stylemotion.beats.from_audio) and the segment from each keypose on plays at
+the music's tempo at the time that keypose is danced (music and dance start
+together), divided by the capture's own tempo (its beat grid's median BPM); see
+stylemotion.temporal.music, the same rule as ``live --audio``. The result is a keypose
+tempo map (one tempo when the music's is constant); the report adds ``audio``,
+``capture_bpm`` and ``music_tempo_map`` ([time_s, bpm] pairs).
 Safety first: a motion with a fault the inspector could not fix is not exported
 unless ``--allow-faults`` is given, and then the report says so.
 """
@@ -21,6 +29,8 @@ def register(subparsers) -> None:
     p.add_argument("input", type=Path, help="capture (.bvh, .c3d) or project (.smproj)")
     p.add_argument("--robot", help="talos or g1 (default: the project's, else talos)")
     p.add_argument("--tempo", type=float, help="tempo ratio to the capture (1.2 = 20 %% faster)")
+    p.add_argument("--audio", type=Path,
+                   help="take the tempo (map) from this music file instead of --tempo")
     p.add_argument("--method", choices=("styles", "proportional"),
                    help="styles: the thesis' method (default); proportional: the baseline")
     p.add_argument("-o", "--output", type=Path, required=True,
@@ -52,13 +62,27 @@ def run(args) -> int:
     from stylemotion.export import export
     from stylemotion.export.report import check_faults, write_report
 
+    if args.audio is not None and args.tempo is not None:
+        raise StylemotionError("give --tempo or --audio, not both: --audio takes the tempo "
+                               "from the music")
     if args.tempo is not None and not args.tempo > 0:
         raise StylemotionError(f"--tempo must be a positive ratio, not {args.tempo}")
     formats = formats_for(args.output, args.format)
     project = pipeline.project_from_input(args.input, robot=args.robot)
     started = time.perf_counter()
-    result = pipeline.generate(project, tempo=args.tempo, method=args.method)
+    tempo, music = args.tempo, None
+    if args.audio is not None:
+        from stylemotion.temporal.music import music_tempo
+        from stylemotion.temporal.online import choreography_of
+
+        # the pipeline's cached stages: generate below reuses this choreography
+        chor, _ = choreography_of(project)
+        music = music_tempo(args.audio, chor.beats_s)
+        tempo = music.keypose_tempo_map(chor.keyposes_s, chor.duration_s)
+    result = pipeline.generate(project, tempo=tempo, method=args.method)
     report = dict(result.report)
+    if music is not None:
+        report.update(music.report())
     report["compute_s"] = round(time.perf_counter() - started, 4)
     refusal = check_faults(report, args.allow_faults)
     if args.report:
@@ -68,7 +92,13 @@ def run(args) -> int:
         return 1
     stem = args.output.with_suffix("")
     written = export(result.motion, result.robot, stem, formats, rate_hz=args.rate)
-    print(f"{', '.join(str(p) for p in written)}: tempo {report.get('tempo')}, "
+    print(f"{', '.join(str(p) for p in written)}: tempo {_tempo_text(report.get('tempo'))}, "
           f"max angle ratio {report.get('max_angle_ratio', float('nan')):.3f}, "
           f"max speed ratio {report.get('max_velocity_ratio', float('nan')):.3f}")
     return 0
+
+
+def _tempo_text(tempo) -> str:
+    if isinstance(tempo, (list, tuple)):
+        return "map " + ", ".join(f"{int(k)}:{float(s):.4g}" for k, s in tempo)
+    return str(tempo)

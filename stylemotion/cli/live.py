@@ -8,13 +8,16 @@ project (.smproj). ``--schedule`` pairs are "keypose index:tempo ratio".
 ``--audio FILE`` takes the tempo from music instead: the beats are tracked
 (stylemotion.beats.from_audio), and each segment plays at the music's tempo at the
 time the segment starts (music and dance start together) divided by the capture's own
-tempo (its beat grid's median BPM); it runs through the live session
+tempo (its beat grid's median BPM; stylemotion.temporal.music, the same rule as
+``generate --audio``); it runs through the live session
 (stylemotion.temporal.live) fed with the audio's tempo map, so a change larger than
 the generator allows is approached in allowed steps.
 
 The report (``--report``) has ``segments``: [{first_keypose, last_keypose, tempo,
 start_s, end_s, compute_s, ...}] with times in the output motion, and
-``max_angle_ratio`` / ``max_velocity_ratio`` of the whole grafted motion.
+``max_angle_ratio`` / ``max_velocity_ratio`` of the whole grafted motion. As
+``generate``, a grafted motion outside the joint band or the speed bound is not
+written (exit 1, the faults in the report) unless ``--allow-faults`` is given.
 """
 from __future__ import annotations
 
@@ -38,9 +41,13 @@ def register(subparsers) -> None:
     p.add_argument("--max-change", type=float, default=0.5,
                    help="largest tempo change between segments (default 0.5 = ±50 %%)")
     p.add_argument("--window", action="store_true",
-                   help="plan only a window around each segment (faster per segment)")
+                   help="plan only a window around each segment (faster per segment; "
+                        "does not hold on G1 yet)")
     p.add_argument("-o", "--output", type=Path, required=True, help="output CSV")
     p.add_argument("--report", type=Path, help="write the JSON report here")
+    p.add_argument("--allow-faults", action="store_true",
+                   help="write the CSV even if the grafted motion leaves the joint band "
+                        "or the speed bound (written into the report)")
     p.set_defaults(func=run)
 
 
@@ -66,26 +73,18 @@ def parse_schedule(text: str) -> list[tuple[int, float]]:
 
 
 def audio_feed(path, chor) -> tuple[list[tuple[float, float]], dict]:
-    """Timed tempo updates (time_s, ratio) from music, and what was measured."""
-    import numpy as np
+    """Timed tempo updates (time_s, ratio) from music, and what was measured
+    (stylemotion.temporal.music, shared with ``generate --audio``)."""
+    from stylemotion.temporal.music import music_tempo
 
-    from stylemotion import beats as beats_mod
-
-    music = beats_mod.from_audio(path)
-    grid = np.asarray(chor.beats_s, float)
-    if len(grid) < 3:
-        raise StylemotionError("the capture has no beat grid to compare the music's tempo "
-                               "with; set the project's beats")
-    capture_bpm = float(60.0 / np.median(np.diff(grid)))
-    feed = [(0.0 if i == 0 else float(t), float(bpm) / capture_bpm)
-            for i, (t, bpm) in enumerate(music.tempo_map())]
-    return feed, {"audio": str(path), "capture_bpm": round(capture_bpm, 4),
-                  "music_tempo_map": [[round(t, 4), round(b, 4)] for t, b in music.tempo_map()]}
+    music = music_tempo(path, chor.beats_s)
+    return music.feed, music.report()
 
 
 def run(args) -> int:
     from stylemotion import pipeline
-    from stylemotion.export.report import write_report
+    from stylemotion.export.report import check_faults, write_report
+    from stylemotion.robot.limits import AngleLimit, SpeedLimit
     from stylemotion.export.csv_motion import write_csv
     from stylemotion.temporal.live import LiveSession
     from stylemotion.temporal.online import OnlineGenerator, schedule_tempo
@@ -118,9 +117,18 @@ def run(args) -> int:
     report["n_keyposes"] = gen.n_keyposes
     report["planning"] = "window" if args.window else "full"
     report["total_s"] = round(time.perf_counter() - started, 4)
-    path = write_csv(motion, args.output)
+    # safety first, as generate: a grafted motion outside the band or the speed bound
+    # is not written unless asked for
+    report["faults"] = [f.to_dict(motion.rate_hz) for f in
+                        AngleLimit().find_faults(motion, gen.robot)
+                        + SpeedLimit().find_faults(motion, gen.robot)]
+    refusal = check_faults(report, args.allow_faults)
     if args.report:
         write_report(report, args.report)
+    if refusal:
+        print(f"stylemotion: {refusal}", file=sys.stderr)
+        return 1
+    path = write_csv(motion, args.output)
     print(f"{path}: {len(gen.segments)} segments, tempi {sorted(set(gen.tempi))}, "
           f"max angle ratio {report['max_angle_ratio']:.3f}, "
           f"max speed ratio {report['max_velocity_ratio']:.3f}", file=sys.stdout)

@@ -17,7 +17,12 @@ Tempo sources
   ``(time_s, tempo)`` or bare tempo floats; each time a segment is due, every
   pending update is drained and the newest wins (the time stamps are ignored).
 
-Feeding it from music (not done here; two ready paths):
+Feeding it from music. A music file known in advance:
+``stylemotion.temporal.music.music_tempo(path, generator.chor.beats_s).feed`` is a
+timed feed (beats tracked by librosa, the tempo as a ratio to the capture's beat
+grid); this is what ``stylemotion live --audio`` runs, and ``generate --audio`` turns
+the same music into the equivalent keypose tempo map. Live music (not done here; two
+ready paths):
 
 * MIDI clock with ``mido``: 24 clock messages per quarter note; in a
   ``mido.open_input(callback=...)`` callback keep the last 24 ``time.perf_counter()``
@@ -45,10 +50,11 @@ The API a robot bridge uses
 loop). A segment is generated ``lead_s`` before it plays when the session is paced
 (``realtime=True``: it sleeps until ``start_s - lead_s - compute margin``); the default
 (unpaced) generates as fast as it can, which is what tests and offline runs want. A
-segment currently takes 40-110 % of its duration to compute with
-``OnlineGenerator(..., window=True)`` (a tempo change in the default full mode: 2-3x),
-see online.py, so on a robot use ``lead_s`` of at least one segment's compute time
-(two segments is safe) and start the session that long before the music.
+segment that re-plans currently takes up to about 60 % of its duration on TALOS and
+up to about 125 % on G1 (a segment at an unchanged tempo: under 1 %;
+benchmarks/bench_online.py, see online.py), so on a robot use ``lead_s`` of at least one segment's compute time
+(two segments is safe) and start the session that long before the music. On G1 use
+full planning (the default): window planning does not hold there yet.
 """
 from __future__ import annotations
 

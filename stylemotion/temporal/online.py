@@ -21,7 +21,11 @@ How a segment is made (a pragmatic use of the temporal-scaling machinery):
      the new trajectory with a stiffness ramped up over the first ``ramp_frames``;
      its speed is clamped between bounds that fall linearly to zero within ``alpha``
      of the joint band's edges and never exceed the speed bound, so the band and
-     the speed bound hold by construction.
+     the speed bound hold by construction. The new trajectory's own acceleration is
+     fed forward, so the filter only removes the jump: where there is none the
+     segment is the plan itself (the plan's ZMP holds), where there is one it decays
+     critically damped. (Feedback alone lagged G1's arms and waist joints by up to
+     0.02 rad and put its ZMP 4 cm outside the support polygon.)
    * lower body and waist vertical: keyposes sit in STANDs where the feet rest and
      the waist's vertical speed is zero, so the new segment starts where the last
      STAND left them; the tiny residual (the whole plan is re-solved) is removed
@@ -53,11 +57,18 @@ Two planning modes:
   ZMP filter), the feet starting where the grafted motion had them. Cost per
   segment follows the window's length, not the dance's.
 
-Weak point, said plainly: a plan costs what ``scale`` costs on its span (about 2-3 s
-for the whole 11 s sample, 0.3-1.1 s per window), so a segment takes 40-110 % of its
-duration in window mode and 230-400 % at a tempo change in full mode, far from the
-issue's 2 % goal; a live robot must be fed ahead of time (see
-``stylemotion.temporal.live``). ``benchmarks/bench_online.py`` prints the figures.
+Weak points, said plainly:
+
+* a plan costs what ``scale`` costs on its span, so a segment that re-plans takes
+  far more than the issue's 2 % of its duration (``benchmarks/bench_online.py``,
+  2026-12-14, while scale's speed work was under way: TALOS 40-60 % in full mode,
+  17-24 % per window; G1 60-125 % in full mode); a segment that reuses its plan
+  takes 0.2-0.6 %. A live robot must be fed ahead of time (see
+  ``stylemotion.temporal.live``).
+* window planning on G1 does not hold: ``scale`` on the windows that start mid-dance
+  ends with the feet missing their targets (reach faults), and the grafts then meet
+  leg jumps of ~3 rad (tests/test_online_g1.py, xfail). Full planning holds every
+  bound on G1 and TALOS.
 """
 from __future__ import annotations
 
@@ -86,14 +97,26 @@ def quintic(u):
 def pollard_track(target: np.ndarray, dt: float, start_angle: np.ndarray,
                   start_speed: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                   vmax: np.ndarray, ks: float = POLLARD_KS,
-                  ramp_frames: int = POLLARD_RAMP_FRAMES, alpha=None) -> np.ndarray:
+                  ramp_frames: int = POLLARD_RAMP_FRAMES, alpha=None,
+                  target_before=None) -> np.ndarray:
     """Eq. 3.5-3.10: (T, N) angles tracking ``target`` (T, N) from the state
     (start_angle, start_speed) one frame before target[0].
 
-    theta_dd = 2 ks (theta_d_target - theta_d_F) + ks^2 (theta_target - theta_F);
+    theta_dd = theta_dd_target + 2 ks (theta_d_target - theta_d_F)
+               + ks^2 (theta_target - theta_F);
     theta_d_F is clamped to [vL(theta_F), vU(theta_F)], which equal -vmax, vmax and
     fall linearly to zero within ``alpha`` (N,) of ``lower`` / ``upper``; ks ramps
-    up linearly over the first ``ramp_frames`` frames."""
+    up linearly over the first ``ramp_frames`` frames.
+
+    The target's own acceleration is fed forward (the thesis' eq. 3.6 has only the
+    two feedback terms): the filter then acts on the deviation from the target, so a
+    graft with no jump reproduces the target exactly and a jump decays as a
+    critically damped error. Without it the filter lags an accelerating target by
+    theta_dd / ks^2 (0.02 rad on G1's wrists, more while ks ramps up), and on a light
+    robot the lag's acceleration moves the ZMP by centimetres (G1: 4 cm).
+
+    ``target_before`` (2, N): the target at the two frames before target[0], which
+    give its speed there; default: extrapolated from target[0..1] at constant speed."""
     target = np.asarray(target, float)
     T, n = target.shape
     lower, upper, vmax = (np.broadcast_to(np.asarray(a, float), (n,)) for a in (lower, upper, vmax))
@@ -101,26 +124,31 @@ def pollard_track(target: np.ndarray, dt: float, start_angle: np.ndarray,
         alpha = POLLARD_ALPHA * (upper - lower)
     # alpha >= vmax dt keeps the filter from stepping over the band's edge (eq. 3.9)
     alpha = np.maximum(np.broadcast_to(np.asarray(alpha, float), (n,)), vmax * dt * 1.001)
+    if target_before is None:
+        step = target[1] - target[0] if T > 1 else np.zeros(n)
+        target_before = np.stack([target[0] - 2 * step, target[0] - step])
+    before = np.asarray(target_before, float).reshape(2, n)
     out = np.empty_like(target)
     theta = np.asarray(start_angle, float).copy()
     speed = np.asarray(start_speed, float).copy()
-    prev_target = theta.copy()
+    prev_target = before[1].copy()
+    prev_target_speed = (before[1] - before[0]) / dt
     for i in range(T):
         k = ks * min(1.0, (i + 1) / max(ramp_frames, 1))
-        if i > 0:
-            target_speed = (target[i] - prev_target) / dt            # eq. 3.5
-        else:      # the target's own speed at its first frame (one-sided difference)
-            target_speed = (target[1] - target[0]) / dt if T > 1 else np.zeros(n)
-        # eq. 3.6, with the position error taken at the frame being produced (the
-        # thesis' indexing tracks the target one frame late)
-        acc = 2.0 * k * (target_speed - speed) + k * k * (target[i] - theta - speed * dt)
+        target_speed = (target[i] - prev_target) / dt                # eq. 3.5
+        # the deviation from the target one frame back, in position and speed
+        e_x = theta - prev_target
+        e_v = speed - prev_target_speed
+        # eq. 3.6 on the deviation (semi-implicit Euler), plus the target's own step
+        e_v = e_v - (2.0 * k * e_v + k * k * e_x) * dt
+        new_speed = target_speed + e_v
         v_up = vmax * np.minimum(1.0, (upper - theta) / alpha)
         v_lo = -vmax * np.minimum(1.0, (theta - lower) / alpha)
-        speed = np.clip(speed + acc * dt, v_lo, np.maximum(v_up, v_lo))
+        speed = np.clip(new_speed, v_lo, np.maximum(v_up, v_lo))
         speed = np.clip(speed, -vmax, vmax)
         theta = theta + speed * dt
         out[i] = theta
-        prev_target = target[i]
+        prev_target, prev_target_speed = target[i], target_speed
     return out
 
 
@@ -369,7 +397,8 @@ class OnlineGenerator:
         q[:, uc] = pollard_track(q[:, uc], dt, prev_q[-1, uc],
                                  (prev_q[-1, uc] - prev_q[-2, uc]) / dt,
                                  robot.safe_lower[uc], robot.safe_upper[uc],
-                                 robot.safe_velocity[uc] * (1 - 1e-4))
+                                 robot.safe_velocity[uc] * (1 - 1e-4),
+                                 target_before=q0[:, uc])
         jumps = {"waist_m": round(float(np.linalg.norm(dp)), 6),
                  "waist_speed_m_s": round(float(np.linalg.norm(dv)), 6),
                  "legs_rad": round(float(np.abs(dq).max()) if len(dq) else 0.0, 6),

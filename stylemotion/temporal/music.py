@@ -1,0 +1,111 @@
+"""Tempo from music for a dance: the music's tempo as a ratio to the capture's tempo.
+
+``music_tempo(path, beats_s)`` tracks the beats of a music file
+(``stylemotion.beats.from_audio``) and compares its tempo map with the capture's own
+tempo, the median BPM of the choreography's beat grid ``beats_s``. The result,
+``MusicTempo``, gives the tempo two ways, one per consumer:
+
+* ``feed``: timed updates ``[(time_s, ratio), ...]`` in performance time (music and
+  dance start together), what ``stylemotion.temporal.live.LiveSession`` reads
+  (``stylemotion live --audio``);
+* ``keypose_tempo_map(keyposes_s, duration_s)``: the keypose tempo map
+  ``[(first_keypose, ratio), ...]`` that ``stylemotion.temporal.scale`` (through
+  ``pipeline.generate``) reads (``stylemotion generate --audio``), or one float when
+  the music's tempo does not change over the dance.
+
+Both follow one rule: the segment that starts at keypose k plays at the music's
+tempo at the time keypose k is danced (its output time, which the tempi before it
+decide). A tempo map gives the lead-in (before keypose 0) the tempo of keypose 0,
+so keypose 0's time is solved for as a fixed point. After the music's last beat its
+last tempo holds.
+
+It lives in ``stylemotion.temporal`` rather than in ``stylemotion.beats`` because it
+is about keypose-anchored time (segments, output times) of a choreography; beats.py
+knows beat grids only.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from stylemotion.errors import StylemotionError
+
+
+def capture_bpm(beats_s) -> float:
+    """The capture's own tempo: the median BPM of its beat grid."""
+    grid = np.asarray(beats_s, float)
+    if len(grid) < 3:
+        raise StylemotionError("the capture has no beat grid to compare the music's tempo "
+                               "with; set the project's beats")
+    return float(60.0 / np.median(np.diff(grid)))
+
+
+@dataclass
+class MusicTempo:
+    path: str
+    capture_bpm: float
+    bpm_map: list              # [(time_s, bpm)], the music's tempo map as tracked
+    # (its first entry sits on the first beat; that tempo holds from 0: music and
+    # dance start together)
+
+    @property
+    def feed(self) -> list[tuple[float, float]]:
+        """Timed tempo updates (time_s, ratio to the capture's tempo), the first at 0."""
+        return [(0.0 if i == 0 else float(t), float(b) / self.capture_bpm)
+                for i, (t, b) in enumerate(self.bpm_map)]
+
+    def ratio_at(self, t: float) -> float:
+        """The music's tempo at performance time ``t`` as a ratio to the capture's."""
+        ratio = self.bpm_map[0][1]
+        for start, bpm in self.bpm_map:
+            if start <= t + 1e-9:
+                ratio = bpm
+        return float(ratio) / self.capture_bpm
+
+    def keypose_tempo_map(self, keyposes_s, duration_s: float):
+        """[(first_keypose, ratio), ...] with each keypose's entry the music's tempo at
+        the keypose's output time; a float when it is one tempo throughout."""
+        kp = np.sort(np.asarray(keyposes_s, float))
+        kp = kp[(kp > 0.0) & (kp < float(duration_s))]      # as TimeWarp.build keeps them
+        if len(kp) == 0:
+            return self.ratio_at(0.0)
+        tempi = [self._lead_in_tempo(float(kp[0]))]
+        t = float(kp[0]) / tempi[0]                          # output time of keypose 0
+        for k in range(1, len(kp)):
+            t += float(kp[k] - kp[k - 1]) / tempi[-1]
+            tempi.append(self.ratio_at(t))
+        entries = []
+        for k, ratio in enumerate(tempi):
+            if not entries or entries[-1][1] != ratio:
+                entries.append((k, ratio))
+        return entries[0][1] if len(entries) == 1 else entries
+
+    def _lead_in_tempo(self, kp0: float) -> float:
+        """The ratio r with r = ratio_at(kp0 / r): keypose 0 danced at the tempo the
+        music has when it is danced (the earliest such time; if a change right there
+        has none, the music's first tempo)."""
+        starts = [0.0] + [float(t) for t, _ in self.bpm_map[1:]] + [np.inf]
+        for i, (_, bpm) in enumerate(self.bpm_map):
+            r = float(bpm) / self.capture_bpm
+            if starts[i] - 1e-9 <= kp0 / r < starts[i + 1]:
+                return r
+        return self.ratio_at(0.0)
+
+    def report(self) -> dict:
+        return {"audio": self.path, "capture_bpm": round(self.capture_bpm, 4),
+                "music_tempo_map": [[round(t, 4), round(b, 4)] for t, b in self.bpm_map]}
+
+
+def music_tempo(path, beats_s) -> MusicTempo:
+    """Beats tracked in the music file ``path`` against the capture's beat grid
+    ``beats_s`` (seconds); see the module doc."""
+    from stylemotion import beats as beats_mod
+
+    bpm = capture_bpm(beats_s)          # checked before the (slower) beat tracking
+    music = beats_mod.from_audio(path)
+    return MusicTempo(path=str(path), capture_bpm=bpm,
+                      bpm_map=[(float(t), float(b)) for t, b in music.tempo_map()])
+
+
+__all__ = ["MusicTempo", "capture_bpm", "music_tempo"]

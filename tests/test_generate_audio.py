@@ -1,0 +1,196 @@
+"""`stylemotion generate --audio` (issue 6): the music's tempo becomes a keypose tempo
+map; on the sample project (100 BPM) with the project's own clicks at a known tempo,
+the report's tempo is within 2 % of the truth, the exported CSV's keyposes land on the
+frames the true tempo puts them on, and the joint band and speed bound hold on the CSV
+read back. Also: the rule of stylemotion.temporal.music, and generate and live agree."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from stylemotion.beats import synth_clicks
+from stylemotion.cli import main
+from stylemotion.export.csv_motion import read_csv
+from stylemotion.robot.limits import AngleLimit, SpeedLimit
+from stylemotion.temporal.music import MusicTempo
+
+PROJECT = Path(__file__).resolve().parents[1] / "projects" / "folk_dance.smproj"
+CAPTURE_BPM = json.loads(PROJECT.read_text())["beats"]["tempo_bpm"]      # 100
+# the music's true tempo (time_s, bpm); the change falls between two keyposes' times
+CONSTANT = [(0.0, 1.2 * CAPTURE_BPM)]
+CHANGING = [(0.0, 1.1 * CAPTURE_BPM), (7.9, 1.25 * CAPTURE_BPM)]
+
+
+@pytest.fixture(scope="module")
+def chor():
+    from stylemotion import pipeline
+    from stylemotion.temporal.online import choreography_of
+
+    project = pipeline.project_from_input(PROJECT, robot="talos")
+    return choreography_of(project)
+
+
+def true_keypose_times(chor, bpm_map):
+    """Output time of each keypose and of the end when the segment from each keypose on
+    plays at the true music tempo at that keypose's time (the lead-in at the first)."""
+    choreography, _ = chor
+    kp = np.sort(np.asarray(choreography.keyposes_s, float))
+    anchors = np.concatenate([[0.0], kp, [choreography.duration_s]])
+
+    def ratio(t):
+        return [b for s, b in bpm_map if s <= t][-1] / CAPTURE_BPM
+
+    times, tempi, t = [], [], 0.0
+    for j in range(len(anchors) - 1):
+        r = ratio(t) if j else ratio(anchors[1] / ratio(0.0))
+        tempi.append(r)
+        t += (anchors[j + 1] - anchors[j]) / r
+        times.append(t)
+    return np.array(times), tempi      # times[k]: keypose k (the last: the end)
+
+
+def run_generate(folder, bpm_map, name):
+    audio = folder / f"{name}.wav"
+    synth_clicks(audio, bpm_map, 24.0)
+    out, rep = folder / f"{name}.csv", folder / f"{name}.json"
+    code = main(["generate", str(PROJECT), "--robot", "talos", "--audio", str(audio),
+                 "-o", str(out), "--report", str(rep)])
+    assert code == 0
+    return audio, json.loads(rep.read_text()), read_csv(out)
+
+
+@pytest.fixture(scope="module")
+def constant(chor, tmp_path_factory):
+    return run_generate(tmp_path_factory.mktemp("audio_const"), CONSTANT, "const")
+
+
+@pytest.fixture(scope="module")
+def changing(chor, tmp_path_factory):
+    return run_generate(tmp_path_factory.mktemp("audio_change"), CHANGING, "change")
+
+
+def true_tempo(chor, bpm_map):
+    """The tempo (a float, or a keypose tempo map) the true music tempo gives."""
+    _, tempi = true_keypose_times(chor, bpm_map)
+    entries = []
+    for j, r in enumerate(tempi[1:]):          # segment j + 1 starts at keypose j
+        if not entries or entries[-1][1] != r:
+            entries.append((j, r))
+    return entries[0][1] if len(entries) == 1 else entries
+
+
+def reference(chor, bpm_map):
+    """The dance generated at the true tempo (the pipeline, no audio)."""
+    from stylemotion import pipeline
+
+    project = pipeline.project_from_input(PROJECT, robot="talos")
+    return pipeline.generate(project, tempo=true_tempo(chor, bpm_map))
+
+
+def check_timing_and_bounds(chor, report, back, bpm_map):
+    choreography, robot = chor
+    rate = back.rate_hz
+    times, _ = true_keypose_times(chor, bpm_map)
+    out = np.array(report["keyposes_output_s"])
+    assert len(out) == len(times) - 1
+    assert np.abs(out - times[:-1]).max() <= 1.0 / rate, np.abs(out - times[:-1]).max()
+    # (the CSV ends on the last whole frame at or before the end)
+    assert abs(back.duration_s - times[-1]) <= 1.0 / rate + 1e-6
+    # on the CSV itself: each keypose's posture (the whole body, as the dance at the true
+    # tempo has it on its keypose frames) is reached on the frame the true tempo gives
+    # it, not a frame before or after
+    ref = reference(chor, bpm_map)
+    ref_frames = np.round(np.array(ref.report["keyposes_output_s"]) * rate).astype(int)
+    frames = np.round(times[:-1] * rate).astype(int)
+    assert np.abs(ref_frames - frames).max() <= 1
+
+    def error(offset):
+        return np.sqrt(np.mean((back.q[frames + offset] - ref.motion.q[ref_frames]) ** 2,
+                               axis=1))
+
+    assert error(0).max() <= 0.01, error(0).round(4)
+    offsets = list(range(-3, 4))
+    mean = [float(error(o).mean()) for o in offsets]
+    print(f"keypose posture RMS on the true frames: max {error(0).max():.5f} rad; mean by "
+          f"frame offset {dict(zip(offsets, np.round(mean, 5)))}")
+    assert abs(offsets[int(np.argmin(mean))]) <= 1, dict(zip(offsets, np.round(mean, 5)))
+    assert AngleLimit().ratio(back, robot).max() <= 0.8 + 1e-6
+    assert SpeedLimit().ratio(back, robot).max() <= 0.65 + 1e-6
+
+
+def test_constant_music_tempo_gives_one_tempo(chor, constant):
+    audio, report, back = constant
+    assert report["audio"] == str(audio)
+    assert report["capture_bpm"] == pytest.approx(CAPTURE_BPM, rel=0.02)
+    assert len(report["music_tempo_map"]) == 1
+    assert report["music_tempo_map"][0][1] == pytest.approx(CONSTANT[0][1], rel=0.02)
+    assert isinstance(report["tempo"], float)
+    assert report["tempo"] == pytest.approx(1.2, rel=0.02)
+    check_timing_and_bounds(chor, report, back, CONSTANT)
+
+
+def test_changing_music_tempo_gives_a_keypose_tempo_map(chor, changing):
+    _, report, back = changing
+    _, tempi = true_keypose_times(chor, CHANGING)
+    # the keypose from which the faster tempo plays: the first danced after 7.9 s
+    first_fast = next(k for k in range(1, len(tempi)) if tempi[k] > tempi[0]) - 1
+    assert 3 <= first_fast <= len(tempi) - 4            # a real change mid-dance
+    tmap = report["tempo"]
+    assert [int(k) for k, _ in tmap] == [0, first_fast]
+    assert tmap[0][1] == pytest.approx(1.1, rel=0.02)
+    assert tmap[1][1] == pytest.approx(1.25, rel=0.02)
+    music = report["music_tempo_map"]
+    assert [b for _, b in music] == pytest.approx([110.0, 125.0], rel=0.02)
+    assert abs(music[1][0] - CHANGING[1][0]) <= 60.0 / 125.0       # within one beat
+    check_timing_and_bounds(chor, report, back, CHANGING)
+
+
+def test_live_and_generate_take_the_same_tempi_from_the_same_music(chor, changing, tmp_path):
+    """live --audio (segment by segment) plays each segment at the tempo generate --audio
+    gives it, and its segments start at generate's keypose times."""
+    from stylemotion.temporal import segment_tempi
+
+    audio, report, back = changing
+    out, rep = tmp_path / "live.csv", tmp_path / "live.json"
+    assert main(["live", str(PROJECT), "--robot", "talos", "--audio", str(audio),
+                 "-o", str(out), "--report", str(rep)]) == 0
+    live = json.loads(rep.read_text())
+    segs = live["segments"]
+    n_kp = len(report["keyposes_output_s"])
+    assert len(segs) == n_kp + 1
+    assert [s["tempo"] for s in segs] == pytest.approx(
+        list(segment_tempi(n_kp, [tuple(e) for e in report["tempo"]])), rel=1e-9)
+    starts = np.array([s["start_s"] for s in segs[1:]])
+    assert np.abs(starts - np.array(report["keyposes_output_s"])).max() <= 1.0 / back.rate_hz
+    assert live["capture_bpm"] == report["capture_bpm"]
+    assert live["music_tempo_map"] == report["music_tempo_map"]
+
+
+def test_audio_and_tempo_together_are_refused(tmp_path, capsys):
+    code = main(["generate", str(PROJECT), "--audio", str(tmp_path / "x.wav"),
+                 "--tempo", "1.2", "-o", str(tmp_path / "x.csv")])
+    assert code == 2
+    assert "--tempo or --audio, not both" in capsys.readouterr().err
+    # a missing audio file is a user error too, not a crash
+    assert main(["generate", str(PROJECT), "--audio", str(tmp_path / "missing.wav"),
+                 "-o", str(tmp_path / "x.csv")]) == 2
+
+
+def test_keypose_tempo_map_follows_the_music_at_each_keyposes_time():
+    """The rule without audio: 100 BPM capture, music 100 -> 150 BPM at 3 s, keyposes
+    every second (source time)."""
+    music = MusicTempo("m", 100.0, [(0.0, 100.0), (3.0, 150.0)])
+    kp = [1.0, 2.0, 3.0, 4.0, 5.0]
+    # keypose 2 is danced at 3.0 s (ratio 1.5 from it on), keypose 3 at 3.67 s
+    assert music.keypose_tempo_map(kp, 6.0) == [(0, 1.0), (2, 1.5)]
+    assert music.feed == [(0.0, 1.0), (3.0, 1.5)]
+    assert MusicTempo("m", 100.0, [(0.0, 120.0)]).keypose_tempo_map(kp, 6.0) == 1.2
+    # a change before keypose 0 is danced: the lead-in shares keypose 0's tempo, so
+    # keypose 0 at 1.5 is danced at 0.67 s, after the change at 0.6 s: one tempo
+    early = MusicTempo("m", 100.0, [(0.0, 100.0), (0.6, 150.0)])
+    assert early.keypose_tempo_map(kp, 6.0) == 1.5
+    # keyposes at 0 or the end are not anchors (as TimeWarp.build drops them)
+    assert music.keypose_tempo_map([0.0] + kp + [6.0], 6.0) == [(0, 1.0), (2, 1.5)]
