@@ -3,6 +3,7 @@
 Exit status 0 when the robot stayed up, 1 when it fell (2 for a user error)."""
 from __future__ import annotations
 
+import argparse
 import json
 
 
@@ -18,8 +19,12 @@ def register(subparsers) -> None:
     parser.add_argument("--report", metavar="SIM.json", help="write the report as JSON")
     parser.add_argument("--series", action="store_true",
                         help="include per-frame series (base height, ZMPs, errors) in the report")
-    parser.add_argument("--feedforward", action="store_true",
-                        help="add inverse-dynamics torques to the position servos")
+    parser.add_argument("--feedforward", action=argparse.BooleanOptionalAction, default=True,
+                        help="add the plan's inverse-dynamics torques to the position servos, "
+                             "as the robot's controller does (default: on)")
+    parser.add_argument("--stabilizer", action=argparse.BooleanOptionalAction, default=True,
+                        help="the robot's balance layer: capture-point feedback through the "
+                             "ankles (default: on)")
     parser.add_argument("--fixed-base", action="store_true",
                         help="hold the base where it stands (upper-body motions)")
     parser.add_argument("--no-torque-limits", action="store_true",
@@ -46,6 +51,7 @@ def run(args) -> int:
     robot = load_robot(args.robot)
     robot.check_joint_names(motion.joint_names)
     report = rollout(motion, robot, feedforward=args.feedforward, fixed_base=args.fixed_base,
+                     stabilizer=args.stabilizer,
                      torque_limits=not args.no_torque_limits, fall_height_fraction=fraction)
     result = report.to_dict(series=args.series)
     result["motion"] = str(args.motion)

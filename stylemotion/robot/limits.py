@@ -129,3 +129,41 @@ def find_faults(motion: RobotMotion, robot, limits=None) -> list[Fault]:
     for limit in limits or default_limits():
         faults.extend(limit.find_faults(motion, robot))
     return sorted(faults, key=lambda f: (f.start_frame, f.kind, f.subject))
+
+
+# Soft band edge: the last SOFT_EDGE_FRACTION of each half-band (at most SOFT_EDGE_MAX_RAD)
+# bends a joint track onto the edge instead of cutting it there.
+SOFT_EDGE_FRACTION = 0.25
+SOFT_EDGE_MAX_RAD = 0.15
+
+
+def soft_clip(q: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+              fraction: float = SOFT_EDGE_FRACTION,
+              max_width: float = SOFT_EDGE_MAX_RAD) -> np.ndarray:
+    """Joint tracks (F, N) kept inside [lower, upper] without a corner at the edge.
+
+    np.clip stops a joint dead at the band edge: one frame's deceleration from full
+    speed, 100-150 rad/s^2 on a TALOS arm, 8x its shoulder's torque limit. Here the
+    last ``w`` of the band (``fraction`` of the half-band, at most ``max_width``) is a
+    tanh knee, y = e - w tanh((e - x) / w) mirrored at each edge: slope 1 inside,
+    never above 1 (speeds never grow), C2 at the knee, and the deceleration a joint
+    arriving at speed v gets is at most 0.77 v^2 / w. Values more than w inside the
+    band are unchanged."""
+    q = np.asarray(q, float)
+    lower = np.broadcast_to(np.asarray(lower, float), q.shape[-1:])
+    upper = np.broadcast_to(np.asarray(upper, float), q.shape[-1:])
+    width = np.minimum(fraction * 0.5 * (upper - lower), max_width)
+    width = np.where(width > 0, width, np.finfo(float).tiny)
+    top, bottom = upper - width, lower + width
+    out = q.copy()
+    high = q > top
+    low = q < bottom
+    if high.any():
+        w = np.broadcast_to(width, q.shape)[high]
+        out[high] = np.broadcast_to(top, q.shape)[high] + w * np.tanh(
+            (q[high] - np.broadcast_to(top, q.shape)[high]) / w)
+    if low.any():
+        w = np.broadcast_to(width, q.shape)[low]
+        out[low] = np.broadcast_to(bottom, q.shape)[low] - w * np.tanh(
+            (np.broadcast_to(bottom, q.shape)[low] - q[low]) / w)
+    return out

@@ -1,9 +1,13 @@
 """Physics check: play a RobotMotion on the simulated robot and report whether it stays up.
 
 The joint angles of the motion become the targets of the position servos (linearly
-interpolated between motion frames at the physics rate); optionally an
-inverse-dynamics feed-forward is added. The base is free: whether the robot balances
-is decided by the physics, not by the motion's base trajectory.
+interpolated between motion frames at the physics rate). By default the robot's
+controller is modelled as a humanoid's is: the plan's inverse-dynamics torques are fed
+forward to the servos (without them the stiff servos lag under load and a dance with
+single supports tips over within seconds), and a balance stabilizer corrects the
+capture point through the ankles (stylemotion.sim.stabilizer); both can be switched
+off. The base is free: whether the robot balances is decided by the physics, not by
+the motion's base trajectory.
 
 Start state: the first frame's pose, shifted vertically so the lowest sole point
 touches the floor exactly (forward kinematics, no guessed height), at rest; the robot
@@ -28,6 +32,7 @@ from stylemotion.errors import Cancelled, StylemotionError
 from stylemotion.motion import Fault, RobotMotion
 from stylemotion.sim.scene import lowest_sole_point, qpos_from_motion, scene, scene_info
 from stylemotion.balance import zmp_from_motion
+from stylemotion.sim.stabilizer import AnkleStabilizer
 
 FALL_HEIGHT_FRACTION = 0.5
 SETTLE_S = 0.5
@@ -44,6 +49,7 @@ class RolloutReport:
     robot: str
     feedforward: bool
     fixed_base: bool
+    stabilizer: bool
     duration_s: float
     simulated_s: float
     fell: bool
@@ -75,7 +81,8 @@ class RolloutReport:
             return value
 
         out = {
-            "robot": self.robot, "feedforward": self.feedforward, "fixed_base": self.fixed_base,
+            "robot": self.robot, "feedforward": self.feedforward, "stabilizer": self.stabilizer,
+            "fixed_base": self.fixed_base,
             "duration_s": self.duration_s, "simulated_s": self.simulated_s,
             "fell": self.fell, "fell_at_s": self.fell_at_s, "fall_reason": self.fall_reason,
             "nominal_base_height_m": self.nominal_base_height_m,
@@ -142,14 +149,18 @@ def _plan_derivatives(model, qpos: np.ndarray, dt: float) -> tuple[np.ndarray, n
     return qvel, qacc
 
 
-def rollout(motion: RobotMotion, robot, feedforward: bool = False, *, fixed_base: bool = False,
-            torque_limits: bool = True, settle_s: float = SETTLE_S,
+def rollout(motion: RobotMotion, robot, feedforward: bool = True, *, fixed_base: bool = False,
+            stabilizer: bool = True, torque_limits: bool = True, settle_s: float = SETTLE_S,
             fall_height_fraction: float = FALL_HEIGHT_FRACTION,
-            stop_on_fall: bool = True, progress=None) -> RolloutReport:
+            stop_on_fall: bool = True, push: tuple | None = None,
+            progress=None) -> RolloutReport:
     """Simulate ``motion`` on ``robot`` (a stylemotion.robot.RobotModel) and report.
 
     ``feedforward`` adds the planned motion's inverse-dynamics joint torques to the
-    servos (see :func:`_feedforward`). ``progress(done_s, total_s)`` may return False to cancel
+    servos (see :func:`_feedforward`); ``stabilizer`` adds the robot's balance layer
+    (stylemotion.sim.stabilizer: capture-point feedback through the ankles).
+    ``push`` = (start_s, duration_s, (fx, fy, fz) newtons) pushes the base's centre of
+    mass during the motion: a robustness probe. ``progress(done_s, total_s)`` may return False to cancel
     (stylemotion.errors.Cancelled)."""
     if motion.n_frames < 2:
         raise StylemotionError("the physics check needs a motion of at least two frames")
@@ -232,16 +243,35 @@ def rollout(motion: RobotMotion, robot, feedforward: bool = False, *, fixed_base
     planned_torque = _feedforward(model, info, plan, plan_qvel, plan_qacc)
     ff_torque = planned_torque if feedforward else None
     torque_ratio = np.abs(planned_torque) / np.where(effort > 0, effort, np.inf)
+    balance = (AnkleStabilizer(model, info, plan, rate, plan_soles)
+               if stabilizer and not info.fixed_base else None)
+    ff_now = np.zeros(len(motors))
     steps_done = 0
     last_frame = 0
     # Measurements once per motion frame; servo targets move at every physics step.
     for k in range(1, n if fell_at is None else 1):
-        if feedforward:
-            data.ctrl[motors] = ff_torque[k - 1]   # clamped with the servo at the joint
+        ff_now[:] = ff_torque[k - 1] if feedforward else 0.0
+        data.ctrl[motors] = ff_now              # clamped with the servo at the joint
         end_step = int(round(k / rate / dt_sim))
+        force_sum, moment_sum, force_steps = 0.0, np.zeros(2), 0
+        frame_steps = end_step - steps_done
         while steps_done < end_step:
             alpha = steps_done * dt_sim * rate - (k - 1)
             set_ctrl((1 - alpha) * targets[k - 1] + alpha * targets[k])
+            if push is not None:
+                now = steps_done * dt_sim
+                pushing = push[0] <= now < push[0] + push[1]
+                data.xfrc_applied[info.root_body, :3] = push[2] if pushing else 0.0
+            if not info.fixed_base:
+                step_cop, step_force, step_loads, _ = _floor_contacts(
+                    model, data, floor, sole_ids, is_foot)
+                if step_force > 0 and np.isfinite(step_cop).all():
+                    force_sum += step_force
+                    moment_sum += step_force * step_cop
+                    force_steps += 1
+                if balance is not None:
+                    data.ctrl[motors] = ff_now + balance.torques(
+                        data, k - 1 + alpha, step_loads, data.geom_xpos[sole_ids, :2])
             mujoco.mj_step(model, data)
             steps_done += 1
         last_frame = k
@@ -254,8 +284,10 @@ def rollout(motion: RobotMotion, robot, feedforward: bool = False, *, fixed_base
             z = float(data.qpos[2])
             base_height[k] = z
             min_height = min(min_height, z)
-            if total > stance_force:
-                zmp_meas[k] = cop
+            # Measured ZMP: the centre of pressure averaged over the frame's physics
+            # steps (force-weighted), as a force plate sampled at the motion rate sees it.
+            if force_steps and force_sum / max(frame_steps, 1) > stance_force:
+                zmp_meas[k] = moment_sum / force_sum
             soles_xy = data.geom_xpos[sole_ids, :2]
             slip_now = 0.0
             for side in (0, 1):       # slip: per foot while it bears weight
@@ -288,6 +320,7 @@ def rollout(motion: RobotMotion, robot, feedforward: bool = False, *, fixed_base
     worst_torque = int(np.argmax(torque_ratio.max(0))) if torque_ratio.size else 0
     return RolloutReport(
         robot=str(robot.name), feedforward=bool(feedforward), fixed_base=info.fixed_base,
+        stabilizer=balance is not None,
         duration_s=motion.duration_s, simulated_s=last_frame / rate,
         fell=fell_at is not None, fell_at_s=fell_at, fall_reason=reason,
         nominal_base_height_m=nominal, min_base_height_m=min_height,

@@ -31,9 +31,9 @@ from scipy.spatial.transform import Rotation, Slerp
 from stylemotion import balance, defaults
 from stylemotion.errors import Cancelled, StylemotionError
 from stylemotion.motion import Fault, RobotMotion
-from stylemotion.robot.limits import AngleLimit, SpeedLimit
+from stylemotion.robot.limits import AngleLimit, SpeedLimit, soft_clip
 from stylemotion.temporal import collision as collision_mod
-from stylemotion.temporal import lower, middle, upper
+from stylemotion.temporal import effort, lower, middle, upper
 from stylemotion.temporal.kinematics import (BatchKinematics, LegCapsules, LegIK,
                                              matrix_to_quat, quat_to_matrix, rot_z)
 from stylemotion.temporal.timeline import LowerTimeline, TimeWarp
@@ -97,6 +97,7 @@ class _Plan:
         self._squat_free_fall()
         self._upper_body()
         self._source_tracks()
+        self._upper_effort()
         self.q_prev = None
         self.dip = np.zeros(len(self.times))
 
@@ -124,7 +125,8 @@ class _Plan:
                               "by": round(float(np.prod(w)), 4), "layers": layers})
         q_up = upper.evaluate(spline, self.warp, self.times, weights, bound)
         lo, hi = self.robot.safe_lower[self.upper_cols], self.robot.safe_upper[self.upper_cols]
-        q_up = np.clip(q_up, lo, hi)
+        # Inside the band without a dead stop at its edge (robot.limits.soft_clip).
+        q_up = soft_clip(q_up, lo, hi)
         # [temporal] upper_accel_limit (rad/s^2, robot.toml): the arms may not whip
         # faster than the ZMP can bear (light robots); smoothed where they would.
         amax = self.robot.config.get("temporal", {}).get("upper_accel_limit")
@@ -135,7 +137,7 @@ class _Plan:
                                   "phase": "upper", "what": "acceleration smoothing "
                                   f"(beyond {float(amax):g} rad/s^2)",
                                   "by": round(float(change[j]), 4)})
-            q_up = np.clip(q_up, lo, hi)
+            q_up = soft_clip(q_up, lo, hi)
         # Where even the keypose skeleton is too fast (the new tempo leaves less time
         # between two keyposes than the joint needs), time-local attenuation: the joint
         # arrives as close to the keypose as its speed bound allows, and that is reported.
@@ -150,7 +152,60 @@ class _Plan:
                               "what": "time-local speed attenuation (keypose skeleton too fast)",
                               "by": round(float(np.abs(q_up[:, k] - before).max()), 4),
                               "keypose_error_rad": round(err, 4)})
+        if amax:
+            # The speed attenuation stops joints dead at the bound; smooth those corners
+            # too (a Gaussian of a speed-bounded track keeps the bound), then re-assert it.
+            q_up, change = upper.limit_acceleration(q_up, float(amax), self.rate)
+            q_up = upper.rate_limit(soft_clip(q_up, lo, hi), vdt)
+            for j in np.flatnonzero(change > 1e-4):
+                self.mods.append({"task": f"upper body {spline.joint_names[j]}",
+                                  "phase": "upper", "what": "acceleration smoothing after "
+                                  f"speed attenuation (beyond {float(amax):g} rad/s^2)",
+                                  "by": round(float(change[j]), 4)})
         self.q_upper = q_up
+
+    def _upper_effort(self):
+        """Upper-body gravity torques inside the effort limits
+        (stylemotion.temporal.effort); [temporal] effort_fraction in robot.toml (0 turns
+        it off). The lowering is found on the source postures, once per choreography,
+        and follows the warp: the same at every tempo (keypose postures kept); a
+        second pass catches what the layer attenuation moved at this tempo."""
+        fraction = float(self.robot.config.get("temporal", {}).get(
+            "effort_fraction", effort.EFFORT_FRACTION))
+        if fraction <= 0:
+            return
+        robot, cols, m = self.robot, self.upper_cols, self.chor.source_motion
+        cache = getattr(self.chor, "effort_weights", None)
+        if cache is None or cache[0] != fraction:
+            cache = (fraction, effort.lowering_weights(robot, self.chor.base_rot, m.q,
+                                                       m.rate_hz, cols, fraction))
+            self.chor.effort_weights = cache
+        w_src = cache[1]
+        if not w_src.any():
+            return
+        q = self.q_src.copy()
+        q[:, cols] = self.q_upper
+        before = effort.gravity_ratio(robot, self.base_rot_src, q, cols, fraction).max(axis=0)
+        weight = np.stack([np.interp(self.src, m.times, w_src[:, c])
+                           for c in range(w_src.shape[1])], axis=1)
+        q = effort.lower_towards_default(robot, q, weight)
+        extra = effort.lowering_weights(robot, self.base_rot_src, q, self.rate, cols, fraction)
+        if extra.any():
+            q = effort.lower_towards_default(robot, q, extra)
+            weight = 1.0 - (1.0 - weight) * (1.0 - extra)
+        after = effort.gravity_ratio(robot, self.base_rot_src, q, cols, fraction).max(axis=0)
+        vdt = self.vbound[cols] * defaults.SPEED_PLAN_MARGIN / self.rate
+        self.q_upper = upper.rate_limit(q[:, cols], vdt)
+        for j, c in enumerate(cols):
+            if weight[:, c].max() < 1e-3:
+                continue
+            self.mods.append({"task": f"upper body {robot.joint_names[c]}", "phase": "upper",
+                              "what": "lowered towards the default posture: gravity torque "
+                              f"over {fraction:.0%} of the effort limit",
+                              "by": round(float(weight[:, c].max()), 4),
+                              "mean_by": round(float(weight[:, c].mean()), 4),
+                              "torque_ratio_before": round(float(before[j]) * fraction, 4),
+                              "torque_ratio_after": round(float(after[j]) * fraction, 4)})
 
     def _source_tracks(self):
         m = self.chor.source_motion
@@ -221,7 +276,10 @@ class _Plan:
             self._base_offset = (m.base_pos[0, :2] - com[:2])
         return self._base_offset
 
-    def solve(self, feet, waist_xy):
+    def solve(self, feet, waist_xy, window: slice | None = None):
+        """Base pose and leg IK of every frame; with ``window`` only those frames (the
+        IK is per frame, so they come out as in a whole solve) and the warm start of
+        the next solve is left as it was."""
         base_pos = np.column_stack([waist_xy, self.base_height()])
         base_rot = self.base_rotation(feet)
         q0 = np.empty((len(self.times), self.robot.n_joints))
@@ -231,16 +289,34 @@ class _Plan:
                                 else self.q_src[:, self.leg_cols])
         foot_pos = feet.pos
         foot_rot = {s: feet.rot(s) for s in ("left", "right")}
+        iterations = 8 if self.q_prev is not None else 20
+        if window is not None:
+            base_pos, base_rot, q0 = base_pos[window], base_rot[window], q0[window]
+            foot_pos = {s: v[window] for s, v in foot_pos.items()}
+            foot_rot = {s: v[window] for s, v in foot_rot.items()}
+            q, resid = self.ik.solve(base_pos, base_rot, foot_pos, foot_rot, q0,
+                                     iterations=iterations)
+            return base_pos, base_rot, q, resid
         q, resid = self.ik.solve(base_pos, base_rot, foot_pos, foot_rot, q0,
-                                 iterations=8 if self.q_prev is not None else 20)
+                                 iterations=iterations)
         self.q_prev = q
         return base_pos, base_rot, q, resid
 
     def zmp_of_factory(self, feet):
+        # The filter moves only the waist horizontally and re-solves the legs: the
+        # other links' share of the ZMP is computed once (BatchKinematics.zmp_split).
+        legs = self.ik.legs["left"][0] + self.ik.legs["right"][0]
+        q0 = np.zeros((len(self.times), self.robot.n_joints))
+        q0[:, self.upper_cols] = self.q_upper
+        q0[:, self.other_cols] = self.q_src[:, self.other_cols]
+        split = self.kin.zmp_split(self.base_rotation(feet), self.base_height(), q0, legs,
+                                   1.0 / self.rate)
+        ends = [self.ik.legs[s][0][-1] for s in ("left", "right")]
+
         def zmp_of(waist_xy):
             base_pos, base_rot, q, _ = self.solve(feet, waist_xy)
-            R, p = self.kin.joint_poses(base_pos, base_rot, q)
-            return self.kin.zmp(R, p, 1.0 / self.rate)
+            R, p, _ = self.kin.joint_poses_cl(base_pos, base_rot, q, joints=ends)
+            return self.kin.zmp_moving(split, R, p, waist_xy, 1.0 / self.rate)
         return zmp_of
 
 
@@ -280,10 +356,10 @@ def support_margins(zmp, feet, robot) -> np.ndarray:
                                      s[:, None] * loc[None, :, 0] + c[:, None] * loc[None, :, 1]],
                                     axis=-1))
     out = rect.max(axis=1)
-    both = feet.contact.all(axis=1) & (out < 0)
-    for f in np.flatnonzero(both):
-        poly = balance.convex_hull_2d(np.concatenate([corners["left"][f], corners["right"][f]]))
-        out[f] = balance.polygon_margin(zmp[f], poly)
+    both = np.flatnonzero(feet.contact.all(axis=1) & (out < 0))
+    if len(both):
+        out[both] = balance.hull_margins(
+            np.concatenate([corners["left"][both], corners["right"][both]], axis=1), zmp[both])
     return out
 
 
@@ -304,8 +380,8 @@ class _Inspection:
 
 def _inspect(plan: _Plan, base_pos, base_rot, q, resid) -> _Inspection:
     ratio = _speed_ratio(q, plan.rate, plan.vbound)
-    R, p = plan.kin.joint_poses(base_pos, base_rot, q, joints=plan.caps.joints)
-    d = plan.caps.distances(R, p)
+    R, p, _ = plan.kin.joint_poses_cl(base_pos, base_rot, q, joints=plan.caps.joints)
+    d = plan.caps.distances_cl(R, p)
     speed = ratio[:, plan.leg_cols].max(axis=1) > FAULT_RATIO
     reach = resid.max(axis=1) > REACH_TOL_M
     coll = d.min(axis=1) < defaults.LEG_CLEARANCE_M
@@ -600,8 +676,8 @@ def _finish(plan, feet, base_pos, base_rot, q, ins, tempo, started, iterations, 
                               "frames": [int(frames[0]), int(frames[-1])]})
     motion = RobotMotion(rate_hz=rate, base_pos=base_pos, base_quat=matrix_to_quat(base_rot),
                          joint_names=robot.joint_names, q=q)
-    R, p = plan.kin.joint_poses(base_pos, base_rot, q)
-    zmp_planned = plan.kin.zmp(R, p, 1.0 / rate)
+    R, p, _ = plan.kin.joint_poses_cl(base_pos, base_rot, q)
+    zmp_planned = plan.kin.zmp_cl(R, p, 1.0 / rate)
     motion.metadata["zmp"] = zmp_planned
     motion.metadata["contact"] = feet.contact.copy()
     motion.metadata["robot"] = robot.name
@@ -624,9 +700,9 @@ def _report(chor, robot, motion, feet, warp, tempo, method, mods, iterations, st
     from stylemotion.faults import CollisionLimit
     climit = CollisionLimit()
     kin, _, caps = tools(robot)
-    R, p = kin.joint_poses(motion.base_pos, quat_to_matrix(motion.base_quat), motion.q,
-                           joints=caps.joints)
-    d = caps.distances(R, p)
+    R, p, _ = kin.joint_poses_cl(motion.base_pos, quat_to_matrix(motion.base_quat), motion.q,
+                                 joints=caps.joints)
+    d = caps.distances_cl(R, p)
     faults += climit.find_faults(motion, robot, distances=(d, caps.pairs))
     f, k = np.unravel_index(np.argmin(d), d.shape)
     qfull = robot.configuration(motion.base_pos[f], motion.base_quat[f], motion.q[f])
