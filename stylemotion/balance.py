@@ -16,7 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicSpline
+from scipy.interpolate import CubicSpline, PchipInterpolator
 from scipy.linalg import solve_banded
 
 from stylemotion.defaults import GRAVITY
@@ -27,6 +27,8 @@ from stylemotion.motion import Fault, RobotMotion
 
 # Below this fraction of the weight on the floor the robot is in the air: no ZMP.
 FLIGHT_FORCE_FRACTION = 0.02
+# Algorithm 3.1's cubic may pass its knots by this much before PCHIP replaces it.
+OVERSHOOT_M = 0.03
 
 
 def zmp_from_motion(motion: RobotMotion, robot, com_out: list | None = None) -> np.ndarray:
@@ -294,8 +296,18 @@ def initial_waist(times: np.ndarray, left_xy: np.ndarray, right_xy: np.ndarray,
     knots_p.append(0.5 * (left_xy[-1] + right_xy[-1]))
     if len(knots_t) < 2 or knots_t[-1] <= knots_t[0]:
         return np.repeat(knots_p[:1], len(times), axis=0)
-    spline = CubicSpline(knots_t, np.array(knots_p), bc_type="clamped")
-    return spline(times)
+    kp = np.array(knots_p)
+    out = CubicSpline(knots_t, kp, bc_type="clamped")(times)
+    # A clamped cubic through unevenly spaced knots (a long STAND next to quick steps)
+    # can swing far past them (metres on the Bandai dance), leaving the waist off the
+    # feet; then a shape-preserving interpolation (PCHIP: never beyond its neighbouring
+    # knots, level at a turn) is used instead.
+    seg = np.clip(np.searchsorted(knots_t, times, side="right") - 1, 0, len(knots_t) - 2)
+    lo = np.minimum(kp[seg], kp[seg + 1])
+    hi = np.maximum(kp[seg], kp[seg + 1])
+    if (np.maximum(lo - out, out - hi) > OVERSHOOT_M).any():
+        out = PchipInterpolator(knots_t, kp, axis=0)(times)
+    return out
 
 
 def cart_table_correction(zmp_error: np.ndarray, com_height: float, dt: float,

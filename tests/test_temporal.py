@@ -186,28 +186,93 @@ def test_proportional_baseline_exceeds_speed_bound_on_talos(setup, tempo):
 # ----------------------------------------------------------------- Bandai (slow)
 
 
-@pytest.mark.skip(reason="issue 5 open: on the 63 s Bandai dance one inspector iteration "
-                  "takes ~10 min and the result has a leg collision (min distance -0.17 m); "
-                  "it would exceed the suite's time budget, so it does not run until fixed")
-def test_bandai_dance_on_talos_slow():
-    """SLOW (~1-2 min): the real Bandai dance on TALOS at 0.85, 1.0 and 1.2."""
-    from stylemotion.capture import load
+# The done-when item names 0.85, 1.0 and 1.2; each generation costs ~20-25 s on top of
+# the ~17 s retargeting, so the suite runs 1.2 (the benchmark's tempo) to stay near a
+# minute; the figures of all three are in BANDAI_OPEN.
+BANDAI_TEMPI = (1.2,)
+BANDAI_OPEN = ("issue 5 open: the Bandai dance is a floor/breakdance routine (pelvis tilted "
+               "60-130 deg, base down to 0.2 m, 31 unsupported intervals held as STANDs); "
+               "measured at 0.85/1.0/1.2 after the fixes: min leg distance -0.15 to -0.19 m, ZMP "
+               "up to metres outside (deep SQUATs of 0.4-0.6 m and the 16-22 s crouch the legs cannot "
+               "reach: leg IK misses of up to 3.8 m, the loop ends on its 12-pass budget); "
+               "every such fault is in the report, unfixed; strict, so it is promoted when it "
+               "passes")
+
+
+@pytest.fixture(scope="module", params=BANDAI_TEMPI)
+def bandai(request, tmp_path_factory):
+    """(tempo, Generation, motion read back from CSV): the Bandai dance on TALOS through
+    the one path (pipeline.generate), each tempo generated once (~20 s each; the
+    retargeting is cached by the pipeline across tempi)."""
+    from stylemotion import pipeline
     path = need_shared(BANDAI_DANCE)
-    capture = load(path)
-    robot = load_robot("talos")
-    motion = retarget(capture, robot)
-    chor = build_choreography(analyse(capture, None, motion), motion, robot)
-    for s in (0.85, 1.0, 1.2):
-        res = scale(chor, robot, s)
-        m = res.motion
-        assert AngleLimit().ratio(m, robot).max() <= 0.8 + 1e-6
-        assert SpeedLimit().ratio(m, robot).max() <= 0.65 + 1e-6
-        assert res.report["zmp_min_margin_m"] >= -0.01
-        assert res.report["min_leg_distance_m"] > 0
-        assert np.abs(np.array(res.report["keyposes_output_s"])
-                      - np.array(res.report["keyposes_source_s"]) / s).max() <= 1 / m.rate_hz
-        print(f"Bandai at {s}: {len(res.report['modifications'])} modifications, "
-              f"compute {res.report['compute_s']} s")
+    tempo = request.param
+    gen = pipeline.generate(pipeline.project_from_input(path, robot="talos"), tempo=tempo,
+                            robot="talos")
+    folder = tmp_path_factory.mktemp("bandai")
+    back = read_csv(write_csv(gen.motion, folder / f"bandai_{tempo}.csv"))
+    print(f"Bandai at {tempo}: angle {gen.report['max_angle_ratio']}, speed "
+          f"{gen.report['max_velocity_ratio']}, ZMP margin {gen.report['zmp_min_margin_m']} m, "
+          f"legs {gen.report['min_leg_distance_m']} m, unfixed faults "
+          f"{sum(not f['fixed'] for f in gen.report['faults'])}, compute "
+          f"{gen.report['compute_s']} s")
+    return tempo, gen, back
+
+
+def test_bandai_joint_band_and_speed_hold_on_the_csv(bandai):
+    tempo, gen, back = bandai
+    robot = gen.robot
+    assert AngleLimit().ratio(back, robot).max() <= 0.8 + 1e-6
+    assert SpeedLimit().ratio(back, robot).max() <= 0.65 + 1e-6
+    assert not [f for f in gen.report["faults"] if f["kind"] in ("speed", "angle")]
+
+
+def test_bandai_keyposes_land_at_source_time_over_s(bandai):
+    tempo, gen, back = bandai
+    src = np.array(gen.report["keyposes_source_s"])
+    out = np.array(gen.report["keyposes_output_s"])
+    assert len(src) > 10
+    assert np.abs(out - src / tempo).max() <= 1.0 / back.rate_hz
+    assert abs(back.duration_s - gen.capture.duration_s / tempo) <= 1.0 / back.rate_hz
+
+
+def test_bandai_report_lists_what_had_to_give(bandai):
+    """What the method could not fix is in the report as unfixed faults with a note, and
+    agrees with the CSV: a leg pair closer than 0 on the CSV is a collision fault."""
+    tempo, gen, back = bandai
+    robot = gen.robot
+    rep = gen.report
+    mods = rep["modifications"]
+    assert any(m["what"] == "held STAND" for m in mods)          # the jumps
+    assert all({"task", "phase", "what", "by"} <= set(m) for m in mods)
+    for f in rep["faults"]:
+        assert f["fixed"] is False and f["note"]
+    d = CollisionLimit().min_distance(back, robot)
+    assert (d < 0) == any(f["kind"] == "collision" for f in rep["faults"])
+    assert np.isclose(d, rep["min_leg_distance_m"], atol=2e-3)
+    # the ZMP margin is measured over frames with support, never NaN for the whole run
+    assert np.isfinite(rep["zmp_min_margin_m"])
+
+
+@pytest.mark.xfail(strict=True, reason=BANDAI_OPEN)
+def test_bandai_legs_do_not_collide(bandai):
+    tempo, gen, back = bandai
+    assert CollisionLimit().min_distance(back, gen.robot) > 0.0
+
+
+@pytest.mark.xfail(strict=True, reason=BANDAI_OPEN)
+def test_bandai_zmp_inside_the_support_polygon(bandai):
+    tempo, gen, back = bandai
+    robot = gen.robot
+    contact = gen.motion.metadata["contact"]
+    zmp = balance.zmp_from_motion(back, robot)
+    support = balance.support_track(back, robot, contact=contact)
+    finite = np.isfinite(zmp).all(axis=1)
+    # a flight frame (no foot in contact) has no polygon; a frame with a foot on the
+    # floor and no ZMP (the floor would have to pull) is a failure
+    assert not (~finite & contact.any(axis=1)).any()
+    margins = balance.zmp_margins(zmp, support)[contact.any(axis=1)]
+    assert margins.min() >= -0.01, f"ZMP {-margins.min() * 100:.1f} cm outside"
 
 
 @pytest.mark.xfail(strict=True, reason="issue 5 open: on G1 the bounds and the ZMP now hold "

@@ -14,7 +14,11 @@ robot's soles and base, not the performer's ankles and pelvis):
 * the base orientation track and the feet's heading (to re-yaw the base when a STEP's
   turn is shrunk), the upper-body hierarchical B-spline, the keypose times.
 * unsupported intervals (jumps, a knee on the floor): the robot holds a STAND there
-  (its feet stay where they are); ``modifications`` says so.
+  (its feet stay where they are); ``modifications`` says so, and the floor pattern
+  after each one is moved rigidly onto the feet the robot kept
+  (_reanchor_after_unsupported).
+* standing height: the base level with both feet on the floor (a jump's flight does
+  not count).
 """
 from __future__ import annotations
 
@@ -93,6 +97,61 @@ def _unwrap_near(value: float, ref: float) -> float:
     return ref + float(np.angle(np.exp(1j * (value - ref))))
 
 
+def _rot2(theta: float) -> np.ndarray:
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[c, -s], [s, c]])
+
+
+def _reanchor_after_unsupported(steps, unsupported, pos_at, yaw_at, end_s: float) -> None:
+    """The robot holds a STAND through an unsupported interval (a jump, a knee on the
+    floor), so whatever the performer travelled or turned there is not danced: the
+    floor pattern after it is moved rigidly (a rotation and a translation on the
+    floor) so that the performer's feet, where they next stand after the interval,
+    land on the feet the robot kept (best fit of both feet: their mean turn and their
+    midpoint). Without this the first STEPs after a travelling jump try to catch up
+    metres of floor in one stride. In place, on the RobotSteps (time order)."""
+    intervals = sorted(unsupported, key=lambda u: u.start_s)
+    if not intervals:
+        return
+    theta, shift = 0.0, np.zeros(2)      # robot floor = rot(theta) source + shift
+    starts = [float(u.start_s) for u in intervals]
+    for k, u in enumerate(intervals):
+        robot, src = {}, {}
+        for side in ("left", "right"):
+            before = [st for st in steps if st.foot == side and st.tf <= u.start_s + 1e-6]
+            after = [st for st in steps if st.foot == side and st.t0 >= u.end_s - 1e-6]
+            if before:     # the robot's foot: its last landing, already re-anchored
+                robot[side] = (before[-1].rf[:2].copy(), before[-1].yawf)
+            else:
+                p0 = pos_at(side, 0.0)[:2]
+                robot[side] = (_rot2(theta) @ p0 + shift, yaw_at(side, 0.0) + theta)
+            # where the performer's foot next stands: when it next lifts (its next
+            # STEP, or the next unsupported interval), or at the end
+            later = [t for t in starts[k + 1:] if t >= u.end_s] + [end_s]
+            t_next = min(([after[0].t0] if after else []) + later)
+            src[side] = (pos_at(side, t_next)[:2], yaw_at(side, t_next))
+        turn = [robot[s_][1] - src[s_][1] for s_ in ("left", "right")]
+        theta_new = turn[0] + 0.5 * float(np.angle(np.exp(1j * (turn[1] - turn[0]))))
+        mid_r = 0.5 * (robot["left"][0] + robot["right"][0])
+        mid_s = 0.5 * (src["left"][0] + src["right"][0])
+        shift = mid_r - _rot2(theta_new) @ mid_s
+        R = _rot2(theta_new)
+        for st in steps:
+            if st.t0 < u.end_s - 1e-6 or (k + 1 < len(intervals)
+                                           and st.t0 >= intervals[k + 1].end_s - 1e-6):
+                continue
+            for name in ("r0", "rf", "r1"):
+                v = getattr(st, name).copy()
+                v[:2] = R @ v[:2] + shift
+                setattr(st, name, v)
+            off = st.mid_offset.copy()
+            off[:2] = R @ off[:2]
+            st.mid_offset = off
+            st.yaw0 += theta_new
+            st.yawf += theta_new
+        theta = theta_new
+
+
 def build_choreography(sequence, source_motion, robot) -> Choreography:
     """Robot-space elements of ``sequence`` (a TaskSequence) measured on
     ``source_motion`` (the capture retargeted onto ``robot`` at the source tempo)."""
@@ -153,6 +212,11 @@ def build_choreography(sequence, source_motion, robot) -> Choreography:
     # Base height: standing level and each squat's depth measured on the robot's base.
     base_z = motion.base_pos[:, 2]
     standing = float(np.percentile(base_z, 98.0))
+    # A dance with jumps lifts the base in flight: standing is the level with both feet
+    # on the floor (else the held STANDs ask for a waist above the straight leg).
+    down = ((feet["left"][0][:, 2] < 0.01) & (feet["right"][0][:, 2] < 0.01))
+    if down.sum() >= max(int(rate * 0.5), 3):
+        standing = min(standing, float(np.percentile(base_z[down], 98.0)))
     src_stand = sequence.middle.standing_height_m
     squats = []
     for k, q in enumerate(sorted(sequence.squats, key=lambda q: q.time_s)):
@@ -173,7 +237,12 @@ def build_choreography(sequence, source_motion, robot) -> Choreography:
                      "note": f"{u.reason}: the robot keeps both feet down and only the upper "
                              "body and waist move"})
     stands = [(float(s.start_s), float(s.end_s)) for s in sequence.stands]
-    heading = 0.5 * (feet["left"][1] + feet["right"][1])
+    # the feet's mean heading as a circular mean: the two unwrapped yaw tracks can sit
+    # on branches 2 pi apart (a spin in the air), and their plain mean is then pi off
+    yl, yr = feet["left"][1], feet["right"][1]
+    heading = np.unwrap(yl + 0.5 * np.angle(np.exp(1j * (yr - yl))))
+    _reanchor_after_unsupported(steps, sequence.unsupported, pos_at,
+                                lambda side, t: float(at(feet[side][1], t)), motion.duration_s)
     start_feet = {side: (np.array([feet[side][0][0, 0], feet[side][0][0, 1], 0.0]),
                          float(feet[side][1][0])) for side in ("left", "right")}
     return Choreography(robot=robot.name, rate_hz=rate, duration_s=motion.duration_s,

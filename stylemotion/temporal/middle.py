@@ -18,6 +18,8 @@ import numpy as np
 from stylemotion import defaults
 from stylemotion.tasks.squats import Squat, squat_depth_profile
 
+RAMP_MIN_S = 0.4   # shortest ramp from or to standing at a SQUAT that starts or ends low
+
 
 @dataclass
 class SquatPlan:
@@ -46,22 +48,72 @@ def plan_squats(squats, warp) -> list[SquatPlan]:
                       depth_m=q.depth_m) for q in squats]
 
 
-def depth(plans: list[SquatPlan], times: np.ndarray) -> np.ndarray:
-    """(F,) depth below standing; where two squats share an edge the later owns it."""
-    out = np.zeros(len(times))
-    for p in plans:
-        if p.removed:
-            continue
-        inside = (times >= p.start_s) & (times <= p.end_s)
-        out[inside] = squat_depth_profile(p.as_squat(), times[inside])
+def _min_jerk(u):
+    u = np.clip(u, 0.0, 1.0)
+    return u ** 3 * (10 - 15 * u + 6 * u ** 2)
+
+
+def _ramp_s(d: float) -> float:
+    """Time to leave or reach standing from depth ``d`` with a min-jerk ramp whose
+    peak acceleration (5.77 d / T^2) stays under half of g."""
+    return max(RAMP_MIN_S, float(np.sqrt(5.78 * abs(d) / (0.5 * defaults.GRAVITY))))
+
+
+def _ramps(plans: list[SquatPlan]) -> list[tuple[float, float, float, float]]:
+    """(t0, d0, t1, d1) min-jerk ramps to and from standing where a SQUAT starts or
+    ends below standing and no SQUAT continues it there (a captured squat running into
+    an unsupported interval, or cut by the recognition): without them the waist height
+    jumps, an infinite speed. A ramp never reaches into another SQUAT."""
+    live = sorted((p for p in plans if not p.removed), key=lambda p: p.start_s)
+    out = []
+    for k, p in enumerate(live):
+        sq = p.as_squat()
+        others = live[:k] + live[k + 1:]
+        if sq.start_depth_m > 1e-9 and not any(q.start_s < sq.start_s <= q.end_s + 1e-9
+                                               for q in others):
+            before = max([q.end_s for q in others if q.end_s <= sq.start_s] + [-np.inf])
+            t0 = max(sq.start_s - _ramp_s(sq.start_depth_m), before)
+            if sq.start_s > t0:
+                out.append((t0, 0.0, sq.start_s, sq.start_depth_m))
+        if sq.end_depth_m > 1e-9 and not any(q.start_s - 1e-9 <= sq.end_s < q.end_s
+                                             for q in others):
+            after = min([q.start_s for q in others if q.start_s >= sq.end_s] + [np.inf])
+            t1 = min(sq.end_s + _ramp_s(sq.end_depth_m), after)
+            if t1 > sq.end_s:
+                out.append((sq.end_s, sq.end_depth_m, t1, 0.0))
     return out
 
 
-def max_acceleration(plan: SquatPlan, rate_hz: float) -> float:
-    t = np.arange(np.floor(plan.start_s * rate_hz), np.ceil(plan.end_s * rate_hz) + 1) / rate_hz
+def depth(plans: list[SquatPlan], times: np.ndarray) -> np.ndarray:
+    """(F,) depth below standing: each SQUAT's task-model profile (where two share an
+    edge the later owns it), plus the ramps of :func:`_ramps`."""
+    t = np.asarray(times, float)
+    out = np.zeros(len(t))
+    for p in plans:
+        if p.removed:
+            continue
+        inside = (t >= p.start_s) & (t <= p.end_s)
+        out[inside] = squat_depth_profile(p.as_squat(), t[inside])
+    for t0, d0, t1, d1 in _ramps(plans):
+        inside = (t > t0) & (t < t1)
+        out[inside] = d0 + (d1 - d0) * _min_jerk((t[inside] - t0) / (t1 - t0))
+    return out
+
+
+def max_acceleration(plan: SquatPlan, rate_hz: float, plans=None) -> float:
+    """Peak |vertical waist acceleration| of one SQUAT with its ramps (``plans``: the
+    SQUATs around it, which decide where ramps are needed; default the SQUAT alone)."""
+    ramps = _ramps([plan] if plans is None else plans)
+    start = min([plan.start_s] + [r[0] for r in ramps if r[2] >= plan.start_s - 1e-9
+                                  and r[0] <= plan.end_s])
+    end = max([plan.end_s] + [r[2] for r in ramps if r[0] <= plan.end_s + 1e-9
+                              and r[2] >= plan.start_s])
+    t = np.arange(np.floor(start * rate_hz), np.ceil(end * rate_hz) + 1) / rate_hz
     if len(t) < 3:
         return np.inf
-    d = squat_depth_profile(plan.as_squat(), t)
+    own = [plan] + [q for q in (plans or []) if q is not plan and not q.removed
+                    and q.end_s > start and q.start_s < end]
+    d = depth(own, t)
     return float(np.abs(np.gradient(np.gradient(d, t), t)).max())
 
 

@@ -35,7 +35,7 @@ from stylemotion.robot.limits import AngleLimit, SpeedLimit, soft_clip
 from stylemotion.temporal import collision as collision_mod
 from stylemotion.temporal import effort, lower, middle, upper
 from stylemotion.temporal.kinematics import (BatchKinematics, LegCapsules, LegIK,
-                                             matrix_to_quat, quat_to_matrix, rot_z)
+                                             matrix_to_quat, quat_to_matrix, rot_z, yaw_of)
 from stylemotion.temporal.timeline import LowerTimeline, TimeWarp
 
 DEBUG = False
@@ -46,6 +46,7 @@ ZMP_WARM_START = True     # the ZMP filter starts from the previous pass's corre
 # seconds, so that the same inputs give the same motion on any machine and under any
 # load (the CLI, the app and batch workers must write identical files).
 LOOP_BUDGET_PASSES = 12
+MAX_TILT_RAD = 0.35       # pelvis tilt off vertical a standing robot may take (20 deg)
 
 
 @dataclass
@@ -105,7 +106,7 @@ class _Plan:
     def _squat_free_fall(self):
         g = defaults.GRAVITY
         for p in self.squats:
-            while not p.removed and middle.max_acceleration(p, self.rate) > 0.9 * g:
+            while not p.removed and middle.max_acceleration(p, self.rate, self.squats) > 0.9 * g:
                 what, by = middle.reduce(p, 0.85, self.warp.duration_out, self.squats)
                 self.mods.append({"task": p.label, "phase": "middle", "what": what,
                                   "by": round(by, 4),
@@ -118,7 +119,9 @@ class _Plan:
         weights, changes = upper.attenuate(spline, self.warp, self.times, bound)
         self.layer_weights = weights
         for g, j, w in changes:
-            layers = [(f"layer {k + 1}" if k else "layer 1 beyond the keyposes") + f" x{w[k]:.2f}"
+            # a weight a rounding below 0 reads "x0.00", never "x-0.00"
+            layers = [(f"layer {k + 1}" if k else "layer 1 beyond the keyposes")
+                      + f" x{max(float(w[k]), 0.0):.2f}"
                       for k in range(len(w)) if w[k] < 1 - 1e-6]
             self.mods.append({"task": f"upper body segment {g + 1}", "phase": "upper",
                               "what": "layer weights", "joint": spline.joint_names[j],
@@ -215,6 +218,40 @@ class _Plan:
         rots = Rotation.from_matrix(self.chor.base_rot)
         self.base_rot_src = Slerp(t_src, rots)(np.clip(self.src, 0, t_src[-1])).as_matrix()
         self.heading_src = np.interp(self.src, t_src, self.chor.heading)
+        self._limit_tilt()
+
+    def _limit_tilt(self):
+        """The robot keeps its feet on the floor where the performer rolled, sat or
+        lay down (held STANDs): a pelvis tilted 60-130 degrees off vertical cannot sit
+        on standing legs. The tilt (roll/pitch, the swing of the base's z axis off the
+        vertical) is soft-limited to [temporal] max_pelvis_tilt_rad (default
+        MAX_TILT_RAD), untouched below 3/4 of it; the turn about the vertical is kept."""
+        amax = float(self.robot.config.get("temporal", {}).get("max_pelvis_tilt_rad",
+                                                               MAX_TILT_RAD))
+        R = self.base_rot_src
+        bz = R[:, :, 2]
+        angle = np.arccos(np.clip(bz[:, 2], -1.0, 1.0))
+        knee = 0.75 * amax
+        over = angle > knee
+        if not over.any():
+            return
+        limited = angle.copy()
+        limited[over] = knee + (amax - knee) * np.tanh((angle[over] - knee) / (amax - knee))
+        axis = np.column_stack([-bz[:, 1], bz[:, 0], np.zeros(len(bz))])   # z x bz
+        norm = np.linalg.norm(axis, axis=1)
+        # a tilt beyond 90 degrees about an undefined axis (bz straight down) keeps x
+        axis[norm < 1e-9] = [1.0, 0.0, 0.0]
+        axis /= np.maximum(np.linalg.norm(axis, axis=1), 1e-12)[:, None]
+        tilt = Rotation.from_rotvec(axis * angle[:, None])
+        new_tilt = Rotation.from_rotvec(axis * limited[:, None])
+        twist = tilt.inv() * Rotation.from_matrix(R)
+        self.base_rot_src = (new_tilt * twist).as_matrix()
+        self.mods.append({"task": "waist orientation", "phase": "middle",
+                          "what": f"pelvis tilt limited to {np.degrees(amax):.0f} degrees "
+                                  "(standing legs)",
+                          "by": round(float((angle - limited).max()), 4),
+                          "frames": int(over.sum()),
+                          "max_source_tilt_rad": round(float(angle.max()), 4)})
 
     # ---------------------------------------------------------- reconstruction
     def feet(self):
@@ -251,8 +288,55 @@ class _Plan:
                               "by": round(amount, 4)})
 
     def base_rotation(self, feet):
-        heading = 0.5 * (feet.yaw["left"] + feet.yaw["right"])
-        return rot_z(heading - self.heading_src) @ self.base_rot_src
+        yl, yr = feet.yaw["left"], feet.yaw["right"]
+        d = yr - yl
+        # the feet's mean heading; a circular mean where the yaws sit on branches
+        # more than pi apart (their plain mean is then pi off)
+        heading = np.where(np.abs(d) <= np.pi, 0.5 * (yl + yr),
+                           yl + 0.5 * np.angle(np.exp(1j * d)))
+        R = rot_z(heading - self.heading_src) @ self.base_rot_src
+        # The pelvis may turn against the planted feet only as far as the hip yaw
+        # joints allow (a performer lying on the side or sitting turned away cannot be
+        # copied on standing legs): with the hip yaw q = foot yaw - pelvis yaw, each
+        # leg's safe hip-yaw band bounds the pelvis yaw; the tracks keep a tanh knee
+        # at the edge (as robot.limits.soft_clip) and are unchanged inside it.
+        lo, hi = self._pelvis_yaw_band(feet, heading)
+        if lo is None:
+            return R
+        psi = heading + np.angle(np.exp(1j * (yaw_of(R) - heading)))
+        w = np.minimum(0.25 * 0.5 * np.maximum(hi - lo, 0.0), 0.1)
+        w = np.maximum(w, 1e-6)
+        top, bottom = hi - w, lo + w
+        mid = 0.5 * (lo + hi)
+        top, bottom = np.maximum(top, mid), np.minimum(bottom, mid)
+        lim = psi.copy()
+        up, down = psi > top, psi < bottom
+        lim[up] = top[up] + w[up] * np.tanh((psi[up] - top[up]) / w[up])
+        lim[down] = bottom[down] - w[down] * np.tanh((bottom[down] - psi[down]) / w[down])
+        if not (up | down).any():
+            return R
+        if not getattr(self, "_twist_logged", False):
+            self._twist_logged = True
+            self.mods.append({"task": "waist orientation", "phase": "middle",
+                              "what": "pelvis turn against the feet kept inside the hip "
+                                      "yaw bands", "by": round(float(np.abs(psi - lim).max()), 4),
+                              "frames": int((up | down).sum())})
+        return rot_z(lim - psi) @ R
+
+    def _pelvis_yaw_band(self, feet, heading):
+        """(lo, hi) (F,) pelvis yaw the two legs' hip-yaw bands allow (near ``heading``),
+        or (None, None) for a leg without a vertical-axis joint."""
+        lo, hi = np.full(len(heading), -np.inf), np.full(len(heading), np.inf)
+        for side in ("left", "right"):
+            chain, cols, _, _ = self.ik.legs[side]
+            k = next((i for i, j in enumerate(chain) if self.kin.axis[j] == 2), None)
+            if k is None:
+                return None, None
+            c = cols[k]
+            yaw = heading + np.angle(np.exp(1j * (feet.yaw[side] - heading)))
+            lo = np.maximum(lo, yaw - self.robot.safe_upper[c])
+            hi = np.minimum(hi, yaw - self.robot.safe_lower[c])
+        return lo, hi
 
     def initial_waist(self, feet):
         c = middle.sole_centres(feet, self.robot)
@@ -693,10 +777,25 @@ def _report(chor, robot, motion, feet, warp, tempo, method, mods, iterations, st
             resid=None) -> dict:
     zmp = balance.zmp_from_motion(motion, robot)
     motion.metadata["zmp_measured"] = zmp
-    margins = support_margins(zmp, feet, robot)
+    # No ZMP (NaN) where the floor carries (almost) no weight. In a flight (no foot in
+    # contact) that is the motion, and the frame has no support polygon to check; with
+    # a foot planned on the floor it is a fault (the waist falls faster than gravity:
+    # the floor would have to pull), reported as such, not folded into the margin.
+    finite = np.isfinite(zmp).all(axis=1)
+    supported = feet.contact.any(axis=1)
+    margins = support_margins(np.where(finite[:, None], zmp, 0.0), feet, robot)
+    margins[~(finite & supported)] = np.nan
     zlimit = balance.ZmpLimit()
     faults = (AngleLimit().find_faults(motion, robot) + SpeedLimit().find_faults(motion, robot)
               + zlimit.find_faults(motion, robot, margins=margins))
+    for a, b in balance._runs(~finite & supported):
+        faults.append(Fault(kind="zmp", start_frame=int(a), end_frame=int(b - 1),
+                            subject="floor force", value=0.0,
+                            bound=balance.FLIGHT_FORCE_FRACTION, fixed=False,
+                            note="no ZMP with a foot on the floor: the floor carries under "
+                                 f"{balance.FLIGHT_FORCE_FRACTION:.0%} of the weight (the "
+                                 "waist falls faster than gravity)"))
+    checked = margins[np.isfinite(margins)]
     from stylemotion.faults import CollisionLimit
     climit = CollisionLimit()
     kin, _, caps = tools(robot)
@@ -724,7 +823,9 @@ def _report(chor, robot, motion, feet, warp, tempo, method, mods, iterations, st
         "max_velocity_ratio": round(SpeedLimit().max_ratio(motion, robot), 6),
         "angle_bound": round(float(np.max((robot.safe_upper - robot.centre) / robot.half_range)), 6),
         "velocity_bound": round(float(np.max(robot.safe_velocity / robot.velocity_limit)), 6),
-        "zmp_min_margin_m": round(float(margins.min()), 6),
+        # over the frames with support and a ZMP (flight frames have no polygon)
+        "zmp_min_margin_m": round(float(checked.min()), 6) if len(checked) else float("nan"),
+        "zmp_frames_without_zmp": int((~finite).sum()),
         "min_leg_distance_m": round(min_dist, 6),
         "modifications": mods,
         "faults": [x.to_dict(motion.rate_hz) for x in motion.faults],
