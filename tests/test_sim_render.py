@@ -50,6 +50,67 @@ def test_two_postures_give_clearly_different_images(renderer):
     assert changed_fraction(a, renderer.frame(qpos)) == 0.0
 
 
+def _visual_faces(model) -> int:
+    import mujoco
+    mesh = (model.geom_group == 1) & (model.geom_type == mujoco.mjtGeom.mjGEOM_MESH)
+    return int(model.mesh_facenum[model.geom_dataid[mesh]].sum())
+
+
+def test_decimated_visual_meshes_look_like_the_original_meshes(talos, renderer):
+    """The preview's visual meshes (quadric-decimated) keep about half the faces of
+    the 4 mm-clustered meshes, and the image stays within a few pixels of the one
+    drawn with the CAD meshes as they come."""
+    pytest.importorskip("fast_simplification")
+    clustered = scene(talos, visual_face_fraction=0.0)
+    assert _visual_faces(renderer.model) < 0.65 * _visual_faces(clustered)
+    qpos = renderer.model.key_qpos[0]
+    with Renderer(scene(talos, mesh_cell_m=0.0), 640, 480) as original:
+        reference = original.frame(qpos)
+    decimated = renderer.frame(qpos)
+    renderer.show_robot = False
+    robot_pixels = changed_fraction(decimated, renderer.frame(qpos))
+    renderer.show_robot = True
+    # Fewer pixels change than with the clustered meshes it replaces, and only a
+    # small share of the robot's own pixels (edges moved by about a pixel).
+    with Renderer(clustered, 640, 480) as before:
+        clustered_change = changed_fraction(before.frame(qpos), reference)
+    change = changed_fraction(decimated, reference)
+    assert change < clustered_change
+    assert change < 0.15 * robot_pixels
+
+
+def test_render_meshes_leave_the_physics_unchanged(talos):
+    """Visual decimation touches no collision mesh, mass or inertia: a short
+    simulation is bitwise the same as with the visual meshes clustered."""
+    import mujoco
+
+    models = [scene(talos), scene(talos, visual_face_fraction=0.0)]
+    final = []
+    for model in models:
+        collision = model.geom_group != 1
+        data = mujoco.MjData(model)
+        mujoco.mj_resetDataKeyframe(model, data, model.key("default").id)
+        data.qpos[7 + 3] += 0.2            # a joint off its target: the servo acts
+        mujoco.mj_step(model, data, nstep=250)
+        final.append((data.qpos.copy(), model.body_mass.copy(), model.body_inertia.copy(),
+                      model.geom_size[collision].copy(), model.geom_aabb[collision].copy()))
+    for a, b in zip(*final):
+        assert np.array_equal(a, b)
+    # Meshes of collision geoms are the clustered ones in both.
+    for model in models:
+        mesh_geoms = (model.geom_group != 1) & (model.geom_type == mujoco.mjtGeom.mjGEOM_MESH)
+        assert not any(model.mesh(int(m)).name.endswith(":visual")
+                       for m in model.geom_dataid[mesh_geoms])
+
+
+def test_offscreen_buffer_is_the_image_size(renderer):
+    # The framebuffer is allocated at the render size (cheaper to clear per frame);
+    # the model's own maximum is left as it was.
+    assert renderer._renderer._mjr_context.offWidth == 640
+    assert renderer._renderer._mjr_context.offHeight == 480
+    assert renderer.model.vis.global_.offwidth == 1920
+
+
 def test_overlays_draw_zmp_and_support_polygon(renderer):
     qpos = renderer.model.key_qpos[0]
     plain = renderer.frame(qpos)

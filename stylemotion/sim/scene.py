@@ -14,12 +14,16 @@ the floor (a touch means a fall), except the lower legs, which collide left agai
 right (the one self-contact a dance can actually cause).
 
 Geom groups: 0 floor and decoration, 1 robot visuals, 3 collision geoms (hidden).
+Meshes: collision meshes are vertex-clustered on a 4 mm grid; visual meshes are
+quadric-decimated copies of their own (see _simplify_meshes), so what the preview
+draws never changes what the physics touches.
 Keyframe "default": the robot.toml default posture with the lowest foot point
 exactly at z = 0, ctrl = that posture.
 """
 from __future__ import annotations
 
 import copy
+import functools
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,6 +41,9 @@ FLOOR_SIZE_M = 20.0
 MAX_RENDER_SIZE = (1920, 1080)
 TIMESTEP_S = 0.002
 MESH_CELL_M = 0.004       # mesh simplification grid (see _simplify_meshes)
+VISUAL_FACE_FRACTION = 0.5   # visual meshes keep this share of the 4 mm grid's faces
+VISUAL_MESH_SUFFIX = ":visual"   # a mesh's visual-only copy (when collision uses it too)
+DECIMATE_AGG = 2.0   # fast-simplification aggressiveness; its default 7 turns G1's fingers to spikes
 
 # Contact bits: (contype & other.conaffinity) or (other.contype & conaffinity).
 _FLOOR_BIT, _ROBOT_BIT, _LEFT_BIT, _RIGHT_BIT = 1, 2, 4, 8
@@ -120,35 +127,107 @@ def _sole_frames(robot) -> dict:
     return out
 
 
-def _simplify_meshes(spec: mujoco.MjSpec, cell_m: float) -> None:
-    """Replace every mesh file by a vertex-clustered copy (vertices snapped to a
-    ``cell_m`` grid, duplicates merged, collapsed faces dropped).
-
-    The example-robot-data meshes are CAD exports (TALOS ~160 k, G1 ~290 k faces);
-    software GL spends most of a frame on them. A 4 mm grid keeps every visible
-    detail at preview sizes (a pixel is ~4 mm on the robot at 640x480) and cuts the
-    faces 3-4x. Collision meshes are convex hulls in MuJoCo anyway."""
+def _cluster(vertices: np.ndarray, faces: np.ndarray, cell: np.ndarray):
+    """Vertex clustering: vertices snapped to a ``cell`` grid, duplicates merged,
+    collapsed faces dropped (trimesh.Trimesh)."""
     import trimesh
 
-    for mesh in spec.meshes:
+    snapped = np.round(vertices / cell) * cell
+    simple = trimesh.Trimesh(snapped, faces, process=True)   # merges vertices
+    simple.update_faces(simple.nondegenerate_faces())
+    simple.update_faces(simple.unique_faces())
+    simple.remove_unreferenced_vertices()
+    return simple
+
+
+def _decimate(vertices: np.ndarray, faces: np.ndarray, face_count: int):
+    """Quadric edge-collapse decimation to about ``face_count`` faces (the
+    fast-simplification package); None when that package is not installed."""
+    import trimesh
+
+    try:
+        from fast_simplification import simplify
+    except ImportError:
+        return None
+    mesh = trimesh.Trimesh(vertices, faces, process=True)     # merges STL's split vertices
+    if face_count >= len(mesh.faces):
+        return mesh
+    points, triangles = simplify(np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int32),
+                                 target_count=int(face_count), agg=DECIMATE_AGG)
+    return trimesh.Trimesh(points, triangles, process=True)
+
+
+@functools.lru_cache(maxsize=512)
+def _simplified(file: str, scale: tuple, cell_m: float, visual_fraction: float):
+    """(clustered, decimated or None) copies of one mesh file; cached, because every
+    scene variant (free / fixed base) of a robot simplifies the same files."""
+    import trimesh
+
+    try:
+        loaded = trimesh.load(file, force="mesh", process=False)
+    except (OSError, ValueError) as error:
+        raise StylemotionError(f"cannot read a robot mesh: {error}", path=file) from error
+    vertices, faces = np.asarray(loaded.vertices, float), np.asarray(loaded.faces)
+    scale = np.asarray(scale, float)
+    cell = cell_m / np.where(scale > 0, scale, 1.0)
+    clustered = _cluster(vertices, faces, cell)
+    if len(clustered.faces) < 4:
+        return None, None
+    decimated = None
+    if visual_fraction > 0:
+        decimated = _decimate(vertices, faces, max(4, round(visual_fraction * len(clustered.faces))))
+        if decimated is not None and len(decimated.faces) < 4:
+            decimated = None
+    return clustered, decimated
+
+
+def _simplify_meshes(spec: mujoco.MjSpec, cell_m: float,
+                     visual_fraction: float = VISUAL_FACE_FRACTION) -> None:
+    """Replace every mesh file by a simplified copy: collision meshes by vertex
+    clustering on a ``cell_m`` grid, visual meshes by quadric decimation.
+
+    The example-robot-data meshes are CAD exports (TALOS ~160 k, G1 ~290 k faces);
+    software GL spends most of a frame on them. Collision meshes only matter as
+    MuJoCo's convex hulls, which a 4 mm grid keeps. Visual meshes keep
+    ``visual_fraction`` of the faces that grid would keep (so a mesh keeps faces in
+    proportion to its detail at 4 mm, not to how finely its CAD export is
+    tessellated), chosen by quadric decimation, which keeps surfaces smooth where
+    clustering leaves grid steps that shading shows. A mesh that both a visual and a
+    collision geom use is split in two, so the physics never sees the visual copy.
+    Without fast-simplification the visual meshes are clustered like the rest."""
+    visual_users: dict = {}
+    collision_users: dict = {}
+    for geom in spec.geoms:
+        if geom.type != mujoco.mjtGeom.mjGEOM_MESH or not geom.meshname:
+            continue
+        is_visual = geom.contype == 0 and geom.conaffinity == 0 and geom.group == 1
+        (visual_users if is_visual else collision_users).setdefault(geom.meshname, []).append(geom)
+
+    for mesh in list(spec.meshes):
         if not mesh.file:
             continue
-        try:
-            loaded = trimesh.load(mesh.file, force="mesh", process=False)
-        except (OSError, ValueError) as error:
-            raise StylemotionError(f"cannot read a robot mesh: {error}", path=mesh.file) from error
-        scale = np.asarray(mesh.scale, float)
-        cell = cell_m / np.where(np.abs(scale) > 0, np.abs(scale), 1.0)
-        snapped = np.round(np.asarray(loaded.vertices) / cell) * cell
-        simple = trimesh.Trimesh(snapped, loaded.faces, process=True)   # merges vertices
-        simple.update_faces(simple.nondegenerate_faces())
-        simple.update_faces(simple.unique_faces())
-        simple.remove_unreferenced_vertices()
-        if len(simple.faces) < 4:       # a tiny part: keep it as it is
+        visual = visual_users.get(mesh.name, [])
+        clustered, decimated = _simplified(mesh.file, tuple(np.abs(np.asarray(mesh.scale, float))),
+                                           float(cell_m), float(visual_fraction) if visual else 0.0)
+        if clustered is None:       # a tiny part: keep it as it is
             continue
+        file_name = mesh.file
         mesh.file = ""
-        mesh.uservert = simple.vertices.astype(np.float32).ravel().tolist()
-        mesh.userface = simple.faces.astype(np.int32).ravel().tolist()
+        if decimated is None or not collision_users.get(mesh.name):
+            chosen = clustered if decimated is None else decimated
+            mesh.uservert = chosen.vertices.astype(np.float32).ravel().tolist()
+            mesh.userface = chosen.faces.astype(np.int32).ravel().tolist()
+            continue
+        mesh.uservert = clustered.vertices.astype(np.float32).ravel().tolist()
+        mesh.userface = clustered.faces.astype(np.int32).ravel().tolist()
+        copy_ = spec.add_mesh(name=f"{mesh.name}{VISUAL_MESH_SUFFIX}")
+        for attribute in ("scale", "refpos", "refquat", "inertia", "smoothnormal", "maxhullvert"):
+            setattr(copy_, attribute, getattr(mesh, attribute))
+        copy_.uservert = decimated.vertices.astype(np.float32).ravel().tolist()
+        copy_.userface = decimated.faces.astype(np.int32).ravel().tolist()
+        copy_.info = file_name
+        for geom in visual:
+            geom.meshname = copy_.name
 
 
 def _look_at_quat(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
@@ -207,11 +286,12 @@ def _decorate(spec: mujoco.MjSpec, height_m: float) -> None:
     world.add_camera(name="front", pos=eye, quat=_look_at_quat(eye, centre), fovy=45.0)
 
 
-def _build_spec(robot, fixed_base: bool, mesh_cell_m: float = 0.0
+def _build_spec(robot, fixed_base: bool, mesh_cell_m: float = 0.0,
+                visual_face_fraction: float = VISUAL_FACE_FRACTION
                 ) -> tuple[mujoco.MjSpec, dict]:
     spec = mujoco.MjSpec.from_string(_urdf_text(robot))
     if mesh_cell_m > 0:
-        _simplify_meshes(spec, mesh_cell_m)
+        _simplify_meshes(spec, mesh_cell_m, visual_face_fraction)
     spec.modelname = f"stylemotion_{robot.name}"
     spec.option.timestep = TIMESTEP_S
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
@@ -373,8 +453,9 @@ def lowest_sole_point(model: mujoco.MjModel, data: mujoco.MjData) -> float:
     return lowest
 
 
-def _build_model(robot, fixed_base: bool, mesh_cell_m: float) -> mujoco.MjModel:
-    spec, foot_info = _build_spec(robot, fixed_base, mesh_cell_m)
+def _build_model(robot, fixed_base: bool, mesh_cell_m: float,
+                 visual_face_fraction: float) -> mujoco.MjModel:
+    spec, foot_info = _build_spec(robot, fixed_base, mesh_cell_m, visual_face_fraction)
     model = spec.compile()
     _place_sole_boxes(spec, model, robot, foot_info)
     model = spec.compile()
@@ -407,19 +488,23 @@ def _build_model(robot, fixed_base: bool, mesh_cell_m: float) -> mujoco.MjModel:
 _CACHE: dict = {}
 
 
-def scene(robot, fixed_base: bool = False, mesh_cell_m: float = MESH_CELL_M) -> mujoco.MjModel:
+def scene(robot, fixed_base: bool = False, mesh_cell_m: float = MESH_CELL_M,
+          visual_face_fraction: float = VISUAL_FACE_FRACTION) -> mujoco.MjModel:
     """The MuJoCo model of ``robot`` (a stylemotion.robot.RobotModel) standing on a floor.
 
     ``fixed_base=True`` holds the root link where the standing robot's base would be
     (a mocap body: for upper-body style motions). ``mesh_cell_m`` simplifies the
-    meshes by vertex clustering on that grid (0: the original meshes). Each call
+    meshes by vertex clustering on that grid (0: the original meshes);
+    ``visual_face_fraction`` decimates the visual meshes to that share of the grid's
+    face count (0: visual meshes clustered like the collision ones). Each call
     returns a fresh copy of a cached model, so callers may change options freely.
     """
     key = (str(robot.name), str(robot.urdf_path), repr(sorted(robot.config.get("sole", {}).items())),
            repr(sorted(robot.config.get("frames", {}).items())), tuple(np.round(robot.default_q, 9)))
-    key += (bool(fixed_base), float(mesh_cell_m))
+    key += (bool(fixed_base), float(mesh_cell_m), float(visual_face_fraction))
     if key not in _CACHE:
-        _CACHE[key] = _build_model(robot, bool(fixed_base), float(mesh_cell_m))
+        _CACHE[key] = _build_model(robot, bool(fixed_base), float(mesh_cell_m),
+                                   float(visual_face_fraction))
     return copy.deepcopy(_CACHE[key])
 
 
