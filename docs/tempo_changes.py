@@ -159,6 +159,7 @@ class TempoTable:
     upper_joint_names: tuple
     keypose_upper_q: np.ndarray     # (K, N) upper-body joints at the keyposes (output)
     curves: dict = field(default_factory=dict)   # for the plot, normalised time axis
+    lowered: dict = field(default_factory=dict)  # joint -> effort-limit lowering record
 
 
 def tempo_table(generation, chor=None, tempo: float | None = None) -> TempoTable:
@@ -316,7 +317,9 @@ def tempo_table(generation, chor=None, tempo: float | None = None) -> TempoTable
                       segments=segments, upper_joints_slowed=slowed,
                       kinds=modification_kinds(mods), mod_keys=modification_keys(mods),
                       problems=modification_problems(mods), n_layers=n_layers,
-                      upper_joint_names=names, keypose_upper_q=keypose_q, curves=curves)
+                      upper_joint_names=names, keypose_upper_q=keypose_q, curves=curves,
+                      lowered={m["task"].replace("upper body ", ""): m for m in mods
+                               if "effort limit" in str(m.get("what", ""))})
 
 
 def keypose_rms_rad(table: TempoTable, reference: TempoTable) -> float:
@@ -470,6 +473,20 @@ def _prose(tables: list[TempoTable], baseline: dict) -> list[str]:
             arms.append(f"{len(slowed)} joints slowed so that they reach some keyposes short "
                         f"(worst {slowed[worst]['keypose_error_rad']:.2f} rad, "
                         f"{worst.replace('_joint', '')})")
+        from stylemotion.temporal.effort import EFFORT_FRACTION
+        over = {j: r for j, r in tab.lowered.items()
+                if r.get("torque_ratio_before", 0) > EFFORT_FRACTION}
+        if over:
+            worst = max(over, key=lambda j: over[j]["torque_ratio_before"])
+            carried = len(tab.lowered) - len(over)
+            arms.append(f"{len(over)} joints lowered towards the default posture, with the "
+                        f"{carried} joints they carry, because holding the pose needs more "
+                        f"than {EFFORT_FRACTION:.0%} of their motors' torque "
+                        f"(worst {worst.replace('_joint', '')}: gravity torque "
+                        f"{over[worst]['torque_ratio_before']:.2f} of its effort limit, "
+                        f"{over[worst]['torque_ratio_after']:.2f} after; lowered by "
+                        f"{over[worst].get('mean_by', over[worst]['by']):.2f} of the way "
+                        "on average)")
         if tab is not ref:
             arms.append(f"keypose postures {keypose_rms_rad(tab, ref):.3f} rad RMS from "
                         f"tempo {ref.tempo:.1f}'s")

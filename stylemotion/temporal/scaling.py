@@ -119,9 +119,9 @@ class _Plan:
         weights, changes = upper.attenuate(spline, self.warp, self.times, bound)
         self.layer_weights = weights
         for g, j, w in changes:
-            # a weight a rounding below 0 reads "x0.00", never "x-0.00"
+            # a weight a rounding below 0 (or -0.0) reads "x0.00", never "x-0.00"
             layers = [(f"layer {k + 1}" if k else "layer 1 beyond the keyposes")
-                      + f" x{max(float(w[k]), 0.0):.2f}"
+                      + f" x{max(float(w[k]), 0.0) + 0.0:.2f}"
                       for k in range(len(w)) if w[k] < 1 - 1e-6]
             self.mods.append({"task": f"upper body segment {g + 1}", "phase": "upper",
                               "what": "layer weights", "joint": spline.joint_names[j],
