@@ -348,6 +348,14 @@ class FaultPanel(QWidget):
         layout.addWidget(self.summary)
         layout.addWidget(self.view, 1)
 
+    def set_draft(self, on: bool) -> None:
+        """A draft is shown: these faults are the previous motion's; greyed, not
+        clickable (their times are of the previous timing)."""
+        # Only enabled states change: a label shown or hidden would re-lay out the
+        # dock and resize the table, a 20-60 ms stall with ~200 rows.
+        self.view.setEnabled(not on)
+        self.summary.setEnabled(not on)
+
     def set_report(self, report, rate_hz=120.0):
         self.model.set_report(report, rate_hz)
         if not report:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import os
+import threading
 from pathlib import Path
 
 from PySide6.QtCore import QObject, QTimer, Signal
@@ -50,6 +51,7 @@ class Document(QObject):
 
     changed = Signal(str)
     error = Signal(str)
+    _autosave_failed = Signal(str)       # from the autosave thread, queued to ``error``
 
     def __init__(self, project: Project, parent=None, autosave_fallback: Path | None = None):
         super().__init__(parent)
@@ -59,9 +61,12 @@ class Document(QObject):
         self._autosave = QTimer(self)
         self._autosave.setSingleShot(True)
         self._autosave.setInterval(AUTOSAVE_DELAY_MS)
-        self._autosave.timeout.connect(self.autosave)
+        self._autosave.timeout.connect(self.autosave_in_background)
+        self._autosave_lock = threading.Lock()
+        self._saves = 0
         self.undo_stack.indexChanged.connect(lambda _i: self._edited())
         self.last_autosave: Path | None = None
+        self._autosave_failed.connect(self.error)
 
     # -- editing ------------------------------------------------------------------
     def push(self, command) -> None:
@@ -98,9 +103,11 @@ class Document(QObject):
         path = save_project(self.project, path)
         self.undo_stack.setClean()
         self._autosave.stop()
-        stale = autosave_path(path)
-        if stale.exists():
-            stale.unlink()
+        with self._autosave_lock:        # after an autosave being written, never before
+            self._saves += 1
+            stale = autosave_path(path)
+            if stale.exists():
+                stale.unlink()
         return Path(path)
 
     def autosave_target(self) -> Path | None:
@@ -116,12 +123,35 @@ class Document(QObject):
             return None
         target.parent.mkdir(parents=True, exist_ok=True)
         try:
-            save_project(self.project.copy(), target)
+            with self._autosave_lock:
+                save_project(self.project.copy(), target)
         except (StylemotionError, OSError) as err:
             self.error.emit(f"autosave failed: {err}")
             return None
         self.last_autosave = target
         return target
+
+    def autosave_in_background(self) -> None:
+        """The timer's autosave: the copy here, the JSON and the file in a thread (a
+        project with a long keypose list costs tens of ms to serialise)."""
+        target = self.autosave_target()
+        if target is None or not self.dirty:
+            return
+        project = self.project.copy()
+        saves = self._saves
+
+        def write():
+            with self._autosave_lock:
+                if saves != self._saves:     # saved since: this copy is no news
+                    return
+                try:
+                    target.parent.mkdir(parents=True, exist_ok=True)
+                    save_project(project, target)
+                except (StylemotionError, OSError) as err:
+                    self._autosave_failed.emit(f"autosave failed: {err}")
+                    return
+                self.last_autosave = target
+        threading.Thread(target=write, name="stylemotion-autosave", daemon=True).start()
 
     def discard_autosave(self) -> None:
         target = self.autosave_target()

@@ -224,6 +224,16 @@ class PreviewWidget(QWidget):
         self.shown_serial = -1
         self.image = _ImageLabel()
         self.image.setText("no motion yet")
+        # Drafts (a tempo edit's motion re-timed, not yet computed) say so on the frame.
+        self.draft_serial = -1
+        self.showing_draft = False
+        self.draft_badge = QLabel("DRAFT: re-timed only, computing the new motion…",
+                                  self.image)
+        self.draft_badge.setStyleSheet("background: rgba(235, 165, 0, 220); color: #101010;"
+                                       " padding: 3px 6px; font-weight: bold;")
+        self.draft_badge.move(6, 6)
+        self.draft_badge.adjustSize()
+        self.draft_badge.hide()
         self.play = QToolButton()
         self.play.setText("Play")
         self.play.setCheckable(True)
@@ -264,6 +274,11 @@ class PreviewWidget(QWidget):
         self.time_label.setText(f"{self.time_s:.2f} / {self.duration_s:.2f} s")
         self.service.request(self.time_s, self.camera)
 
+    def set_draft(self, serial: int | None) -> None:
+        """Frames of render serial ``serial`` are a draft (None: no draft is pending;
+        the badge goes when the next real frame arrives)."""
+        self.draft_serial = -1 if serial is None else int(serial)
+
     def redraw(self) -> None:
         self.service.request(self.time_s, self.camera)
 
@@ -290,6 +305,10 @@ class PreviewWidget(QWidget):
         self.last_image_time = time_s
         self.shown_serial = serial
         self.frames_shown += 1
+        draft = serial == self.draft_serial
+        if draft != self.showing_draft:
+            self.showing_draft = draft
+            self.draft_badge.setVisible(draft)
         h, w, _ = image.shape
         qimage = QImage(image.data, w, h, 3 * w, QImage.Format_RGB888).copy()
         self.image.set_image(QPixmap.fromImage(qimage))

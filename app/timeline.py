@@ -7,8 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 import pyqtgraph as pg
-from PySide6.QtCore import Qt, Signal
-from PySide6.QtGui import QColor, QFont
+from PySide6.QtCore import QPointF, QRectF, Qt, Signal
+from PySide6.QtGui import QFont, QFontMetrics, QPainter, QPixmap
+from PySide6.QtWidgets import QGraphicsItem
 
 pg.setConfigOptions(antialias=False, foreground="#d0d0d0", background="#1c1f22")
 
@@ -28,6 +29,91 @@ def _bar_colour(label: str):
     return (110, 110, 110)
 
 
+class _TaskBars(pg.GraphicsObject):
+    """One owner's task bars and their labels in one item, drawn in one paint call in
+    device pixels. Ten BarGraphItems and a hundred TextItems cost ~15 ms a repaint
+    (each maps its own transform and pen in Python), which every edit, every cursor
+    move and every generation paid; this costs ~1 ms. A label is drawn where it fits
+    in its bar on screen (zoom in for the others), from a pixmap per distinct text."""
+
+    HEIGHT = 0.7
+
+    def __init__(self, font: QFont):
+        super().__init__()
+        self.font = font
+        self.metrics = QFontMetrics(font)
+        self.text_pen = pg.mkPen((235, 235, 235))
+        self.edge_pen = pg.mkPen((25, 28, 30), width=1)
+        self.bars = np.zeros((0, 3))          # (start s, end s, row)
+        self.labels: list[str] = []
+        self.brushes: list = []               # (brush, indices of its bars)
+        self.bounds = QRectF()
+        self._pixmaps: dict = {}
+        self._text_widths = np.zeros(0)
+        self._text_height = self.metrics.height()
+
+    def set_bars(self, bars) -> None:
+        """``bars``: [(start s, end s, row, label, colour rgb)]."""
+        self.prepareGeometryChange()
+        self.bars = np.array([b[:3] for b in bars], float).reshape(-1, 3)
+        self.labels = [b[3] for b in bars]
+        self._text_widths = np.array([self.metrics.horizontalAdvance(t) for t in self.labels],
+                                     float).reshape(-1)
+        colours: dict = {}
+        for k, b in enumerate(bars):
+            colours.setdefault(tuple(b[4]), []).append(k)
+        self.brushes = [(pg.mkBrush(*c), np.array(ks)) for c, ks in colours.items()]
+        if len(self.bars):
+            a, b = self.bars[:, 0].min(), self.bars[:, 1].max()
+            lo, hi = self.bars[:, 2].min() - 0.5, self.bars[:, 2].max() + 0.5
+            self.bounds = QRectF(a, lo, max(b - a, 1e-6), hi - lo)
+        else:
+            self.bounds = QRectF()
+        self.update()
+
+    def boundingRect(self):
+        return self.bounds
+
+    def _pixmap(self, text: str) -> QPixmap:
+        pixmap = self._pixmaps.get(text)
+        if pixmap is None:
+            pixmap = QPixmap(max(self.metrics.horizontalAdvance(text), 1), self._text_height)
+            pixmap.fill(Qt.transparent)
+            p = QPainter(pixmap)
+            p.setFont(self.font)
+            p.setPen(self.text_pen)
+            p.drawText(0, self.metrics.ascent(), text)
+            p.end()
+            self._pixmaps[text] = pixmap
+        return pixmap
+
+    def paint(self, painter, *_):
+        if not len(self.bars):
+            return
+        t = painter.transform()           # view -> device: scale and shift only
+        x0 = t.m11() * self.bars[:, 0] + t.dx()
+        x1 = t.m11() * self.bars[:, 1] + t.dx()
+        yc = t.m22() * self.bars[:, 2] + t.dy()
+        half = abs(t.m22()) * self.HEIGHT / 2
+        width = painter.device().width() if painter.device() is not None else 1e9
+        visible = (x1 >= 0) & (x0 <= width)
+        painter.save()
+        painter.resetTransform()
+        painter.setPen(self.edge_pen)
+        for brush, ks in self.brushes:
+            ks = ks[visible[ks]]
+            if not len(ks):
+                continue
+            painter.setBrush(brush)
+            painter.drawRects([QRectF(x0[k], yc[k] - half, max(x1[k] - x0[k], 1.0), 2 * half)
+                               for k in ks])
+        # labels that fit their bar, blitted from one cached pixmap per distinct text
+        top = yc - self._text_height / 2
+        for k in np.flatnonzero(visible & (x1 - x0 - 4 >= self._text_widths)):
+            painter.drawPixmap(QPointF(x0[k] + 2, top[k]), self._pixmap(self.labels[k]))
+        painter.restore()
+
+
 class TimelineWidget(pg.GraphicsLayoutWidget):
     cursorMoved = Signal(float)
     keyposeMoved = Signal(int, float)      # index, new output time (s)
@@ -37,13 +123,14 @@ class TimelineWidget(pg.GraphicsLayoutWidget):
     def __init__(self, parent=None):
         super().__init__(parent)
         self.snap = False
+        self.is_draft = False
+        self._view = None                  # the ViewData the tracks show
         self.beats_out = np.zeros(0)
         self.duration_s = 0.0
         self.markers: list[pg.InfiniteLine] = []
         self._marker_times: list[float] = []
-        self._bar_graphs: dict = {}
+        self._task_bars: dict = {}         # "source" | "robot" -> _TaskBars
         self._marker_pool: list[pg.InfiniteLine] = []
-        self._labels: dict = {}
         self._snapping = False
         self._has_range = False
 
@@ -115,6 +202,11 @@ class TimelineWidget(pg.GraphicsLayoutWidget):
                                            labelOpts={"position": 0.18, "anchors": [(0, 1), (0, 1)], "color": (255, 120, 120)})
         self.ratios.addItem(self.speed_bound)
         self.ratios.addItem(self.angle_bound)
+        # Static text is painted from a pixmap cache: a QGraphicsTextItem lays out its
+        # document on every repaint otherwise (~0.3 ms each, 30 of them).
+        for sample, label in self.ratios.legend.items:
+            sample.setCacheMode(QGraphicsItem.DeviceCoordinateCache)
+            label.item.setCacheMode(QGraphicsItem.DeviceCoordinateCache)
         self._zmp_curve = self.zmp.plot(pen=pg.mkPen((230, 230, 120), width=1))
         self.zmp.addItem(pg.InfiniteLine(0.0, angle=0, movable=False,
                                          pen=pg.mkPen((235, 40, 40), width=1, style=Qt.DashLine)))
@@ -123,34 +215,88 @@ class TimelineWidget(pg.GraphicsLayoutWidget):
     # -- content ------------------------------------------------------------------------
     def set_view(self, data) -> None:
         """Draw a generation's figures (app.worker.ViewData), or clear them (None)."""
+        self.set_view_tracks(data)
+        self.set_view_plots(data)
+
+    def set_view_tracks(self, data) -> None:
+        """The tracks plot's part of ``set_view`` (beats, task bars, the x range). The
+        window draws the two parts in separate event-loop turns: each repaint then
+        covers one plot, never the whole timeline at once."""
+        self._view = data
         if data is None:
             self._draw_bars("source", [])
             self._draw_bars("robot", [])
-            for curve in self._curves.values():
-                curve.setData([], [])
-            self._zmp_curve.setData([], [])
             return
         self.duration_s = data.duration_s
         self.set_beats(data.beats_s, data.downbeats_s)
         self._draw_bars("source", data.source_bars)
         self._draw_bars("robot", data.robot_bars)
+        # Grown in steps of 10 s, never shrunk: a new limit re-ranges the linked views
+        # and regenerates every axis (10-60 ms), and tempo edits change the duration
+        # back and forth.
+        grown = 10.0 * np.ceil((self.duration_s + 1.0) / 10.0)
+        old = getattr(self, "_limits", None)
+        limits = (-1.0, grown if old is None else max(old[1], grown))
+        if old != limits:
+            self._limits = limits
+            for plot in (self.tracks, self.ratios, self.zmp):
+                plot.setLimits(xMin=limits[0], xMax=limits[1])
+        if not self._has_range:
+            self.tracks.setXRange(0, self.duration_s, padding=0.01)
+            self._has_range = True
+
+    def set_view_plots(self, data) -> None:
+        """The ratio and ZMP plots' part of ``set_view``."""
+        if data is None:
+            for curve in self._curves.values():
+                curve.setData([], [])
+            self._zmp_curve.setData([], [])
+            return
         t = data.times_s
         for (kind, part), curve in self._curves.items():
             values = (data.speed if kind == "speed" else data.angle).get(part)
             curve.setData(t if values is not None else [], values if values is not None else [])
-        if np.isfinite(data.speed_bound):
+        if np.isfinite(data.speed_bound) and data.speed_bound != self.speed_bound.value():
             self.speed_bound.setValue(data.speed_bound)
-        if np.isfinite(data.angle_bound):
+        if np.isfinite(data.angle_bound) and data.angle_bound != self.angle_bound.value():
             self.angle_bound.setValue(data.angle_bound)
         if data.zmp_margin_m is not None:
             self.set_zmp(t, data.zmp_margin_m)
         else:
             self._zmp_curve.setData([], [])
-        for plot in (self.tracks, self.ratios, self.zmp):
-            plot.setLimits(xMin=-1.0, xMax=self.duration_s + 1.0)
-        if not self._has_range:
-            self.tracks.setXRange(0, self.duration_s, padding=0.01)
-            self._has_range = True
+
+    def set_draft(self, on: bool, duration_s: float | None = None,
+                  parts=("tracks", "plots"), retime=None) -> None:
+        """A draft motion is shown: what belongs to the previous motion is greyed;
+        markers and the cursor are in the draft's time. ``retime`` (previous output
+        seconds -> the draft's, an array function) moves the previous motion's task
+        bars and beats to the draft's timing too (greyed less: the computed motion may
+        still step differently); the ratio and ZMP plots stay as they were, greyed.
+        ``parts`` limits the change to the tracks or the plots."""
+        self.is_draft = bool(on)
+        opacity = 0.3 if on else 1.0
+        if "tracks" in parts:
+            view = self._view
+            if on and retime is not None and view is not None:
+                def moved(bars):
+                    if not bars:
+                        return []
+                    ends = retime(np.array([(a, b) for _t, _l, a, b in bars], float))
+                    return [(t, label, a, b) for (t, label, _a, _b), (a, b) in zip(bars, ends)]
+                self._draw_bars("source", moved(view.source_bars))
+                self._draw_bars("robot", moved(view.robot_bars))
+                self.set_beats(retime(np.asarray(view.beats_s, float)),
+                               retime(np.asarray(view.downbeats_s, float)))
+                opacity = 0.55
+            for item in (*self._task_bars.values(), self._beats, self._bars):
+                if item.opacity() != opacity:
+                    item.setOpacity(opacity)
+        if "plots" in parts:
+            for plot in (self.ratios, self.zmp):
+                if plot.opacity() != opacity:
+                    plot.setOpacity(opacity)
+        if on and duration_s is not None:
+            self.duration_s = float(duration_s)
 
     def set_zmp(self, times_s, margin_m) -> None:
         margin = np.asarray(margin_m, float)
@@ -167,48 +313,17 @@ class TimelineWidget(pg.GraphicsLayoutWidget):
         self._bars.setData(*pairs(downbeats_s))
 
     def _draw_bars(self, who: str, bars) -> None:
-        """Bars per colour in one BarGraphItem each, labels from a pool of TextItems:
-        items are updated in place, never re-created (that stalls the UI)."""
+        """The owner's bars and labels in its one _TaskBars item, updated in place."""
         rows = {part: len(TRACKS) - 1 - i for i, (w, part) in enumerate(TRACKS) if w == who}
-        groups: dict = {}
-        for track, label, a, b in bars:
-            if track not in rows or b <= a:
-                continue
-            groups.setdefault(_bar_colour(label), []).append((rows[track], a, b, label))
-        for (owner, colour), bar in self._bar_graphs.items():
-            if owner == who and colour not in groups:
-                bar.setOpts(x0=[], y=[], width=[], height=0.7)
-        for colour, items in groups.items():
-            key = (who, colour)
-            opts = dict(x0=np.array([i[1] for i in items], float),
-                        y=np.array([i[0] for i in items], float),
-                        width=np.array([i[2] - i[1] for i in items], float), height=0.7)
-            if key not in self._bar_graphs:
-                bar = pg.BarGraphItem(brush=pg.mkBrush(*colour),
-                                      pen=pg.mkPen((25, 28, 30), width=1), **opts)
-                bar.setZValue(-10)
-                self.tracks.addItem(bar)
-                self._bar_graphs[key] = bar
-            else:
-                self._bar_graphs[key].setOpts(**opts)
-        labels = [(row, a, label) for items in groups.values() for row, a, b, label in items
-                  if b - a >= 0.35]
-        pool = self._labels.setdefault(who, [])
-        font = QFont()
-        font.setPointSize(7)
-        while len(pool) < len(labels):
-            text = pg.TextItem("", color=(235, 235, 235), anchor=(0, 0.5))
-            text.setFont(font)
-            text.setZValue(-9)
-            self.tracks.addItem(text)
-            pool.append(text)
-        for text, (row, a, label) in zip(pool, labels):
-            if text.textItem.toPlainText() != label:
-                text.setText(label)
-            text.setPos(a + 0.02, row)
-            text.setVisible(True)
-        for text in pool[len(labels):]:
-            text.setVisible(False)
+        item = self._task_bars.get(who)
+        if item is None:
+            font = QFont()
+            font.setPointSize(7)
+            item = self._task_bars[who] = _TaskBars(font)
+            item.setZValue(-10)
+            self.tracks.addItem(item)
+        item.set_bars([(a, b, rows[track], label, _bar_colour(label))
+                       for track, label, a, b in bars if track in rows and b > a])
 
     def set_keyposes(self, keyposes) -> None:
         """``keyposes``: [(output time s, source, locked)] in project order. Markers are
@@ -217,6 +332,7 @@ class TimelineWidget(pg.GraphicsLayoutWidget):
             line = pg.InfiniteLine(0.0, angle=90, movable=True, label="",
                                    labelOpts={"position": 0.97, "movable": False})
             line.setZValue(40)
+            line.label.textItem.setCacheMode(QGraphicsItem.DeviceCoordinateCache)
             line.index = len(self._marker_pool)
             line.style = None
             line.sigPositionChanged.connect(self._marker_dragging)
@@ -236,7 +352,8 @@ class TimelineWidget(pg.GraphicsLayoutWidget):
                 line.label.setColor(colour)
                 line.style = style
             line.setMovable(not locked)
-            line.label.setFormat(str(index + 1))
+            if line.label.format != str(index + 1):     # re-lays out the label text
+                line.label.setFormat(str(index + 1))
             line.blockSignals(True)
             line.setValue(float(t))
             line.blockSignals(False)

@@ -2,7 +2,10 @@
 
 Everything a choreographer changes is an undo command on the Document; every change
 that affects the motion cancels the running generation and starts a new one in the
-worker thread; the preview and the timeline show the newest finished generation."""
+worker (the generation server process); the preview and the timeline show the newest
+finished generation. A tempo edit shows a draft at once (stylemotion.draft.retime of
+the shown motion, marked DRAFT on the preview, its fault views greyed) until the
+worker's motion replaces it."""
 from __future__ import annotations
 
 import os
@@ -23,12 +26,18 @@ from app.export_dialog import ExportDialog, ExportSettings, export_job
 from app.models import FaultModel, KeyposeModel, TempoMapModel
 from app.preview import PreviewWidget, RenderService
 from app.timeline import TimelineWidget
-from app.worker import JobRunner, generation_job, zmp_margin
+from app.worker import JobRunner, generation_job, project_tempo, zmp_job
 from stylemotion.errors import StylemotionError
 from stylemotion.project import SUFFIX, Project, load_project, new_project
 
 MAX_RECENT = 8
-REGENERATE_DELAY_MS = 30        # collapses a burst of spin-box ticks into one run
+# A burst of spin-box ticks (a held arrow key repeats every ~50 ms) collapses into one
+# run of the pipeline after the burst; each tick still shows its draft at once.
+REGENERATE_DELAY_MS = 100
+# The worker thread shares the GIL with the UI thread: with Python's default 5 ms
+# switch interval every hand-over to the UI thread can wait 5 ms, so one repaint of
+# the timeline (hundreds of hand-overs) stalls for 100+ ms while the pipeline runs.
+GIL_SWITCH_INTERVAL_S = 0.0005
 PLAY_INTERVAL_MS = 33
 DELETE_NEAR_S = 0.25            # Delete without a selection takes a keypose this near the cursor
 CAPTURE_FILTER = "Captures (*.bvh *.c3d *.BVH *.C3D);;All files (*)"
@@ -59,6 +68,10 @@ class MainWindow(QMainWindow):
         self.cursor_s = 0.0
         self.loop_range: tuple[float, float] | None = None
         self.generations = 0
+        self.draft = None               # DraftView shown until the worker's result comes
+        self.drafts = 0
+        self.requests = 0               # generations asked of the worker
+        sys.setswitchinterval(min(sys.getswitchinterval(), GIL_SWITCH_INTERVAL_S))
         self.shown_generation = 0       # the generation every view shows (tables last)
         self._rendered_robot = None
         self._play_clock = None
@@ -272,10 +285,12 @@ class MainWindow(QMainWindow):
         self.tempo_panel.set_document(document)
         self.style_panel.set_document(document)
         old.deleteLater()
+        self._clear_draft()
         self.view = None
         self.fault_panel.set_report(None)
         self.timeline.set_view(None)
         self.timeline._has_range = False
+        self.timeline._limits = None
         self.cursor_s = 0.0
         self._refresh_all()
         self.regenerate()
@@ -411,8 +426,16 @@ class MainWindow(QMainWindow):
     def _doc_changed(self, what: str):
         self._refresh_all(what)
         if what in GENERATION_INPUTS:
+            in_flight = self.runner.busy or self._regen.isActive()
             self.runner.cancel(quiet=True)      # the running result is stale already
-            self._regen.start()
+            self.zmp_runner.cancel(quiet=True)
+            if what == "tempo":
+                self._show_draft()
+            # Leading and trailing edge: an edit while the worker is idle starts it at
+            # once (next event-loop turn); edits while a run is in flight or pending
+            # (a spin-box drag) wait for the burst to end, so a drag asks the worker
+            # about twice, not once per tick.
+            self._regen.start(REGENERATE_DELAY_MS if in_flight else 0)
 
     def _refresh_all(self, what: str = "all"):
         self._update_title()
@@ -435,15 +458,71 @@ class MainWindow(QMainWindow):
                                     for k in self.project.keyposes])
 
     # time mapping: the x axis and the cursor are seconds of the generated motion
+    @property
+    def warp(self):
+        """The time warp of what the views show: the draft's while there is one."""
+        if self.draft is not None:
+            return self.draft.warp
+        return self.view.warp if self.view is not None else None
+
+    @property
+    def duration_s(self) -> float:
+        if self.draft is not None:
+            return float(self.draft.motion.duration_s)
+        return self.view.duration_s if self.view is not None else 0.0
+
     def to_out(self, t_src: float) -> float:
-        if self.view is None:
-            return float(t_src)
-        return float(self.view.warp.to_out(t_src))
+        warp = self.warp
+        return float(t_src) if warp is None else float(warp.to_out(t_src))
 
     def to_src(self, t_out: float) -> float:
-        if self.view is None:
-            return float(t_out)
-        return float(self.view.warp.to_src(t_out))
+        warp = self.warp
+        return float(t_out) if warp is None else float(warp.to_src(t_out))
+
+    # ------------------------------------------------------------------ drafts
+    def _show_draft(self):
+        """A tempo edit: at once, the shown motion re-timed to the new tempo
+        (stylemotion.draft.retime, ~1 ms), marked as a draft, until the worker's
+        result replaces it. Its faults are unknown: the fault views are greyed."""
+        if self.view is None or self.project.capture is None:
+            return
+        from stylemotion.draft import retime
+        from stylemotion.temporal import TimeWarp
+
+        seq = self.view.generation.sequence
+        try:
+            warp = TimeWarp.build(seq.keypose_times_s, seq.duration_s,
+                                  project_tempo(self.project))
+            motion = retime(self.view.motion, self.view.warp, warp)
+        except Exception as error:     # a draft is a courtesy: the real run still comes
+            self.status_label.setText(f"no draft preview ({error})")
+            return
+        self.draft = DraftView(motion=motion, warp=warp, tempo=project_tempo(self.project))
+        self.drafts += 1
+        self.draft.serial = self.render.set_motion(motion)
+        self.preview.set_duration(motion.duration_s)
+        self.preview.set_draft(self.draft.serial)
+        shown = self.view.warp
+        self.timeline.set_draft(True, motion.duration_s, parts=("tracks",),
+                                retime=lambda t: warp.to_out(shown.to_src(t)))
+        self._draw_keyposes()
+        self.set_cursor(self.cursor_s)
+        # the plots and the fault table grey in the next turn: two smaller repaints
+        draft = self.draft
+        QTimer.singleShot(0, lambda: self._grey_for_draft(draft))
+
+    def _grey_for_draft(self, draft):
+        if self.draft is draft:
+            self.timeline.set_draft(True, parts=("plots",))
+            self.fault_panel.set_draft(True)
+        self.status_label.setText("draft: the motion re-timed; computing the new motion…")
+
+    def _clear_draft(self):
+        if self.draft is not None:
+            self.draft = None
+            self.preview.set_draft(None)
+            self.timeline.set_draft(False)
+            self.fault_panel.set_draft(False)
 
     # ------------------------------------------------------------------ generation
     def regenerate(self):
@@ -451,6 +530,7 @@ class MainWindow(QMainWindow):
         if self.project.capture is None:
             self.status_label.setText("no capture: File > New from capture")
             return
+        self.requests += 1
         self.runner.request(generation_job(self.project))
 
     def cancel(self):
@@ -467,8 +547,13 @@ class MainWindow(QMainWindow):
             self.status_label.setText(message)
 
     def _gen_progress(self, fraction: float, message: str):
-        self.progress.setValue(int(1000 * fraction))
-        self.progress.setFormat(f"{message} %p%")
+        # QProgressBar.setValue repaints at once (synchronously): at most every 1 %
+        value = int(1000 * fraction)
+        if abs(value - self.progress.value()) >= 10 or value >= 1000 or value < self.progress.value():
+            self.progress.setValue(value)
+        text = f"{message} %p%"
+        if text != self.progress.format():
+            self.progress.setFormat(text)
 
     def _gen_failed(self, message: str):
         self._set_busy(False, "generation failed")
@@ -480,6 +565,7 @@ class MainWindow(QMainWindow):
         event-loop turns so no single step stalls the UI."""
         self._set_busy(False)
         self.view = data
+        self.draft = None               # the views switch below, in this turn
         self.generations += 1
         generation = data.generation
         self.preview.set_duration(data.duration_s)
@@ -487,22 +573,32 @@ class MainWindow(QMainWindow):
             self.render.set_robot(generation.robot)
             self._rendered_robot = generation.robot.name
         self.render.set_motion(generation.motion)
+        self.preview.set_draft(None)
         self.set_cursor(self.cursor_s)
         serial = self.generations
         QTimer.singleShot(0, lambda: self._show_timeline(data, serial))
 
     def _show_timeline(self, data, serial):
-        if serial != self.generations:
+        if serial != self.generations or self.draft is not None:
             return
-        self.timeline.set_view(data)
+        self.timeline.set_draft(False, parts=("tracks",))
+        self.timeline.set_view_tracks(data)
         self._draw_keyposes()
         self.timeline.set_cursor(self.cursor_s)
+        QTimer.singleShot(0, lambda: self._show_plots(data, serial))
+
+    def _show_plots(self, data, serial):
+        if serial != self.generations or self.draft is not None:
+            return
+        self.timeline.set_draft(False, parts=("plots",))
+        self.timeline.set_view_plots(data)
         QTimer.singleShot(0, lambda: self._show_tables(data, serial))
 
     def _show_tables(self, data, serial):
-        if serial != self.generations:
+        if serial != self.generations or self.draft is not None:
             return
         self.shown_generation = serial
+        self.fault_panel.set_draft(False)
         generation = data.generation
         self.fault_panel.set_report(generation.report, generation.motion.rate_hz)
         self.tempo_panel.set_source_bpm(getattr(generation.sequence, "tempo_bpm", None))
@@ -511,7 +607,7 @@ class MainWindow(QMainWindow):
         self.status_label.setText(
             f"generated in {data.compute_s:.2f} s: {data.duration_s:.2f} s of motion, "
             f"{remaining} fault(s) remaining")
-        self.zmp_runner.request(lambda progress, cancel: (data, zmp_margin(generation)))
+        self.zmp_runner.request(zmp_job(data))
 
     def _zmp_ready(self, result):
         data, margin = result
@@ -521,7 +617,7 @@ class MainWindow(QMainWindow):
 
     # ------------------------------------------------------------------ cursor, playback
     def set_cursor(self, time_s: float):
-        duration = self.view.duration_s if self.view is not None else 0.0
+        duration = self.duration_s
         self.cursor_s = float(np.clip(time_s, 0.0, max(duration, 0.0)))
         self.timeline.set_cursor(self.cursor_s)
         self.preview.show_time(self.cursor_s)
@@ -535,7 +631,7 @@ class MainWindow(QMainWindow):
 
     def _play_toggled(self, on: bool):
         if on:
-            if self.view is not None and self.cursor_s >= self.view.duration_s - 1e-6:
+            if self.view is not None and self.cursor_s >= self.duration_s - 1e-6:
                 self.set_cursor(self.loop_range[0] if self.loop_range else 0.0)
             self._play_clock = time.perf_counter()
             self._play.start()
@@ -548,7 +644,7 @@ class MainWindow(QMainWindow):
         if self.view is None:
             return
         t = self.cursor_s + dt
-        start, end = (self.loop_range if self.loop_range else (0.0, self.view.duration_s))
+        start, end = (self.loop_range if self.loop_range else (0.0, self.duration_s))
         if t > end:
             if self.loop_range:
                 t = start
@@ -729,6 +825,15 @@ class MainWindow(QMainWindow):
                 return True
             time.sleep(0.005)
         return False
+
+
+class DraftView:
+    """A draft shown after a tempo edit: the motion, its warp, the tempo it is for and
+    the render serial of its frames."""
+
+    def __init__(self, motion, warp, tempo):
+        self.motion, self.warp, self.tempo = motion, warp, tempo
+        self.serial = -1
 
 
 class _Recover(commands.ProjectCommand):

@@ -1,132 +1,26 @@
-"""Generation off the UI thread: pipeline.generate in a QThreadPool runnable, with
-progress, cancel, and stale runs cancelled by newer requests.
+"""Generation off the UI thread: jobs in a QThreadPool runnable, with progress,
+cancel, and stale runs cancelled by newer requests (JobRunner).
 
-Besides the Generation, the job gathers what the timeline draws (ratios per body part,
-the ZMP margin, task bars in the output's time) through the core's own functions, so
-the UI thread only plots arrays."""
+A generation job hands the pipeline to the session's generation server process
+(app/generation_server.py) and waits for its answer, so the pipeline never holds the
+UI process's GIL; ``WORKER_MODE = "thread"`` runs it in the pool thread instead.
+Besides the Generation, the job brings what the timeline draws (app/viewdata.py:
+ratios per body part, task bars in the output's time), so the UI thread only plots
+arrays."""
 from __future__ import annotations
 
+import os
+import queue
 import sys
 import time
 import traceback
-from dataclasses import dataclass, field
 
-import numpy as np
 from PySide6.QtCore import QCoreApplication, QElapsedTimer, QObject, QRunnable, QThreadPool, Signal
 
+from app.viewdata import (BODY_PARTS, ViewData, body_part, project_tempo,  # noqa: F401
+                          view_data, zmp_margin)
 from stylemotion import pipeline
 from stylemotion.errors import StylemotionError
-
-BODY_PARTS = ("legs", "waist", "arms")
-
-
-def body_part(joint_name: str) -> str:
-    """Display track of a URDF joint: legs, waist or arms (arms, hands and head)."""
-    name = joint_name.lower()
-    if any(w in name for w in ("leg", "hip", "knee", "ankle")):
-        return "legs"
-    if any(w in name for w in ("torso", "waist")):
-        return "waist"
-    return "arms"
-
-
-@dataclass
-class ViewData:
-    """One generation and everything the views draw from it (output seconds)."""
-    generation: object
-    tempo: object
-    warp: object                       # stylemotion.temporal.TimeWarp source <-> output
-    times_s: np.ndarray
-    speed: dict                        # body part -> (F,) max speed ratio (|qdot|/limit)
-    angle: dict                        # body part -> (F,) max angle ratio
-    speed_bound: float
-    angle_bound: float
-    zmp_margin_m: np.ndarray | None
-    source_bars: list = field(default_factory=list)   # (track, label, start, end) output s
-    robot_bars: list = field(default_factory=list)
-    beats_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    downbeats_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    compute_s: float = 0.0
-    project: object = None             # the project as it was generated
-    view_s: float = 0.0                # time spent gathering the plot data
-
-    @property
-    def motion(self):
-        return self.generation.motion
-
-    @property
-    def duration_s(self) -> float:
-        return float(self.generation.motion.duration_s)
-
-
-def zmp_margin(generation) -> np.ndarray | None:
-    """(F,) ZMP distance to the support polygon (m, > 0 inside) for the plot; slow
-    (a kinematics pass per frame), so the window asks for it after showing the motion."""
-    from stylemotion.balance import ZmpLimit
-    try:
-        return ZmpLimit().margins(generation.motion, generation.robot)
-    except Exception:          # a figure for the plot only; the report has the bound check
-        return None
-
-
-def view_data(generation, tempo, compute_s: float = 0.0, with_zmp: bool = False) -> ViewData:
-    """Plot-ready figures of a generation (core functions only)."""
-    from stylemotion.robot.limits import AngleLimit, SpeedLimit
-    from stylemotion.tasks.sequence import summary
-    from stylemotion.temporal import TimeWarp
-
-    motion, robot, seq = generation.motion, generation.robot, generation.sequence
-    report = generation.report
-    warp = TimeWarp.build(seq.keypose_times_s, seq.duration_s, tempo)
-    parts = np.array([body_part(n) for n in robot.joint_names])
-    speed_r = SpeedLimit().ratio(motion, robot)
-    angle_r = AngleLimit().ratio(motion, robot)
-    speed = {p: speed_r[:, parts == p].max(axis=1) for p in BODY_PARTS if (parts == p).any()}
-    angle = {p: angle_r[:, parts == p].max(axis=1) for p in BODY_PARTS if (parts == p).any()}
-    zmp = zmp_margin(generation) if with_zmp else None
-    out = lambda t: float(warp.to_out(t))  # noqa: E731
-    src = summary(seq)
-    source_bars = [(track, label, out(a), out(b)) for track, label, a, b in src["bars"]
-                   if track in BODY_PARTS]
-    robot_bars = _robot_bars(motion, warp, source_bars)
-    beats = np.asarray(seq.beats_s, float)
-    try:
-        down = np.asarray(seq.beats.downbeats_s, float)
-    except Exception:
-        down = np.zeros(0)
-    return ViewData(
-        generation=generation, tempo=tempo, warp=warp, times_s=motion.times,
-        speed=speed, angle=angle,
-        speed_bound=float(report.get("velocity_bound", np.nan)),
-        angle_bound=float(report.get("angle_bound", np.nan)),
-        zmp_margin_m=zmp, source_bars=source_bars, robot_bars=robot_bars,
-        beats_s=warp.to_out(beats[(beats >= 0) & (beats <= seq.duration_s)]),
-        downbeats_s=warp.to_out(down[(down >= 0) & (down <= seq.duration_s)]),
-        compute_s=compute_s)
-
-
-def _runs(mask):
-    padded = np.concatenate([[False], np.asarray(mask, bool), [False]])
-    edges = np.flatnonzero(padded[1:] != padded[:-1])
-    return list(zip(edges[::2], edges[1::2] - 1))
-
-
-def _robot_bars(motion, warp, source_bars) -> list:
-    """The generated motion's tracks: legs from its planned foot contacts, waist squats
-    and arm phrases at their new times."""
-    bars = []
-    rate = motion.rate_hz
-    contact = motion.metadata.get("contact")
-    if contact is not None:
-        contact = np.asarray(contact, bool)
-        left, right = contact[:, 0], contact[:, 1]
-        for mask, label in ((left & right, "STAND"), (left & ~right, "STEP R"),
-                            (~left & right, "STEP L"), (~left & ~right, "AIR")):
-            for a, b in _runs(mask):
-                bars.append(("legs", label, a / rate, b / rate))
-    bars += [(t, label, a, b) for t, label, a, b in source_bars if t in ("waist", "arms")]
-    return sorted(bars, key=lambda x: (x[2], x[0]))
-
 
 class CancelToken:
     def __init__(self):
@@ -140,7 +34,7 @@ class _Signals(QObject):
     progress = Signal(object, float, str)
     done = Signal(object, object)
     failed = Signal(object, str)
-    cancelled = Signal(object)
+    cancelled = Signal(object, bool)       # token, stopped early (not run to the end)
 
 
 class _Job(QRunnable):
@@ -161,7 +55,7 @@ class _Job(QRunnable):
             result = self.function(lambda f, m: signals.progress.emit(token, f, str(m)),
                                    lambda: token.cancelled)
         except pipeline.Cancelled:
-            signals.cancelled.emit(token)
+            signals.cancelled.emit(token, True)
         except StylemotionError as error:
             signals.failed.emit(token, str(error))
         except Exception as error:          # a bug, not the user's doing: keep the app up
@@ -170,7 +64,7 @@ class _Job(QRunnable):
                                        "the project is unchanged")
         else:
             if token.cancelled:
-                signals.cancelled.emit(token)
+                signals.cancelled.emit(token, False)
             else:
                 signals.done.emit(token, result)
 
@@ -190,6 +84,8 @@ class JobRunner(QObject):
         self.pool = pool or QThreadPool.globalInstance()
         self.current: CancelToken | None = None
         self._signals: dict = {}
+        self.stopped_jobs = 0      # stale jobs that ended on a cancel check
+        self.discarded_jobs = 0    # stale jobs, stopped early or not
 
     @property
     def busy(self) -> bool:
@@ -244,13 +140,30 @@ class JobRunner(QObject):
             self.current = None
             self.failed.emit(message)
 
-    def _cancelled(self, token):
+    def _cancelled(self, token, stopped_early):
+        # a stale job: its result never reaches a view
         self._signals.pop(token, None)
+        self.stopped_jobs += bool(stopped_early)
+        self.discarded_jobs += 1
 
 
-def generation_job(project, **options):
+# "process": the pipeline runs in the session's generation server process (the UI's
+# interpreter stays free; see app/generation_server.py); "thread": in a pool thread of
+# this process (what the app did first; kept for comparison and as a fallback).
+WORKER_MODE = os.environ.get("STYLEMOTION_APP_WORKER", "process")
+POLL_S = 0.02
+
+
+def generation_job(project, mode: str | None = None, **options):
     """The job of generating ``project`` (a copy: later edits never race the worker)."""
     snapshot = project.copy()
+    in_thread = _thread_job(snapshot, options)
+    if (mode or WORKER_MODE) == "process":
+        return _process_job(snapshot, options, fallback=in_thread)
+    return in_thread
+
+
+def _thread_job(snapshot, options):
     tempo = options.get("tempo")
 
     def run(progress, cancel):
@@ -259,13 +172,81 @@ def generation_job(project, **options):
         if cancel():
             raise pipeline.Cancelled()
         compute_s = time.perf_counter() - started
-        used = tempo
-        if used is None:
-            used = ([(s.first_keypose, s.tempo) for s in snapshot.tempo_map]
-                    if snapshot.tempo_map else snapshot.tempo)
+        used = tempo if tempo is not None else project_tempo(snapshot)
         data = view_data(generation, used, compute_s)
         data.project = snapshot
         data.view_s = time.perf_counter() - started - compute_s
         return data
+
+    return run
+
+
+def _process_job(snapshot, options, fallback):
+    def run(progress, cancel):
+        from app.generation_server import ServerGone, server
+        try:
+            srv = server()
+            job, replies = srv.submit(snapshot, options)
+        except (ServerGone, OSError) as error:     # no child process here: do it in-thread
+            print(f"stylemotion-app: generating in a thread ({error})", file=sys.stderr)
+            return fallback(progress, cancel)
+        try:
+            # The parent's own (cached) robot model: the preview scene, the ZMP plot and
+            # export need it; loaded here while the child computes.
+            robot = pipeline.default_pipeline().robot(snapshot, options.get("robot"))[1]
+            while True:
+                if cancel():
+                    srv.cancel(job)           # the child stops at its next check
+                    raise pipeline.Cancelled()
+                try:
+                    message = replies.get(timeout=POLL_S)
+                except queue.Empty:
+                    continue
+                kind = message[0]
+                if kind == "progress":
+                    progress(message[2], message[3])
+                elif kind == "done":
+                    data = message[2]
+                    break
+                elif kind == "cancelled":
+                    raise pipeline.Cancelled()
+                else:
+                    raise StylemotionError(message[2])
+        finally:
+            srv.forget(job)
+        data.generation.robot = robot
+        data.project = snapshot
+        return data
+
+    return run
+
+
+def zmp_job(data):
+    """The ZMP margin of a shown generation (slow: a kinematics pass per frame): in the
+    low-priority "plots" server process when the generation came from a server (so it
+    never delays the next generation), else in this thread."""
+    def run(progress, cancel):
+        if data.server_job is None:
+            return data, zmp_margin(data.generation)
+        from app.generation_server import ServerGone, server
+        try:
+            srv = server("plots")
+            job, replies = srv.zmp(data.project, data.generation.motion)
+        except (ServerGone, OSError):
+            return data, zmp_margin(data.generation)
+        try:
+            while True:
+                if cancel():
+                    srv.cancel(job)
+                    raise pipeline.Cancelled()
+                try:
+                    message = replies.get(timeout=POLL_S)
+                except queue.Empty:
+                    continue
+                if message[0] == "cancelled":
+                    raise pipeline.Cancelled()
+                return data, (message[2] if message[0] == "zmp" else None)
+        finally:
+            srv.forget(job)
 
     return run

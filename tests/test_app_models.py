@@ -143,3 +143,23 @@ def test_autosave_writes_a_loadable_copy_beside_the_project(doc, tmp_path):
     assert load_project(path) != doc.project           # the project file untouched
     doc.save()
     assert not written.exists() and load_project(path) == doc.project
+
+
+def test_the_timer_autosave_writes_in_the_background_and_a_save_removes_it(doc, tmp_path, qtbot):
+    from app import commands
+    from app.document import AUTOSAVE_DELAY_MS, autosave_path
+    from stylemotion.project import save_project
+    path = tmp_path / "piece.smproj"
+    save_project(doc.project, path)
+    doc.push(commands.AddKeypose(0.5))
+    target = autosave_path(path)
+    assert not target.exists()
+    qtbot.waitUntil(lambda: target.exists() and doc.last_autosave == target,
+                    timeout=AUTOSAVE_DELAY_MS + 5000)
+    assert load_project(target) == doc.project
+    # an autosave of an edit that a save overtook is never written after the save
+    doc.push(commands.AddKeypose(0.7))
+    doc.autosave_in_background()
+    doc.save()
+    qtbot.wait(300)
+    assert not target.exists() and load_project(path) == doc.project

@@ -90,6 +90,12 @@ def test_generation_fills_every_view(window):
     assert view.speed_bound == pytest.approx(0.65) and view.angle_bound == pytest.approx(0.8)
     assert {b[0] for b in view.robot_bars} == {"legs", "waist", "arms"}
     assert window.preview.last_image is not None and window.preview.last_image.std() > 5
+    # the task bars are painted (one item per owner): the STAND colour fills part of
+    # the timeline
+    from app.timeline import BAR_COLOURS
+    shot = _array(window.timeline.grab().toImage())
+    stand = (np.abs(shot - np.array(BAR_COLOURS["STAND"])).max(axis=2) < 12).mean()
+    assert stand > 0.01
 
 
 def test_clicking_a_fault_moves_the_cursor(window):
@@ -179,6 +185,80 @@ def test_tempo_change_regenerates_and_the_preview_changes(window):
     window.document.undo_stack.undo()
     assert window.project.tempo == 1.0
     _regenerated(window, window.generations)
+
+
+def test_a_tempo_edit_shows_a_draft_at_once_then_the_computed_motion(window, qtbot):
+    window.set_cursor(6.0)
+    assert window.wait_frame()
+    before_image = window.preview.last_image.copy()
+    duration = window.view.duration_s
+    n_before = window.generations
+    bars_end = window.timeline._task_bars["source"].bars[:, 1].max()
+    window.tempo_panel.ratio.setValue(1.25)
+    assert window._regen.isActive() and window._regen.interval() == 0   # asked at once ...
+    window._regen.stop()          # ... held back here, so the draft is seen on its own
+    # at once, before any generation: the shown motion re-timed, in every view's time
+    draft = window.draft
+    assert draft is not None and window.generations == n_before
+    assert draft.motion.metadata["draft"] is True
+    assert draft.motion.duration_s == pytest.approx(duration / 1.25, abs=1.5 / 120)
+    assert window.duration_s == draft.motion.duration_s
+    kp = window.project.keyposes[5].time_s
+    assert window.timeline.markers[5].value() == pytest.approx(float(draft.warp.to_out(kp)))
+    assert window.timeline.is_draft
+    qtbot.waitUntil(lambda: not window.fault_panel.view.isEnabled(), timeout=2000)
+    assert window.timeline.ratios.opacity() < 0.5
+    # the previous motion's task bars move to the draft's timing
+    assert window.timeline._task_bars["source"].bars[:, 1].max() == pytest.approx(
+        bars_end / 1.25, abs=1e-6)
+    qtbot.waitUntil(lambda: window.preview.showing_draft
+                    and window.preview.last_image_time == 6.0, timeout=5000)
+    assert window.preview.draft_badge.isVisibleTo(window.preview)
+    assert window.generations == n_before           # the draft came before the worker
+    draft_image = window.preview.last_image.astype(int)
+    assert (np.abs(draft_image - before_image).max(axis=2) > 30).mean() > 0.002
+    # then the computed motion replaces it; with the baseline method the draft (the
+    # tempo-1 motion re-timed) is the same resampling of the source, to interpolation
+    window.regenerate()
+    _regenerated(window, n_before)
+    assert window.draft is None and not window.preview.showing_draft
+    assert not window.preview.draft_badge.isVisibleTo(window.preview)
+    assert window.fault_panel.view.isEnabled() and not window.timeline.is_draft
+    final = window.view.motion
+    assert final.n_frames == draft.motion.n_frames
+    assert np.abs(final.q - draft.motion.q).max() < 0.02
+    assert np.abs(final.base_pos - draft.motion.base_pos).max() < 0.005
+    assert window.preview.last_image_time == 6.0
+    window.document.undo_stack.undo()
+    assert window.draft is not None                 # undo is an edit too: a draft first
+    _regenerated(window, window.generations)
+    assert window.view.duration_s == pytest.approx(duration, abs=1e-9)
+
+
+def test_a_superseded_generation_is_stopped_and_never_shown(window):
+    from app import commands
+    from app.generation_server import server
+    n_before = window.generations
+    stopped, discarded = server().stopped, window.runner.discarded_jobs
+    window.document.push(commands.SetTempo(1.1))
+    window.regenerate()
+    first = window.runner.current
+    QApplication.processEvents()
+    window.document.push(commands.SetTempo(0.9))
+    window.regenerate()
+    assert first.cancelled
+    _regenerated(window, n_before)
+    assert window.generations == n_before + 1
+    assert window.view.project.tempo == 0.9 == window.view.generation.report["tempo"]
+    # the stale job was dropped (its result, if the server finished it before the
+    # cancel came, never reached a view); test_app_worker shows the server stopping
+    # a long run mid-way
+    assert window.runner.discarded_jobs == discarded + 1
+    assert server().stopped in (stopped, stopped + 1)
+    window.document.undo_stack.undo()
+    window.document.undo_stack.undo()
+    _regenerated(window, window.generations)
+    assert window.project.tempo == 1.0
 
 
 def test_keyboard_shortcuts(window):
