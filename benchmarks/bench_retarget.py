@@ -22,6 +22,8 @@ def main() -> None:
     parser.add_argument("--robot", default="talos")
     parser.add_argument("--repeat", type=int, default=1)
     parser.add_argument("--capture", default=str(DANCE))
+    parser.add_argument("--legacy", action="store_true",
+                        help="the solver as before strict contacts and the hybrid box QP")
     args = parser.parse_args()
 
     from stylemotion.capture import load
@@ -33,15 +35,17 @@ def main() -> None:
     robot = load_robot(args.robot)
     print(f"capture: {capture.n_frames} frames at {capture.rate_hz:g} Hz "
           f"({capture.duration_s:.1f} s); robot {robot.name} ({robot.n_joints} joints)")
+    settings = ik.SolverSettings(strict_contacts=False, qp_solver="pivot") if args.legacy \
+        else ik.SolverSettings()
     for _ in range(args.repeat):
         started = time.perf_counter()
         tg = targets.build(capture, robot)
         t_targets = time.perf_counter() - started
         started = time.perf_counter()
-        result = ik.solve(robot, tg)
+        result = ik.solve(robot, tg, settings)
         t_ik = time.perf_counter() - started
         started = time.perf_counter()
-        retarget_with_details(capture, robot)
+        retarget_with_details(capture, robot, solver_settings=settings)
         t_all = time.perf_counter() - started
         n = capture.n_frames
         print(f"targets {t_targets:.2f} s; IK {t_ik:.2f} s = {n / t_ik:.0f} frames/s "

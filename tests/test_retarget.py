@@ -63,6 +63,23 @@ def test_box_qp_matches_a_reference_solver():
         assert np.any(active != 0)  # the bounds mattered
 
 
+def test_hybrid_box_qp_matches_a_reference_solver_past_its_pivoting_budget():
+    # pivots=1: nearly every problem goes on to the primal active-set stage.
+    from scipy.optimize import lsq_linear
+    from stylemotion.retarget.boxqp import solve_box_qp_hybrid
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        A = rng.normal(size=(40, 16))
+        b = rng.normal(size=40) * 3
+        lo, hi = -rng.uniform(0.05, 0.5, 16), rng.uniform(0.05, 0.5, 16)
+        start = rng.integers(-1, 2, 16).astype(np.int8)
+        x, active, _ = solve_box_qp_hybrid(A.T @ A, A.T @ b, lo, hi, start, pivots=1)
+        ref = lsq_linear(A, b, bounds=(lo, hi), method="bvls").x
+        assert np.all(x >= lo) and np.all(x <= hi)
+        np.testing.assert_allclose(x, ref, atol=1e-7)
+        assert np.any(active != 0)
+
+
 @pytest.mark.parametrize("name", ROBOTS)
 def test_folk_dance_inside_bounds_with_pinned_feet(name, folk_runs, robots):
     motion, details, csv_motion = folk_runs[name]
@@ -87,22 +104,19 @@ def _hand_errors(details, hand):
     return reachable, details.errors[hand]["position"][reachable]
 
 
-@pytest.mark.xfail(strict=True, reason="issue 3 open: TALOS arms jam in a wrong humeral "
-                   "rotation (hand p90 35 cm off); on both robots the sample's right hand is "
-                   "reachable (<= 0.95 reach) in only 36 % of frames, so reachable.mean() > 0.5 "
-                   "fails; strict, so it is promoted to a plain test the day it passes")
-@pytest.mark.parametrize("name", ROBOTS)
+# "Where reachable": the scaled hand target within 95 % of the robot's arm reach from the
+# shoulder (arm-length ratio, as the issue prescribes). The sample's right hand is often
+# stretched out, so only about a third of its frames count; enough frames must count for
+# the figure to mean something.
+@pytest.mark.parametrize("name", [
+    pytest.param("talos", marks=pytest.mark.xfail(
+        strict=True, reason="issue 3 open: after fast hand moves TALOS's arms jam with 3-4 "
+        "joints at their band edges in the wrong humeral rotation (hand p90 35/30 cm off "
+        "where reachable; 26/21 cm even with 10x arm speed and the full URDF range, so not "
+        "the bounds alone); strict, so it is promoted the day it passes")),
+    "g1"])
 def test_folk_dance_hands_within_5cm_where_reachable(name, folk_runs, robots):
     motion, details, _ = folk_runs[name]
-    for hand in ("left_hand", "right_hand"):
-        reachable, err = _hand_errors(details, hand)
-        assert reachable.mean() > 0.5
-        assert np.percentile(err, 90) <= 0.05, (hand, np.percentile(err, 90))
-
-
-def test_g1_hands_within_5cm_where_reachable(folk_runs):
-    # The branch-selected arm posture (retarget/arms.py) keeps G1's arms off the band.
-    _, details, _ = folk_runs["g1"]
     for hand in ("left_hand", "right_hand"):
         reachable, err = _hand_errors(details, hand)
         assert reachable.sum() > 100
@@ -166,13 +180,19 @@ def test_bandai_dance_inside_angle_and_speed_bounds_and_report_says_what_was_giv
     assert all(f.note for f in given_up)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 3 open: stance slip up to 0.16 m/s and a sole "
-                   "46 mm below the floor around jumps and the crouch (TALOS); strict, so it "
-                   "is promoted to a plain test the day it passes")
 @pytest.mark.parametrize("name", ROBOTS)
 def test_bandai_dance_feet_pinned_and_above_the_floor(name, bandai_runs, robots):
     motion, details, csv_motion = bandai_runs[name]
     _check_bounds(robots[name], csv_motion, details)
+    # The jumps cannot be followed off the floor: one foot stays down, and the report says so.
+    held = [f for f in motion.faults if f.kind == "contact" and "jump given up" in f.note]
+    assert held
+    assert details.result.held_flight.sum() == sum(f.end_frame - f.start_frame + 1 for f in held)
+    # Nor does the body fold through the floor when the performer rolls on it.
+    from stylemotion.retarget.ik import SolverSettings
+    pelvis = next(t for t in details.targets.tasks if t.kind == "pelvis")
+    pos, _ = quality.frame_tracks(csv_motion, robots[name], [pelvis.frame])
+    assert pos[0, :, 2].min() >= SolverSettings().pelvis_floor - 0.005
 
 
 def _write_capture_bvh(capture, path):

@@ -128,6 +128,26 @@ def _faults(robot, targets, result, errors, rate):
                 note=f"from {s / rate:.2f} to {e / rate:.2f} s the performer's foot was down "
                      f"before the robot's could get there: the robot's stance starts when its "
                      f"foot reaches the floor (landing timing given up)"))
+    held = getattr(result, "held_flight", None)
+    if held is not None and result.root is not None:
+        for s, e in contacts.runs(held):
+            root = int(result.root[s])
+            side = targets.tasks[root].name.split("_")[0] if root >= 0 else "one"
+            faults.append(Fault(
+                kind="contact", start_frame=s, end_frame=e, subject=f"{side}_foot", value=0.0,
+                bound=0.0, fixed=True,
+                note=f"from {s / rate:.2f} to {e / rate:.2f} s neither of the performer's feet "
+                     f"is down (a jump or a foot the robot could not bring down in time): the "
+                     f"robot keeps its {side} foot on the floor (jump given up)"))
+    unsettled = getattr(result, "unsettled", None)
+    if unsettled is not None:
+        for s, e in _merged_runs(unsettled, gap):
+            faults.append(Fault(
+                kind="contact", start_frame=s, end_frame=e, subject="feet", value=0.0,
+                bound=0.0, fixed=False,
+                note=f"from {s / rate:.2f} to {e / rate:.2f} s the solver could not settle the "
+                     f"stance feet on their pins and the soles above the floor within its "
+                     f"iterations: check the slip and floor figures there"))
     return sorted(faults, key=lambda f: (f.start_frame, f.kind, f.subject))
 
 

@@ -147,3 +147,88 @@ def solve_box_qp_batch(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndar
         x_out[b] = xb
         state[b] = np.where(xb <= lo[b] + tol, -1, np.where(xb >= hi[b] - tol, 1, 0))
     return x_out, state, solves
+
+
+def _primal_active_set(H, g, lo, hi, x, state, max_iter, tol):
+    """Primal active-set method from a feasible ``x``: each step solves on the free set,
+    walks towards that solution until a bound blocks (which then binds), or, when
+    nothing blocks, frees the bound variable whose multiplier has the wrong sign. For a
+    positive definite H the cost falls at every step, so it cannot cycle."""
+    solves = 0
+    for _ in range(max_iter):
+        free = state == 0
+        solves += 1
+        target = x.copy()
+        if free.any():
+            fi = np.flatnonzero(free)
+            bi = np.flatnonzero(~free)
+            rhs = g[fi]
+            if len(bi):
+                rhs = rhs - H[fi[:, None], bi] @ x[bi]
+            target[fi] = np.linalg.solve(H[fi[:, None], fi], rhs)
+        step = target - x
+        over = free & ((target < lo - tol) | (target > hi + tol))
+        if over.any():
+            idx = np.flatnonzero(over)
+            room = np.where(step[idx] < 0, lo[idx] - x[idx], hi[idx] - x[idx])
+            ratio = np.clip(room / step[idx], 0.0, 1.0)
+            j = int(np.argmin(ratio))
+            x = x + ratio[j] * step
+            block = idx[j]
+            state[block] = -1 if step[block] < 0 else 1
+            x[block] = lo[block] if state[block] < 0 else hi[block]
+            continue
+        x = target
+        grad = H @ x - g
+        scale = tol + 1e-12 * (np.abs(g).max() + np.abs(H).max() * max(np.abs(lo).max(), np.abs(hi).max()))
+        wrong = np.where(state < 0, -grad, np.where(state > 0, grad, 0.0))
+        j = int(np.argmax(wrong))
+        if wrong[j] <= scale:
+            np.clip(x, lo, hi, out=x)
+            return x, state, solves, True
+        state[j] = 0
+    return x, state, solves, False
+
+
+def solve_box_qp_hybrid(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                        active: np.ndarray | None = None, pivots: int = 8,
+                        max_iter: int = 200, tol: float = 1e-12
+                        ) -> tuple[np.ndarray, np.ndarray, int]:
+    """solve_box_qp's answer, for the retargeting IK: block principal pivoting from the
+    warm-started active set for up to ``pivots`` solves (usually enough: one or two),
+    then, instead of scipy's BVLS (milliseconds a call; about one IK frame in ten of
+    the Bandai dance needed it), a primal active-set method from the last pivoting
+    iterate clipped into the box. BVLS remains the last resort."""
+    n = g.shape[0]
+    state = np.zeros(n, dtype=np.int8) if active is None else active.astype(np.int8).copy()
+    x = np.empty(n)
+    gtol = tol + 1e-12 * (np.abs(g).max() + np.abs(H).max() * max(np.abs(lo).max(), np.abs(hi).max()))
+    solves = 0
+    for solves in range(1, pivots + 1):
+        at_lo, at_hi = state < 0, state > 0
+        free = ~(at_lo | at_hi)
+        x[at_lo] = lo[at_lo]
+        x[at_hi] = hi[at_hi]
+        if free.any():
+            fi = np.flatnonzero(free)
+            bi = np.flatnonzero(~free)
+            rhs = g[fi]
+            if len(bi):
+                rhs = rhs - H[fi[:, None], bi] @ x[bi]
+            x[fi] = np.linalg.solve(H[fi[:, None], fi], rhs)
+        grad = H @ x - g
+        below = free & (x < lo - tol)
+        above = free & (x > hi + tol)
+        wrong = (at_lo & (grad < -gtol)) | (at_hi & (grad > gtol))
+        if not (below.any() or above.any() or wrong.any()):
+            return x, state, solves
+        state[below] = -1
+        state[above] = 1
+        state[wrong] = 0
+    x = np.clip(x, lo, hi)
+    state = np.where(x <= lo, -1, np.where(x >= hi, 1, 0)).astype(np.int8)
+    x, state, more, ok = _primal_active_set(H, g, lo, hi, x, state, max_iter, tol)
+    if ok:
+        return x, state, solves + more
+    x, state, last = solve_box_qp(H, g, lo, hi, state, max_iter=1, tol=tol)
+    return x, state, solves + more + last

@@ -14,6 +14,15 @@ soft and gives way. A capture landing waits until the robot's foot reaches the f
 (the pin follows the foot's x, y, yaw until then). The floor is hard for every sole
 corner of a non-root foot: stiff rows added for the corners a step would leave below
 z = 0 (active set).
+
+Strict contacts (SolverSettings.strict_contacts, the default): a frame is judged on its
+result, not on its last linearisation — it iterates (with shrinking steps) until the
+root foot sits on its goal, the other stance feet hold theirs and no sole corner is
+below the floor; stance feet close a gap to their pins at most 0.15 mm a frame (no
+visible slip); a non-root stance foot and the floor rows are weighted far above every
+task. A jump (no foot down in the capture) keeps the last root foot down as the root
+until another foot lands: the robot does not leave the floor, and the report says the
+jump was given up (IKResult.held_flight).
 """
 from __future__ import annotations
 
@@ -25,7 +34,7 @@ from stylemotion.errors import Cancelled
 import pinocchio as pin
 
 from stylemotion.retarget import contacts as contact_mod
-from stylemotion.retarget.boxqp import solve_box_qp
+from stylemotion.retarget.boxqp import solve_box_qp, solve_box_qp_hybrid
 from stylemotion.retarget.targets import rot_z, yaw_of
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -58,6 +67,30 @@ class SolverSettings:
     floor_watch: float = 1.0       # sole corners below this height get a floor row (m)
     land_tolerance: float = 0.005  # a landing foot is down once this close to its pin (m)
     land_lever: float = 0.1        # metres per radian of tilt in that distance
+    # Strict contacts (False: the behaviour before, kept for comparison). A stance foot's goal in a frame is its
+    # pin, but reached from where the foot is by at most hold_slide (m) horizontally and
+    # hold_turn (rad) in yaw per frame, so closing a gap to the pin never reads as slip;
+    # a frame ends only once its result (not its last linearisation) has the root foot
+    # on its goal, the other stance feet within hold_tolerance of theirs and no sole
+    # corner below -floor_tolerance, or after strict_iterations more steps. In a jump (no
+    # foot down in the capture) the last root foot stays down as the root.
+    strict_contacts: bool = True
+    hold_slide: float = 0.00015
+    hold_turn: float = 0.002
+    hold_tolerance: float = 0.00015
+    floor_tolerance: float = 0.0005
+    strict_iterations: int = 12
+    # Pivoting steps of a box-QP solve before it falls back to scipy's BVLS (a milli-
+    # second a call): a frame whose speed bounds all change state needs more than 25.
+    qp_max_iter: int = 25
+    # "pivot": boxqp.solve_box_qp (falls back to scipy's BVLS); "hybrid":
+    # boxqp.solve_box_qp_hybrid (a primal active-set method instead, several times
+    # faster on the problems that need it), with qp_pivots block-pivoting solves first.
+    qp_solver: str = "hybrid"
+    qp_pivots: int = 3
+    pelvis_floor: float = 0.3       # strict contacts: lowest pelvis height (m)
+    strict_stance_factor: float = 1e4  # a non-root stance foot's weight times this
+    strict_floor_weight: float = 1e8
 
 
 @dataclass
@@ -69,6 +102,8 @@ class IKResult:
     solves: int                # linear solves of the box QP in total
     root: np.ndarray | None = None  # (F,) int: task index of the root foot, -1 none
     late_landing: np.ndarray | None = None  # (F,) bool: a capture contact waited for the foot
+    held_flight: np.ndarray | None = None   # (F,) bool: no foot down in the capture, one held
+    unsettled: np.ndarray | None = None     # (F,) bool: strict contacts not met at the cap
 
 
 def _repin(target, start: int, end: int, placement, runs) -> None:
@@ -92,6 +127,24 @@ def _repin(target, start: int, end: int, placement, runs) -> None:
         u = (np.arange(end + 1, stop) - end) / float(stop - end)
         pos[end + 1:stop, :2] += (1 - u)[:, None] * d_xy
         target.rot[end + 1:stop] = rot_z((1 - u) * d_yaw) @ target.rot[end + 1:stop]
+
+
+def _held(oMf, tasks, stance, root, gp, feet, corners, settings) -> bool:
+    """Strict contacts: the root foot on its goal, the other stance feet within
+    hold_tolerance of theirs (horizontally), no sole corner below the floor."""
+    for i in stance:
+        e = gp[i] - oMf[tasks[i].fid].translation
+        if i == root:
+            if float(np.abs(e).max()) > settings.root_tolerance:
+                return False
+        elif float(np.hypot(e[0], e[1])) > settings.hold_tolerance:
+            return False
+    for fid in feet:
+        M = oMf[fid]
+        if float((corners @ M.rotation[2]).min()) + M.translation[2] < -settings.floor_tolerance:
+            return False
+    return True
+
 
 
 class _Task:
@@ -142,6 +195,8 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
     # A stance foot that is not the root: weighted so far above everything else that it
     # holds its pin to a fraction of a millimetre (the pelvis gives way instead).
     stance_boost = np.sqrt(float(rcfg.get("stance_weight_factor", 100.0)))
+    if settings.strict_contacts:
+        stance_boost = np.sqrt(settings.strict_stance_factor)
     # Posture pull: towards the default posture, the arms towards their selected IK
     # branch (targets.posture) with their own weight.
     post_ref = targets.posture
@@ -151,7 +206,8 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
     reg[6:] += w_post_j
     diag = np.arange(nv)
     jdiag = np.arange(n)
-    sqrt_floor = np.sqrt(settings.floor_weight)
+    sqrt_floor = np.sqrt(settings.strict_floor_weight if settings.strict_contacts
+                         else settings.floor_weight)
     corr = np.array([settings.root_slide] * 2 + [settings.root_correction]
                     + [settings.root_turn] * 3)
 
@@ -187,8 +243,10 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
     integrate = pin.integrate
     oMf = data.oMf
     step_limit = 1 if progress is None else max(1, F // 100)
-    floor_a = np.empty((2 * len(corners), nv))
-    floor_z = np.empty(2 * len(corners))
+    floor_a = np.empty((2 * len(corners) + 1, nv))
+    floor_z = np.empty(2 * len(corners) + 1)
+    pelvis_fid = next((t.fid for t in tasks if t.kind == "pelvis"), -1)
+    body_floor = settings.pelvis_floor if settings.strict_contacts else None
     watch = settings.floor_watch
     tr = settings.trust_step
     landed = {i: True for i in foot_tasks}
@@ -198,6 +256,13 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
         for s_, e_ in contact_runs[i]:
             run_end[i][s_:e_ + 1] = e_
     late = np.zeros(F, dtype=bool)
+    held = np.zeros(F, dtype=bool)
+    unsettled = np.zeros(F, dtype=bool)
+    strict = settings.strict_contacts
+    if settings.qp_solver == "hybrid":
+        qp, qp_args = solve_box_qp_hybrid, {"pivots": settings.qp_pivots}
+    else:
+        qp, qp_args = solve_box_qp, {"max_iter": settings.qp_max_iter}
 
     for k in range(F):
         first = k == 0
@@ -232,6 +297,17 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
                     tt.contact[k] = False
                     tasks[i].scale[k] = np.sqrt(swing_factor)
                     late[k] = True
+            if strict and current_root >= 0 and not any(
+                    targets.tasks[i].contact[k] for i in foot_tasks):
+                # A jump (no foot down): the robot cannot leave the floor at the
+                # performer's speed, so the last root foot stays down, where it is, as the
+                # root until another foot lands (the jump is given up; see held_flight).
+                tt = targets.tasks[current_root]
+                tt.contact[k] = True
+                tt.pos[k] = tt.pos[k - 1]
+                tt.rot[k] = tt.rot[k - 1]
+                tasks[current_root].scale[k] = 1.0
+                held[k] = True
         stance = [i for i in foot_tasks if targets.tasks[i].contact[k]]
         # Root: the previous one while it is down; else, as soon as a foot is down, the
         # stance foot nearest its pin. Waiting for a foot to settle on its pin leaves the
@@ -243,15 +319,46 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
                 targets.tasks[i].pos[k] - oMf[tasks[i].fid].translation)))
         floor_hit = False
         base_moved = np.zeros(6)
+        gp = [t.pos[k] if t.pos is not None else None for t in tasks]
+        gr = [t.rot[k] if t.rot is not None else None for t in tasks]
+        if strict and not first:
+            # Stance feet move towards their pins no faster than a slip nobody sees.
+            for i in stance:
+                M = oMf[tasks[i].fid]
+                p = gp[i].copy()
+                d = p[:2] - M.translation[:2]
+                dn = float(np.hypot(d[0], d[1]))
+                if dn > settings.hold_slide:
+                    p[:2] = M.translation[:2] + d * (settings.hold_slide / dn)
+                gp[i] = p
+                dyaw = (float(yaw_of(gr[i]) - yaw_of(M.rotation)) + np.pi) % (2 * np.pi) - np.pi
+                if abs(dyaw) > settings.hold_turn:
+                    gr[i] = rot_z(np.clip(dyaw, -settings.hold_turn, settings.hold_turn)
+                                  - dyaw) @ gr[i]
         it = 0
+        last_step = np.inf
         while True:
-            it += 1
             computeJ(model, data, q)
             update(model, data)
+            if strict and not first and it >= 1 and (it >= iterations
+                                                      or last_step < settings.step_tolerance):
+                # Judge the frame on its result, not on the last linearisation.
+                if _held(oMf, tasks, stance, current_root, gp, feet, corners, settings):
+                    break
+                if it >= iterations + settings.strict_iterations:
+                    unsettled[k] = True
+                    break
+            it += 1
+            jac = {}   # frame Jacobians of this linearisation, each computed once
+            # Strict contacts: steps beyond the usual count shrink, so that the linearised
+            # pins and floor rows converge instead of trading errors step after step.
+            tr_k = tr if not strict or it <= iterations else tr * 0.6 ** (it - iterations)
             r = 0
             for ti, t in enumerate(tasks):
                 M = oMf[t.fid]
-                J = getJ(model, data, t.fid, LWA)
+                J = jac.get(t.fid)
+                if J is None:
+                    J = jac[t.fid] = getJ(model, data, t.fid, LWA)
                 if t.scale is not None:
                     s_k = t.scale[k]
                     if s_k == 1.0 and ti != current_root:
@@ -262,17 +369,20 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
                 if t.pos is not None:
                     if t.rel_fid >= 0:
                         Mr = oMf[t.rel_fid]
-                        e = t.pos[k] - (M.translation - Mr.translation)
-                        Jp = J[:3] - getJ(model, data, t.rel_fid, LWA)[:3]
+                        e = gp[ti] - (M.translation - Mr.translation)
+                        Jr = jac.get(t.rel_fid)
+                        if Jr is None:
+                            Jr = jac[t.rel_fid] = getJ(model, data, t.rel_fid, LWA)
+                        Jp = J[:3] - Jr[:3]
                     else:
-                        e = t.pos[k] - M.translation
+                        e = gp[ti] - M.translation
                         Jp = J[:3]
                     A[r:r + 3] = Jp * wp[:, None]
                     b[r:r + 3] = e * wp
                     r += 3
                 if t.rot is not None:
                     A[r:r + 3] = J[3:] * wr
-                    b[r:r + 3] = log3(t.rot[k] @ M.rotation.T) * wr
+                    b[r:r + 3] = log3(gr[ti] @ M.rotation.T) * wr
                     r += 3
             # The floor is a hard constraint on every sole corner of a foot that is not
             # the root (the root's pin is on the floor, flat): corners near the floor are
@@ -288,19 +398,35 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
                 z = world[:, 2] + M.translation[2]
                 near = np.flatnonzero(z < watch)
                 if near.size:
-                    J = getJ(model, data, fid, LWA)
+                    J = jac.get(fid)
+                    if J is None:
+                        J = jac[fid] = getJ(model, data, fid, LWA)
                     for c in near:
                         rx, ry = world[c, 0], world[c, 1]
                         floor_a[m] = J[2] + ry * J[3] - rx * J[4]
                         floor_z[m] = z[c]
                         m += 1
+            if body_floor is not None and pelvis_fid >= 0:
+                # The pelvis stays above pelvis_floor: without it, a robot whose feet
+                # are held on the floor can fold its body through it after a performer
+                # rolling on the floor.
+                zp = oMf[pelvis_fid].translation[2] - body_floor
+                if zp < watch:
+                    J = jac.get(pelvis_fid)
+                    if J is None:
+                        J = jac[pelvis_fid] = getJ(model, data, pelvis_fid, LWA)
+                    floor_a[m] = J[2]
+                    floor_z[m] = zp
+                    m += 1
             on = np.zeros(m, dtype=bool)
             rt = current_root if not first else -1
             if rt >= 0:
                 t = tasks[rt]
                 M = oMf[t.fid]
-                Jc = getJ(model, data, t.fid, LWA)
-                ec = np.concatenate([t.pos[k] - M.translation, log3(t.rot[k] @ M.rotation.T)])
+                Jc = jac.get(t.fid)
+                if Jc is None:
+                    Jc = getJ(model, data, t.fid, LWA)
+                ec = np.concatenate([gp[rt] - M.translation, log3(gr[rt] @ M.rotation.T)])
                 root_off = float(np.abs(ec[:3]).max())
                 np.clip(ec, -corr, corr, out=ec)
                 # dq_base = t0 + T dq_joints keeps the root foot on its pin (to first order).
@@ -322,9 +448,9 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
                     H = Aj.T @ Aj
                     H[jdiag, jdiag] += reg[6:]
                     g = Aj.T @ bj + w_post_j * (q_ref - q[7:])
-                    dqj, active_j, solves = solve_box_qp(
-                        H, g, np.maximum(jlo - q[7:], -tr), np.minimum(jhi - q[7:], tr),
-                        active[6:])
+                    dqj, active_j, solves = qp(
+                        H, g, np.maximum(jlo - q[7:], -tr_k), np.minimum(jhi - q[7:], tr_k),
+                        active[6:], **qp_args)
                     active[6:] = active_j
                     active[:6] = 0
                     dq = np.concatenate([t0 + T @ dqj, dqj])
@@ -338,9 +464,9 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
                     else:
                         lo[:6] = -base_step - base_moved
                         hi[:6] = base_step - base_moved
-                    lo[6:] = np.maximum(jlo - q[7:], -tr)
-                    hi[6:] = np.minimum(jhi - q[7:], tr)
-                    dq, active, solves = solve_box_qp(H, g, lo, hi, active)
+                    lo[6:] = np.maximum(jlo - q[7:], -tr_k)
+                    hi[6:] = np.minimum(jhi - q[7:], tr_k)
+                    dq, active, solves = qp(H, g, lo, hi, active, **qp_args)
                 total_solves += solves
                 if m == 0:
                     break
@@ -352,6 +478,9 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
             base_moved += dq[:6]
             # The joints are additive (1-dof revolute): clip away float drift exactly.
             np.clip(q[7:], jlo, jhi, out=q[7:])
+            last_step = float(np.abs(dq).max())
+            if strict and not first:
+                continue
             if it >= iterations and (rt < 0 or root_off < settings.root_tolerance
                                      or it >= iterations + settings.extra_iterations):
                 break
@@ -368,4 +497,5 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
             if progress(k + 1, F) is False:
                 raise Cancelled("retargeting cancelled")
     return IKResult(qfull=qfull, band_active=band_active, speed_active=speed_active,
-                    floor_active=floor_active, solves=total_solves, root=root_of, late_landing=late)
+                    floor_active=floor_active, solves=total_solves, root=root_of, late_landing=late,
+                    held_flight=held, unsettled=unsettled)
