@@ -110,3 +110,15 @@ def test_sample_dance_stays_up_on_g1():
     generation = pipeline.generate(load_project(SAMPLE), tempo=1.0, robot="g1")
     report = rollout(generation.motion, generation.robot)
     assert not report.fell, f"fell at {report.fell_at_s} s: {report.fall_reason}"
+
+
+def test_a_shove_topples_the_standing_robot_and_a_nudge_does_not():
+    from stylemotion.robot import load_robot
+    from stylemotion.sim import probes
+    robot = load_robot("talos")
+    stand = probes.stand(robot, duration_s=2.5)
+    mass = robot.mass()
+    nudge = rollout(stand, robot, push=(1.0, 0.1, (1.5 * mass, 0.0, 0.0)))
+    shove = rollout(stand, robot, push=(1.0, 0.1, (15.0 * mass, 0.0, 0.0)))
+    assert not nudge.fell
+    assert shove.fell and shove.fell_at_s > 1.0

@@ -160,8 +160,8 @@ def rollout(motion: RobotMotion, robot, feedforward: bool = True, *, fixed_base:
     servos (see :func:`_feedforward`); ``stabilizer`` adds the robot's balance layer
     (stylemotion.sim.stabilizer: capture-point feedback through the ankles).
     ``push`` = (start_s, duration_s, (fx, fy, fz) newtons) pushes the base's centre of
-    mass during the motion: a robustness probe. ``progress(done_s, total_s)`` may return False to cancel
-    (stylemotion.errors.Cancelled)."""
+    mass during the motion: a robustness probe. ``progress(done_s, total_s)`` may
+    return False to cancel (stylemotion.errors.Cancelled)."""
     if motion.n_frames < 2:
         raise StylemotionError("the physics check needs a motion of at least two frames")
     model = scene(robot, fixed_base=fixed_base)
