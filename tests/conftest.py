@@ -30,3 +30,24 @@ def need_shared(path: Path) -> Path:
 @pytest.fixture
 def bandai_dance() -> Path:
     return need_shared(BANDAI_DANCE)
+
+
+def online_sample_project(folder: Path, robot_name: str):
+    """The on-line tests' sample: two cycles of the folk dance as a BVH project."""
+    from stylemotion.capture.bvh_write import save_bvh
+    from stylemotion.project import new_project
+    from stylemotion.samples import folk_dance
+
+    sample = folk_dance(bpm=100, cycles=2, seed=0)
+    return new_project(save_bvh(sample.capture, folder / "folk.bvh"), robot=robot_name)
+
+
+def online_quasi_run(choreography, robot, schedule, folder: Path):
+    """The schedule generated segment by segment (quasi-online), written as CSV and read
+    back: (generator, motion, motion read back)."""
+    from stylemotion.export.csv_motion import read_csv, write_csv
+    from stylemotion.temporal.online import OnlineGenerator, schedule_tempo
+
+    gen = OnlineGenerator(choreography=choreography, robot=robot)
+    motion = gen.run(lambda j: schedule_tempo(schedule, j))
+    return gen, motion, read_csv(write_csv(motion, folder / "live.csv"))

@@ -8,24 +8,21 @@ import json
 import numpy as np
 import pytest
 
-from stylemotion.capture.bvh_write import save_bvh
 from stylemotion.errors import StylemotionError
-from stylemotion.export.csv_motion import read_csv, write_csv
-from stylemotion.project import new_project
+from stylemotion.export.csv_motion import read_csv
 from stylemotion.robot.limits import AngleLimit, SpeedLimit
-from stylemotion.samples import folk_dance
 from stylemotion.temporal.live import LiveSession
 from stylemotion.temporal.online import (OnlineGenerator, choreography_of, pollard_track,
                                          quintic, schedule_tempo)
+
+from conftest import online_quasi_run, online_sample_project
 
 SCHEDULE = [(0, 0.85), (3, 1.0), (6, 1.2)]
 
 
 @pytest.fixture(scope="module")
 def project(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("online")
-    sample = folk_dance(bpm=100, cycles=2, seed=0)
-    return new_project(save_bvh(sample.capture, folder / "folk.bvh"), robot="talos")
+    return online_sample_project(tmp_path_factory.mktemp("online"), "talos")
 
 
 @pytest.fixture(scope="module")
@@ -37,10 +34,8 @@ def chor(project):
 def quasi(chor, tmp_path_factory):
     """The schedule 0.85 -> 1.0 -> 1.2 segment by segment, written and read back."""
     choreography, robot = chor
-    gen = OnlineGenerator(choreography=choreography, robot=robot)
-    motion = gen.run(lambda j: schedule_tempo(SCHEDULE, j))
-    path = write_csv(motion, tmp_path_factory.mktemp("online_csv") / "live.csv")
-    return gen, motion, read_csv(path)
+    return online_quasi_run(choreography, robot, SCHEDULE,
+                            tmp_path_factory.mktemp("online_csv"))
 
 
 def test_grafted_csv_stays_inside_the_band_and_speed_bound(quasi):
