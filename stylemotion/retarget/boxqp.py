@@ -14,6 +14,29 @@ from __future__ import annotations
 import numpy as np
 
 
+def _pivot(H, g, lo, hi, state, x, tol, gtol):
+    """One block-pivoting step: x solved with the bounds ``state`` marks as active,
+    and the masks of the variables that break feasibility or optimality (free ones
+    beyond a bound, bound ones whose multiplier has the wrong sign)."""
+    at_lo, at_hi = state < 0, state > 0
+    free = ~(at_lo | at_hi)
+    x[at_lo] = lo[at_lo]
+    x[at_hi] = hi[at_hi]
+    if free.any():
+        fi = np.flatnonzero(free)
+        bi = np.flatnonzero(~free)
+        rhs = g[fi]
+        if len(bi):
+            rhs = rhs - H[fi[:, None], bi] @ x[bi]
+        x[fi] = np.linalg.solve(H[fi[:, None], fi], rhs)
+    grad = H @ x - g   # gradient of the objective; multipliers of the bound variables
+    below = free & (x < lo - tol)
+    above = free & (x > hi + tol)
+    # At lo the multiplier is grad >= 0 (raising x would not help); at hi grad <= 0.
+    wrong = (at_lo & (grad < -gtol)) | (at_hi & (grad > gtol))
+    return below, above, wrong
+
+
 def solve_box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                  active: np.ndarray | None = None, max_iter: int = 25,
                  tol: float = 1e-12) -> tuple[np.ndarray, np.ndarray, int]:
@@ -35,21 +58,7 @@ def solve_box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     # H large): compare them with a tolerance relative to it.
     gtol = tol + 1e-12 * (np.abs(g).max() + np.abs(H).max() * max(np.abs(lo).max(), np.abs(hi).max()))
     for solves in range(1, max_iter + 1):
-        at_lo, at_hi = state < 0, state > 0
-        free = ~(at_lo | at_hi)
-        x[at_lo] = lo[at_lo]
-        x[at_hi] = hi[at_hi]
-        if free.any():
-            bound = ~free
-            rhs = g[free]
-            if bound.any():
-                rhs = rhs - H[np.ix_(free, bound)] @ x[bound]
-            x[free] = np.linalg.solve(H[np.ix_(free, free)], rhs)
-        grad = H @ x - g   # gradient of the objective; multipliers of the bound variables
-        below = free & (x < lo - tol)
-        above = free & (x > hi + tol)
-        # At lo the multiplier is grad >= 0 (raising x would not help); at hi grad <= 0.
-        wrong = (at_lo & (grad < -gtol)) | (at_hi & (grad > gtol))
+        below, above, wrong = _pivot(H, g, lo, hi, state, x, tol, gtol)
         bad = below | above | wrong
         count = int(bad.sum())
         if count == 0:
@@ -205,21 +214,7 @@ def solve_box_qp_hybrid(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.nda
     gtol = tol + 1e-12 * (np.abs(g).max() + np.abs(H).max() * max(np.abs(lo).max(), np.abs(hi).max()))
     solves = 0
     for solves in range(1, pivots + 1):
-        at_lo, at_hi = state < 0, state > 0
-        free = ~(at_lo | at_hi)
-        x[at_lo] = lo[at_lo]
-        x[at_hi] = hi[at_hi]
-        if free.any():
-            fi = np.flatnonzero(free)
-            bi = np.flatnonzero(~free)
-            rhs = g[fi]
-            if len(bi):
-                rhs = rhs - H[fi[:, None], bi] @ x[bi]
-            x[fi] = np.linalg.solve(H[fi[:, None], fi], rhs)
-        grad = H @ x - g
-        below = free & (x < lo - tol)
-        above = free & (x > hi + tol)
-        wrong = (at_lo & (grad < -gtol)) | (at_hi & (grad > gtol))
+        below, above, wrong = _pivot(H, g, lo, hi, state, x, tol, gtol)
         if not (below.any() or above.any() or wrong.any()):
             return x, state, solves
         state[below] = -1
