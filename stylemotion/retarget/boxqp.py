@@ -14,6 +14,16 @@ from __future__ import annotations
 import numpy as np
 
 
+def _solve_free(H, g, x, free, out):
+    """out[free] = the minimiser over the free variables with the others held at x."""
+    fi = np.flatnonzero(free)
+    bi = np.flatnonzero(~free)
+    rhs = g[fi]
+    if len(bi):
+        rhs = rhs - H[fi[:, None], bi] @ x[bi]
+    out[fi] = np.linalg.solve(H[fi[:, None], fi], rhs)
+
+
 def _pivot(H, g, lo, hi, state, x, tol, gtol):
     """One block-pivoting step: x solved with the bounds ``state`` marks as active,
     and the masks of the variables that break feasibility or optimality (free ones
@@ -23,12 +33,7 @@ def _pivot(H, g, lo, hi, state, x, tol, gtol):
     x[at_lo] = lo[at_lo]
     x[at_hi] = hi[at_hi]
     if free.any():
-        fi = np.flatnonzero(free)
-        bi = np.flatnonzero(~free)
-        rhs = g[fi]
-        if len(bi):
-            rhs = rhs - H[fi[:, None], bi] @ x[bi]
-        x[fi] = np.linalg.solve(H[fi[:, None], fi], rhs)
+        _solve_free(H, g, x, free, x)
     grad = H @ x - g   # gradient of the objective; multipliers of the bound variables
     below = free & (x < lo - tol)
     above = free & (x > hi + tol)
@@ -169,12 +174,7 @@ def _primal_active_set(H, g, lo, hi, x, state, max_iter, tol):
         solves += 1
         target = x.copy()
         if free.any():
-            fi = np.flatnonzero(free)
-            bi = np.flatnonzero(~free)
-            rhs = g[fi]
-            if len(bi):
-                rhs = rhs - H[fi[:, None], bi] @ x[bi]
-            target[fi] = np.linalg.solve(H[fi[:, None], fi], rhs)
+            _solve_free(H, g, x, free, target)
         step = target - x
         over = free & ((target < lo - tol) | (target > hi + tol))
         if over.any():
