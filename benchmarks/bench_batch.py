@@ -2,7 +2,7 @@
 LocalCluster (goal: --jobs 2 at least 1.7x --jobs 1 on a 2-core machine).
 
 Run: .venv/bin/python benchmarks/bench_batch.py [--projects 4] [--tempos 0.85,1,1.2]
-     [--robots talos,g1] [--method styles] [--bpm 120] [--cycles 1]
+     [--robots talos,g1] [--method styles] [--bpm 120] [--cycles 1] [--repeats 3]
 
 The library is made of short synthetic dances (stylemotion.samples.folk_dance) in a
 temporary folder. Each mode runs ``stylemotion batch`` as a fresh process into an empty
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -39,6 +40,7 @@ def make_library(folder: Path, n: int, bpm: float, cycles: int) -> float:
 
 
 def run(label: str, argv: list[str], n_jobs: int, baseline: float | None) -> float:
+    """One ``stylemotion batch`` process; its wall time in seconds."""
     started = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "stylemotion", "batch", *argv,
                            "--no-progress"], cwd=ROOT, capture_output=True, text=True)
@@ -47,11 +49,10 @@ def run(label: str, argv: list[str], n_jobs: int, baseline: float | None) -> flo
     if ok != n_jobs:
         print(done.stdout[-2000:], done.stderr[-2000:], file=sys.stderr)
         raise SystemExit(f"{label}: {ok} of {n_jobs} jobs ok (exit {done.returncode})")
-    rate = 60.0 * n_jobs / seconds
-    speedup = "" if baseline is None else f"   {rate / baseline:.2f}x --jobs 1"
-    print(f"{label:<28} {n_jobs} jobs in {seconds:6.1f} s = {rate:6.1f} jobs/min{speedup}",
-          flush=True)
-    return rate
+    speedup = "" if baseline is None else f"   {baseline / seconds:.2f}x --jobs 1"
+    print(f"{label:<28} {n_jobs} jobs in {seconds:6.1f} s = {60.0 * n_jobs / seconds:6.1f} "
+          f"jobs/min{speedup}", flush=True)
+    return seconds
 
 
 def _spin(_=None) -> float:
@@ -87,6 +88,8 @@ def main() -> None:
     parser.add_argument("--formats", default="csv")
     parser.add_argument("--bpm", type=float, default=120.0)
     parser.add_argument("--cycles", type=int, default=1)
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="interleaved rounds of --jobs 1 and --jobs 2 (default 3)")
     args = parser.parse_args()
 
     n_jobs = args.projects * len(args.tempos.split(",")) * len(args.robots.split(","))
@@ -104,14 +107,24 @@ def main() -> None:
                   "--allow-faults"]
         print(f"machine parallelism now: {machine_parallelism():.2f}x (two busy processes "
               "vs one; the ceiling for any 2-worker figure below)", flush=True)
-        base = run("--jobs 1", common + ["-o", str(tmp / "out1")], n_jobs, None)
-        run("--jobs 2", common + ["-o", str(tmp / "out2"), "--jobs", "2"], n_jobs, base)
+        # Interleaved rounds: on a shared machine other programs come and go, so one
+        # pair of runs can mislead; the median of the rounds' ratios is the figure.
+        ratios = []
+        for round_ in range(args.repeats):
+            out = tmp / f"round{round_}"
+            one = run("--jobs 1", common + ["-o", str(out / "jobs1")], n_jobs, None)
+            two = run("--jobs 2", common + ["-o", str(out / "jobs2"), "--jobs", "2"],
+                      n_jobs, one)
+            ratios.append(one / two)
         from dask.distributed import LocalCluster
         with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                           dashboard_address=None) as cluster:
             run("Dask LocalCluster, 2 workers",
-                common + ["-o", str(tmp / "out3"), "--scheduler", cluster.scheduler_address],
-                n_jobs, base)
+                common + ["-o", str(tmp / "dask"), "--scheduler", cluster.scheduler_address],
+                n_jobs, one)
+        print(f"--jobs 2 vs --jobs 1 over {len(ratios)} rounds: median "
+              f"{statistics.median(ratios):.2f}x (each: "
+              f"{', '.join(f'{r:.2f}' for r in ratios)}; goal >= 1.7x)")
         print(f"machine parallelism after: {machine_parallelism():.2f}x, load average "
               f"{os.getloadavg()[0]:.1f}")
 

@@ -605,7 +605,11 @@ def _run_processes(groups, workers, advance, out: list) -> None:
             drain()
             for future in done:
                 out += _group_results(future, futures[future])
-        drain(0.2)
+        # The last announcements may still be in the queue's pipe: wait for them, but
+        # only briefly for those of a worker that died mid-group.
+        deadline = time.monotonic() + 0.2
+        while announced < len(out) and time.monotonic() < deadline:
+            drain(0.02)
         # Jobs whose announcement never came (a worker died mid-group) still count.
         if len(out) > announced:
             advance(len(out) - announced)
@@ -626,6 +630,15 @@ def _run_processes(groups, workers, advance, out: list) -> None:
 _PRELOAD = ["stylemotion.batch", "stylemotion.pipeline", "stylemotion.capture",
             "stylemotion.robot", "stylemotion.retarget", "stylemotion.tasks",
             "stylemotion.temporal", "stylemotion.export", "stylemotion.cli.generate"]
+
+
+def start_workers_early() -> None:
+    """Start the fork server now: its imports then run on the other core while this
+    process imports and plans, instead of after (about 1.5 s saved on 2 cores)."""
+    context = _worker_context()
+    if context.get_start_method() == "forkserver":
+        from multiprocessing import forkserver
+        forkserver.ensure_running()
 
 
 def _worker_context():

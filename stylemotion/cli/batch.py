@@ -79,7 +79,10 @@ def _names(text: str) -> list[str]:
 
 
 def run(args) -> int:
-    from stylemotion.batch import run_batch
+    from stylemotion.batch import run_batch, start_workers_early
+
+    if args.jobs > 1 and args.scheduler is None:
+        start_workers_early()
     from stylemotion.export import parse_formats
 
     formats = parse_formats(args.formats) if args.formats else None
