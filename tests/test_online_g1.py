@@ -120,8 +120,9 @@ def windowed(chor):
                    "starts with both feet on the floor where the source has them) and ZMP "
                    "NaN after 13 iterations, so the grafts meet leg jumps of 2.5-3.0 rad and "
                    "the grafted angle ratio reaches 12.8 (measured 2026-12-14). The same "
-                   "happens before this file's Pollard change; the fault is in scale on G1 "
-                   "(issue 5's open G1 reach fault), not in the graft. Full planning (the "
+                   "happens before this file's Pollard change; the fault is in scale on a G1 "
+                   "window (full planning on G1 has no reach fault since 2026-12-14), not in "
+                   "the graft. Full planning (the "
                    "tests above) holds every bound on G1.")
 def test_g1_window_planning_keeps_bounds_grafts_and_balance(windowed):
     from stylemotion import balance

@@ -28,9 +28,9 @@ def sample():
     return folk_dance(bpm=100, cycles=2, seed=0)
 
 
-# G1 is not there yet (issue 5 stays open): its ankle-roll band (±0.21 rad) cannot follow
-# the waist the ZMP filter asks for; see test_g1_keeps_its_zmp_inside_the_support_polygon.
-@pytest.fixture(scope="module", params=["talos"])
+# Both robots: G1's narrow ankle-roll band (±0.21 rad) is the harder case (see
+# test_g1_keeps_its_zmp_inside_the_support_polygon).
+@pytest.fixture(scope="module", params=["talos", "g1"])
 def setup(request, sample):
     robot = load_robot(request.param)
     motion = retarget(sample.capture, robot)
@@ -275,15 +275,20 @@ def test_bandai_zmp_inside_the_support_polygon(bandai):
     assert margins.min() >= -0.01, f"ZMP {-margins.min() * 100:.1f} cm outside"
 
 
-@pytest.mark.xfail(strict=True, reason="issue 5 open: on G1 the bounds and the ZMP now hold "
-                   "at every tempo, but at 0.85-2.0 one frame's foot still misses its planned "
-                   "pose by 3-6 mm (a reach fault) and the loop ends on its iteration cap; "
-                   "strict, so it is promoted when it passes")
-def test_g1_keeps_its_zmp_inside_the_support_polygon(sample, tmp_path):
+@pytest.fixture(scope="module")
+def g1_choreography(sample):
     robot = load_robot("g1")
     motion = retarget(sample.capture, robot)
-    chor = build_choreography(analyse(sample.capture, None, motion), motion, robot)
-    res = scale(chor, robot, 1.0)
+    return build_choreography(analyse(sample.capture, None, motion), motion, robot), robot
+
+
+# G1's ankle-roll band (+-0.21 rad) once left one frame per dance 3-6 mm off its
+# planned foot pose: a swing foot at lift-off (now tilted in the air) and a stretched
+# leg in double support (now the waist is lowered there, not the stance narrowed).
+@pytest.mark.parametrize("tempo", [0.85, 1.0, 1.5, 2.0])
+def test_g1_keeps_its_zmp_inside_the_support_polygon(g1_choreography, tempo, tmp_path):
+    chor, robot = g1_choreography
+    res = scale(chor, robot, tempo)
     back = read_csv(write_csv(res.motion, tmp_path / "g1.csv"))
     assert AngleLimit().ratio(back, robot).max() <= 0.8 + 1e-6
     assert SpeedLimit().ratio(back, robot).max() <= 0.65 + 1e-6

@@ -318,11 +318,13 @@ class LegIK:
         return np.matmul(fr.T, R), p + fp @ R, axes_w, pos_w
 
     def solve(self, base_pos, base_rot, foot_pos, foot_rot, q0, iterations: int = 8,
-              tol: float = 1e-7):
+              tol: float = 1e-7, rot_weight=None):
         """q (F, N) with both legs' columns solved (others copied from q0); returns
         (q, residual (F, 2) per leg position error in metres). ``self.too_far`` (F, 2)
         is then +1 where a missed foot is beyond the leg's reach, -1 where it is too
-        close (the leg cannot fold enough), 0 where it is reached."""
+        close (the leg cannot fold enough), 0 where it is reached. ``rot_weight``
+        (F, 2), default 1: the weight of each foot's orientation against its position
+        (radians count as metres at 1)."""
         q = np.array(q0, float, copy=True)
         resid = np.zeros((len(q), 2))
         self.too_far = np.zeros((len(q), 2))
@@ -333,6 +335,7 @@ class LegIK:
             chain, cols, fr, fp = self.legs[side]
             lo, hi = self.lo[cols], self.hi[cols]
             qleg = np.clip(q[:, cols], lo, hi)
+            w_all = None if rot_weight is None else np.asarray(rot_weight, float)[:, s]
             Pt = np.ascontiguousarray(np.asarray(foot_pos[side]).T)
             Rt = _to_cl(foot_rot[side])
             # Only the frames not yet converged are iterated (an active set): warm
@@ -355,6 +358,9 @@ class LegIK:
                     return (Ra[a] * Rf[c]).sum(axis=0)
                 e = np.concatenate([Pa - pf, 0.5 * np.stack([m(2, 1) - m(1, 2), m(0, 2) - m(2, 0),
                                                               m(1, 0) - m(0, 1)])])
+                wa = None if w_all is None else (w_all if full else w_all[act])
+                if wa is not None:
+                    e[3:] *= wa
                 err = np.abs(e).max(axis=0)
                 keep = err >= tol
                 done = act[~keep]
@@ -364,12 +370,13 @@ class LegIK:
                     break
                 if not keep.all():
                     act, qa, pf, e = act[keep], qa[keep], pf[:, keep], e[:, keep]
+                    wa = None if wa is None else wa[keep]
                     axes_w = [a[:, keep] for a in axes_w]
                     pos_w = [p_[:, keep] for p_ in pos_w]
                 J = np.empty((6, n, len(act)))
                 for k in range(n):
                     J[:3, k] = _cross_cl(axes_w[k], pf - pos_w[k])
-                    J[3:, k] = axes_w[k]
+                    J[3:, k] = axes_w[k] if wa is None else axes_w[k] * wa
                 H = np.einsum("ikf,ilf->fkl", J, J) + damping
                 g = np.einsum("ikf,if->fk", J, e)
                 dq = np.linalg.solve(H, g[:, :, None])[:, :, 0]

@@ -41,6 +41,11 @@ from stylemotion.temporal.timeline import LowerTimeline, TimeWarp
 DEBUG = False
 FAULT_RATIO = 0.985      # inside the loop a speed above this x bound is a fault
 REACH_TOL_M = 0.002      # a foot the leg IK misses by more than this is a fault
+# A swing foot that cannot be placed level may tilt, less the nearer it is to the floor
+SWING_TILT_CLEARANCE_M = 0.01
+SWING_TILT_WEIGHT = 0.05
+# With both feet down, a stretched leg missing by up to this lowers the waist (G1)
+STANCE_LOWER_MAX_MISS_M = 0.005
 ZMP_WARM_START = True     # the ZMP filter starts from the previous pass's correction
 # Refinement passes before the ZMP filter is forced on: a budget counted in passes, not
 # seconds, so that the same inputs give the same motion on any machine and under any
@@ -374,17 +379,52 @@ class _Plan:
         foot_pos = feet.pos
         foot_rot = {s: feet.rot(s) for s in ("left", "right")}
         iterations = 8 if self.q_prev is not None else 20
+        contact = feet.contact
         if window is not None:
             base_pos, base_rot, q0 = base_pos[window], base_rot[window], q0[window]
             foot_pos = {s: v[window] for s, v in foot_pos.items()}
             foot_rot = {s: v[window] for s, v in foot_rot.items()}
-            q, resid = self.ik.solve(base_pos, base_rot, foot_pos, foot_rot, q0,
-                                     iterations=iterations)
-            return base_pos, base_rot, q, resid
+            contact = contact[window]
         q, resid = self.ik.solve(base_pos, base_rot, foot_pos, foot_rot, q0,
                                  iterations=iterations)
-        self.q_prev = q
+        q, resid = self._relax_swing(feet, base_pos, base_rot, foot_pos, foot_rot, contact,
+                                     q, resid)
+        if window is None:
+            self.q_prev = q
         return base_pos, base_rot, q, resid
+
+    def _relax_swing(self, feet, base_pos, base_rot, foot_pos, foot_rot, contact, q, resid):
+        """A swing foot in the air that the leg cannot place with the sole level (an
+        ankle roll at its band, G1's is +-0.21 rad) may tilt: its position is the
+        task, its attitude matters only near the floor. Those frames are solved again
+        with the orientation weighted down by the foot's height above its stance
+        height (0.5 at lift-off, SWING_TILT_WEIGHT from SWING_TILT_CLEARANCE_M up);
+        every other frame keeps its solution."""
+        miss = (resid > REACH_TOL_M) & ~contact
+        if not miss.any():
+            return q, resid
+        frames = np.flatnonzero(miss.any(axis=1))
+        weight = np.ones((len(frames), 2))
+        for s, side in enumerate(("left", "right")):
+            down = feet.contact[:, s]
+            if not down.any():
+                continue
+            stance_z = float(np.median(feet.pos[side][down, 2]))
+            clearance = foot_pos[side][frames, 2] - stance_z
+            relaxed = np.clip(0.5 * (1.0 - clearance / SWING_TILT_CLEARANCE_M),
+                              SWING_TILT_WEIGHT, 0.5)
+            weight[:, s] = np.where(miss[frames, s], relaxed, 1.0)
+        too_far = self.ik.too_far.copy()
+        q_f, resid_f = self.ik.solve(base_pos[frames], base_rot[frames],
+                                     {k: v[frames] for k, v in foot_pos.items()},
+                                     {k: v[frames] for k, v in foot_rot.items()}, q[frames],
+                                     iterations=20, rot_weight=weight)
+        better = resid_f.max(axis=1) < resid[frames].max(axis=1)
+        q, resid = q.copy(), resid.copy()
+        q[frames[better]], resid[frames[better]] = q_f[better], resid_f[better]
+        too_far[frames[better]] = self.ik.too_far[better]
+        self.ik.too_far = too_far
+        return q, resid
 
     def zmp_of_factory(self, feet):
         # The filter moves only the waist horizontally and re-solves the legs: the
@@ -543,8 +583,12 @@ def _refine(plan: _Plan, ins: _Inspection, feet, iteration: int) -> bool:
             changed = True
         # a miss while both feet are down (the waist swaying between wide feet): the
         # STEP that landed last before it set that stance width; it gives way
+        # (a miss of a few millimetres with a leg stretched is the waist a little too
+        # high there: lower_waist below bends the knees instead of narrowing the stance)
         last = {}
-        for f in np.flatnonzero(reach):
+        stretched = ((ins.resid.max(axis=1) <= STANCE_LOWER_MAX_MISS_M)
+                     & (plan.ik.too_far.max(axis=1) > 0))
+        for f in np.flatnonzero(reach & ~stretched):
             t = f / rate
             done = [j for j in spans if plan.steps[j].tf <= t + 1e-9]
             if done:
