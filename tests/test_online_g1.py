@@ -114,16 +114,9 @@ def windowed(chor):
     return gen, gen.motion(), plans
 
 
-@pytest.mark.xfail(strict=True, reason="window planning on G1: the temporal scaling of the "
-                   "window 2-6 (and later windows) ends with reach faults (its leg IK misses "
-                   "the feet: a foot 0.67 m up on the window's first frame though the window "
-                   "starts with both feet on the floor where the source has them) and ZMP "
-                   "NaN after 13 iterations, so the grafts meet leg jumps of 2.5-3.0 rad and "
-                   "the grafted angle ratio reaches 12.8 (measured 2026-12-14). The same "
-                   "happens before this file's Pollard change; the fault is in scale on a G1 "
-                   "window (full planning on G1 has no reach fault since 2026-12-14), not in "
-                   "the graft. Full planning (the "
-                   "tests above) holds every bound on G1.")
+# Window planning once failed on G1 (scale on a mid-dance window missed the feet by up
+# to 0.67 m, grafts then met 3 rad leg jumps); since G1's swing-foot tilt the windows
+# plan clean, and the graft keeps the blended legs inside the band.
 def test_g1_window_planning_keeps_bounds_grafts_and_balance(windowed):
     from stylemotion import balance
 

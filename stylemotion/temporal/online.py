@@ -65,10 +65,9 @@ Weak points, said plainly:
   17-24 % per window; G1 60-125 % in full mode); a segment that reuses its plan
   takes 0.2-0.6 %. A live robot must be fed ahead of time (see
   ``stylemotion.temporal.live``).
-* window planning on G1 does not hold: ``scale`` on the windows that start mid-dance
-  ends with the feet missing their targets (reach faults), and the grafts then meet
-  leg jumps of ~3 rad (tests/test_online_g1.py, xfail). Full planning holds every
-  bound on G1 and TALOS.
+* window planning holds the bounds, the grafts and the ZMP on TALOS and G1 on the
+  sample (tests/test_online.py, tests/test_online_g1.py), but a window's plan is not
+  the full plan: its waist and feet start from the grafted motion's state.
 """
 from __future__ import annotations
 
@@ -389,6 +388,9 @@ class OnlineGenerator:
         dqv = (prev_q[-1, oc] - prev_q[-2, oc]) / dt - (q0[-1, oc] - q0[-2, oc]) / dt
         q = q.copy()
         q[:, oc] += (dq[None] + dqv[None] * t[:, None]) * fade[:, None]
+        # Both ends are inside the band, but the faded velocity term can carry a joint
+        # the new plan holds at its band edge (G1's ankle roll) a little past it.
+        q[:, oc] = np.clip(q[:, oc], self.robot.safe_lower[oc], self.robot.safe_upper[oc])
         # base orientation: the rotation jump faded out the same way
         base_quat = _fade_rotation(base_quat, prev_r[-1], r0[-1], fade)
         # upper body: the Pollard tracking filter from the previous end state
