@@ -517,6 +517,16 @@ def run_batch(patterns, outdir, *, tempos=None, robots=None, formats=None,
     started = time.perf_counter()
     if not isinstance(jobs, int) or jobs < 1:
         raise StylemotionError(f"--jobs must be a whole number from 1, not {jobs!r}")
+    if isinstance(scheduler, str):
+        # Connected first, so the cluster's workers import while this process plans.
+        client = connect_scheduler(scheduler)
+        try:
+            return run_batch(patterns, outdir, tempos=tempos, robots=robots,
+                             formats=formats, rate_hz=rate_hz, method=method,
+                             allow_faults=allow_faults, jobs=jobs, scheduler=client,
+                             progress=progress, console=console)
+        finally:
+            client.close()
     groups, failed, ordered = plan_batch(patterns, outdir, tempos=tempos, robots=robots,
                                          formats=formats, rate_hz=rate_hz, method=method,
                                          allow_faults=allow_faults)
@@ -661,12 +671,43 @@ def _group_results(future, group: Group) -> list[JobResult]:
                           f"{type(error).__name__}: {error}") for job in group.jobs]
 
 
+SCHEDULER_TIMEOUT_S = 10
+
+
+def connect_scheduler(address: str):
+    """A Dask client on ``address`` whose workers start importing the pipeline at once
+    (a cold worker spends seconds importing scipy, pinocchio and MuJoCo on its first
+    job). An unreachable scheduler is a user error, said plainly."""
+    try:
+        from dask.distributed import Client, fire_and_forget
+    except ImportError as error:    # pragma: no cover - dask[distributed] is a dependency
+        raise StylemotionError("--scheduler needs dask[distributed] installed") from error
+    try:
+        client = Client(address, timeout=SCHEDULER_TIMEOUT_S)
+    except (OSError, TimeoutError, ValueError) as error:
+        raise StylemotionError(
+            f"cannot reach the Dask scheduler at '{address}' ({type(error).__name__}: "
+            f"{error}); start one (`dask scheduler`, then `dask worker ADDRESS` per "
+            "machine) or leave out --scheduler to run here") from None
+    # One import task pinned to each worker, not awaited: the jobs queue behind it.
+    for worker in client.scheduler_info().get("workers", {}):
+        fire_and_forget(client.submit(_preload_modules, workers=[worker],
+                                      allow_other_workers=False, pure=False))
+    return client
+
+
+def _preload_modules() -> None:
+    import importlib
+    for name in _PRELOAD:
+        importlib.import_module(name)
+
+
 def _run_dask(groups, scheduler, advance, out: list) -> None:
     """Groups as Dask tasks; each worker process keeps its own pipeline caches."""
     from dask.distributed import Client, as_completed
 
     own = not isinstance(scheduler, Client)
-    client = Client(scheduler) if own else scheduler
+    client = connect_scheduler(scheduler) if own else scheduler
     topic = f"stylemotion-batch-{uuid.uuid4().hex}"
     announced: set[str] = set()
     lock = threading.Lock()

@@ -167,6 +167,22 @@ def test_dask_local_cluster_writes_the_same_bytes(first, library, tmp_path_facto
     assert all(files[k][1] == first[3][k][1] for k in files)
 
 
+@pytest.mark.parametrize("address", ["tcp://127.0.0.1:9", "not an address"])
+def test_an_unreachable_scheduler_is_a_clear_error(library, tmp_path, monkeypatch, address):
+    """Port 9 (discard) refuses connections; the other is not an address at all."""
+    pytest.importorskip("dask.distributed")
+    import stylemotion.batch as batch_module
+    monkeypatch.setattr(batch_module, "SCHEDULER_TIMEOUT_S", 1)
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        status = main(["batch", str(library[0] / "*.smproj"), "-o", str(tmp_path / "out"),
+                       "--scheduler", address, "--no-progress"])
+    assert status == 2
+    assert f"cannot reach the Dask scheduler at '{address}'" in err.getvalue()
+    assert "leave out --scheduler" in err.getvalue()
+    assert not (tmp_path / "out").exists()
+
+
 @pytest.fixture(scope="module")
 def all_formats(first, library, tmp_path_factory):
     out = tmp_path_factory.mktemp("out_all")
