@@ -75,6 +75,9 @@ def test_generate_cli_writes_csv_and_report_inside_the_bounds(short_project, tmp
     (["generate", "{short}", "--robot", "hrp4c", "-o", "x.csv"], "unknown robot"),
     (["generate", "{short}", "--tempo", "-1", "-o", "x.csv"], "positive"),
     (["generate", "{short}", "--format", "fbx", "-o", "x.csv"], "fbx"),
+    # a folder given as the output or the report (was written as "<folder>.csv")
+    (["generate", "{short}", "-o", "."], "-o . is a folder"),
+    (["generate", "{short}", "-o", "x.csv", "--report", "."], "--report . is a folder"),
 ])
 def test_generate_cli_bad_input_exits_2(argv, message, short_project, tmp_path, capsys,
                                         monkeypatch):

@@ -67,6 +67,11 @@ def run(args) -> int:
                                "from the music")
     if args.tempo is not None and not args.tempo > 0:
         raise StylemotionError(f"--tempo must be a positive ratio, not {args.tempo}")
+    for option, path, example in (("-o", args.output, "dance.csv"),
+                                  ("--report", args.report, "report.json")):
+        if path is not None and Path(path).is_dir():
+            raise StylemotionError(f"{option} {path} is a folder: give a file name in it, "
+                                   f"e.g. {Path(path) / example}")
     formats = formats_for(args.output, args.format)
     project = pipeline.project_from_input(args.input, robot=args.robot)
     started = time.perf_counter()
