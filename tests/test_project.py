@@ -271,3 +271,19 @@ def test_replace_detected_keeps_manual_and_locked_keyposes(tmp_path):
     assert [(k.time_s, k.source, k.locked) for k in project.keyposes] == [
         (0.5, "detected", False), (1.5, "manual", True), (2.75, "detected", True),
         (3.0, "detected", False), (4.0, "manual", False)]
+
+
+def test_atomic_write_refuses_a_folder_and_an_unmakeable_folder(tmp_path):
+    """Every writer goes through atomic_write: a folder given as the file (was an
+    IsADirectoryError traceback from `live -o FOLDER`) or a folder that cannot be made
+    is a StylemotionError naming the path, and nothing is left behind."""
+    from stylemotion.export.atomic import atomic_write
+    with pytest.raises(StylemotionError, match="is a folder: give a file name in it"):
+        with atomic_write(tmp_path) as handle:
+            handle.write("x")
+    blocker = tmp_path / "plain_file"
+    blocker.write_text("not a folder")
+    with pytest.raises(StylemotionError, match="cannot write"):
+        with atomic_write(blocker / "sub" / "motion.csv") as handle:
+            handle.write("x")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["plain_file"]

@@ -253,6 +253,8 @@ def render_video(motion: RobotMotion, robot, path, *, fps: float = 30.0,
     if end_s < start_s:
         raise StylemotionError(f"the video ends ({end_s} s) before it starts ({start_s} s)")
     times = np.arange(start_s, end_s + 1e-9, 1.0 / fps)
+    from stylemotion.export.atomic import writable_path
+    path = writable_path(path)
     model = scene(robot, fixed_base=fixed_base)
     zmp = _planned_zmp(motion, robot) if show_zmp else None
     width, height = size
