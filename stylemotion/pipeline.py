@@ -213,6 +213,9 @@ class Pipeline:
         report = dict(result.report)
         report.setdefault("robot", robot_model.name)
         report["project"] = project.name
+        note = getattr(sequence.beats, "metadata", {}).get("assumed")
+        if note:        # no tempo of its own: say the keyposes sit on an assumed grid
+            report["beats_note"] = note
         report["timings_s"] = {k: round(v, 4) for k, v in timings.items()}
         report_progress(1.0, "done")
         return Generation(motion=result.motion, report=report, capture=capture,

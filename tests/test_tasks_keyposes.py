@@ -81,3 +81,31 @@ def test_bandai_keyposes_with_tempo_from_motion():
     for i in f:
         local = speed[max(0, i - w): i + w + 1]
         assert speed[i] < 0.5 * local.mean()
+
+
+def _first_seconds(capture, seconds):
+    import dataclasses
+    n = int(round(seconds * capture.rate_hz))
+    fields = {f.name: getattr(capture, f.name) for f in dataclasses.fields(capture)}
+    cut = {k: v[:n] for k, v in fields.items()
+           if isinstance(v, np.ndarray) and v.ndim and len(v) == capture.n_frames}
+    return dataclasses.replace(capture, **cut)
+
+
+def test_a_clip_too_short_for_a_tempo_gets_keyposes_on_an_assumed_grid():
+    """A 2.5 s clip (a single gesture, a short C3D trial) has too few stops for the
+    tempo estimate (it needs 3.6 s); its keyposes are still its stops, on an assumed
+    grid, and the beats say so (this used to stop `generate` with an error)."""
+    sample = folk_dance(120, 1, 0)
+    cap = _first_seconds(sample.capture, 2.5)
+    speed = K.body_speed(cap)
+    with pytest.raises(Exception, match="too short"):
+        B.from_motion(speed, cap.rate_hz)
+    beats = K.resolve_beats(None, cap, speed)
+    assert "assumed 100 BPM grid" in beats.metadata["assumed"]
+    assert np.allclose(np.diff(beats.times_s), 0.6)
+    found = [k.time_s for k in K.detect_keyposes(cap, beats, speed=speed)]
+    truth = sample.truth.keypose_times_s[sample.truth.keypose_times_s < 2.5 - 0.3]
+    assert len(found) >= 1
+    # every keypose found is a true stop of the motion (within two frames)
+    assert all(np.abs(truth - t).min() <= TOL for t in found), (found, truth)

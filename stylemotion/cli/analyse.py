@@ -51,6 +51,8 @@ def run(args) -> int:
     out = sys.stdout
     out.write(f"{args.capture}: {seq.duration_s:.2f} s, tempo {seq.tempo_bpm:.1f} BPM "
               f"({data['beats_source']}), {len(seq.beats_s)} beats\n")
+    if data.get("beats_note"):
+        out.write(f"  note: {data['beats_note']}\n")
     out.write(f"  {len(seq.steps)} steps ({sum(s.stylistic for s in seq.steps)} stylistic), "
               f"{len(seq.stands)} stands, {len(seq.squats)} squats, "
               f"{len(seq.keyposes)} keyposes, {len(seq.unsupported)} unsupported\n")

@@ -81,13 +81,41 @@ def resolve_beats(beats, capture=None, speed=None):
     if beats is None:
         if speed is None:
             speed = body_speed(capture)
-        return beats_mod.from_motion(speed, capture.rate_hz)
+        try:
+            return beats_mod.from_motion(speed, capture.rate_hz)
+        except StylemotionError as error:
+            return assumed_beats(speed, capture.rate_hz, str(error))
     if hasattr(beats, "times_s"):
         return beats
     if isinstance(beats, tuple) and len(beats) == 2 and np.isscalar(beats[0]):
         duration = capture.duration_s if capture is not None else None
         return beats_mod.from_tempo(float(beats[0]), float(beats[1]), duration)
     return beats_mod.from_list(beats)
+
+
+ASSUMED_BPM = 100.0
+
+
+def assumed_beats(speed: np.ndarray, rate_hz: float, reason: str):
+    """Beats for a motion whose own tempo cannot be found (a clip shorter than three
+    slow beats, a motion without stops): a grid at ASSUMED_BPM through its deepest
+    stop, so keyposes can still be found on the motion's stops; a clip shorter than
+    one such beat gets its two ends. ``metadata["assumed"]`` says why, for reports."""
+    from stylemotion import beats as beats_mod
+    speed = np.asarray(speed, float)
+    duration = (len(speed) - 1) / rate_hz
+    period = 60.0 / ASSUMED_BPM
+    finite = np.isfinite(speed)
+    deepest = float(np.argmin(np.where(finite, speed, np.inf))) / rate_hz if finite.any() \
+        else 0.0
+    times = deepest % period + np.arange(0.0, duration + period, period)
+    times = times[times <= duration + 1e-9]
+    if len(times) < 2:
+        times = np.array([0.0, max(duration, 1.0 / rate_hz)])
+    note = (f"{reason.rstrip('.')}: keyposes found on an assumed {ASSUMED_BPM:g} BPM grid "
+            "through the motion's deepest stop (give the tempo or a beat list for real work)")
+    return beats_mod.Beats(times, "motion", metadata={"assumed": note,
+                                                      "assumed_bpm": ASSUMED_BPM})
 
 
 def beat_times(beats) -> np.ndarray:

@@ -74,6 +74,8 @@ class TaskSequence:
             "duration_s": round(float(self.duration_s), 6),
             "tempo_bpm": round(self.tempo_bpm, 4),
             "beats_source": getattr(self.beats, "source", "list"),
+            # set when the motion had no tempo of its own (keyposes.assumed_beats)
+            "beats_note": getattr(self.beats, "metadata", {}).get("assumed"),
             "beats_s": [round(float(t), 6) for t in self.beats_s],
             "steps": [s.to_dict() for s in self.steps],
             "stands": [s.to_dict() for s in self.stands],
