@@ -11,12 +11,12 @@ Damped Gauss-Newton steps, each a box QP (stylemotion.retarget.boxqp).
 from __future__ import annotations
 
 import numpy as np
-import pinocchio as pin
 from scipy.interpolate import CubicSpline
 
 from stylemotion.motion import RobotMotion
 from stylemotion.retarget.boxqp import solve_box_qp
 from stylemotion.spatial.features import ANGLE_FEATURES, POSTURE_FEATURES, posture_features
+from stylemotion.spatial.kinematics import ChainKinematics
 from stylemotion.spatial.taskmodel import robot_arm_length, robot_point_frames
 
 ANGLE_IDX = np.array([f in ANGLE_FEATURES for f in POSTURE_FEATURES])
@@ -61,6 +61,22 @@ class ArmChain:
         self.capsule_fids = {l: robot.frame_id(l) for l in self.capsule_links}
         self.caps = cap
         self.hand_fid = robot.frame_id(robot.role_frame("right_hand"))
+        self.nj = len(self.index)
+        # batched kinematics of the frames used: body points, hand, capsule links
+        self.n_points = len(self.fids)
+        link_order = list(self.capsule_links)
+        self.kin = ChainKinematics(model, self.joint_ids, self.base,
+                                   self.fids + [self.hand_fid]
+                                   + [self.capsule_fids[l] for l in link_order])
+        self._cap_names = sorted({n for p in self.pairs for n in p})
+        self._cap_frame = {n: self.n_points + 1 + link_order.index(cap[n].link)
+                           for n in self._cap_names}
+        self._cap_idx = np.array([self._cap_frame[n] for n in self._cap_names], dtype=int)
+        self._cap_a = np.array([cap[n].a for n in self._cap_names], float).reshape(-1, 3)
+        self._cap_b = np.array([cap[n].b for n in self._cap_names], float).reshape(-1, 3)
+        self._pair_a = np.array([self._cap_names.index(a) for a, _ in self.pairs], dtype=int)
+        self._pair_b = np.array([self._cap_names.index(b) for _, b in self.pairs], dtype=int)
+        self._pair_radii = np.array([cap[a].radius + cap[b].radius for a, b in self.pairs])
 
     # ------------------------------------------------------------- kinematics
     def full(self, qc: np.ndarray) -> np.ndarray:
@@ -68,63 +84,47 @@ class ArmChain:
         qfull[7 + self.index] = qc
         return qfull
 
-    def _fk(self, qc):
-        pin.framesForwardKinematics(self.robot.model, self.robot.data, self.full(qc))
-
     def points(self, qc: np.ndarray) -> np.ndarray:
-        self._fk(qc)
-        oMf = self.robot.data.oMf
-        return np.array([oMf[f].translation for f in self.fids])
+        """Body points (8, 3) of a chain posture, or (..., 8, 3) of many."""
+        qc = np.asarray(qc, float)
+        pos = self.kin.positions(qc.reshape(-1, self.nj))[:, :self.n_points]
+        return pos.reshape(qc.shape[:-1] + pos.shape[1:])
 
     def features(self, qc: np.ndarray) -> np.ndarray:
+        """Posture features (11,) of a chain posture, or (..., 11) of many."""
         return posture_features(self.points(qc), self.arm_length)
 
     def hand_positions(self, Q: np.ndarray) -> np.ndarray:
-        out = np.empty((len(Q), 3))
-        data = self.robot.data
-        for k, qc in enumerate(Q):
-            self._fk(qc)
-            out[k] = data.oMf[self.hand_fid].translation
-        return out
+        return self.kin.positions(Q)[:, self.n_points]
 
     def hand_jacobians(self, Q: np.ndarray) -> np.ndarray:
         """(K, 3, chain joints) linear Jacobians of the right hand (world axes)."""
-        model, data = self.robot.model, self.robot.data
-        cols = 6 + self.index
-        out = np.empty((len(Q), 3, len(self.index)))
-        for k, qc in enumerate(Q):
-            qfull = self.full(qc)
-            pin.computeJointJacobians(model, data, qfull)
-            pin.updateFramePlacements(model, data)
-            jac = pin.getFrameJacobian(model, data, self.hand_fid,
-                                       pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-            out[k] = jac[:3, cols]
-        return out
+        return self.kin.position_jacobians(Q, self.n_points)[1]
 
     def capsule_segments(self, Q: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """World end points (K,3), (K,3) of every capsule in the arm-body pairs."""
-        names = sorted({n for p in self.pairs for n in p})
-        a = {n: np.empty((len(Q), 3)) for n in names}
-        b = {n: np.empty((len(Q), 3)) for n in names}
-        data = self.robot.data
-        for k, qc in enumerate(Q):
-            self._fk(qc)
-            for n in names:
-                c = self.caps[n]
-                m = data.oMf[self.capsule_fids[c.link]]
-                a[n][k] = m.rotation @ c.a + m.translation
-                b[n][k] = m.rotation @ c.b + m.translation
-        return {n: (a[n], b[n]) for n in names}
+        rot, pos = self.kin.placements(Q)
+        out = {}
+        for n in self._cap_names:
+            c = self.caps[n]
+            i = self._cap_frame[n]
+            out[n] = (rot[:, i] @ c.a + pos[:, i], rot[:, i] @ c.b + pos[:, i])
+        return out
 
     def clearances(self, Q: np.ndarray) -> np.ndarray:
         """(K, pairs) surface distances of the arm-body capsule pairs (segment distance
         minus both radii; > 0 apart)."""
-        seg = self.capsule_segments(Q)
-        out = np.empty((len(Q), len(self.pairs)))
-        for j, (na, nb) in enumerate(self.pairs):
-            d = segment_distances(*seg[na], *seg[nb])
-            out[:, j] = d - self.caps[na].radius - self.caps[nb].radius
-        return out
+        Q = np.atleast_2d(np.asarray(Q, float))
+        rot, pos = self.kin.placements(Q)
+        K = len(Q)
+        # end points of every capsule, then all pairs in one vectorised distance call
+        R, p = rot[:, self._cap_idx], pos[:, self._cap_idx]
+        ends_a = np.einsum("kcij,cj->kci", R, self._cap_a) + p
+        ends_b = np.einsum("kcij,cj->kci", R, self._cap_b) + p
+        ia, ib = self._pair_a, self._pair_b
+        d = segment_distances(ends_a[:, ia].reshape(-1, 3), ends_b[:, ia].reshape(-1, 3),
+                              ends_a[:, ib].reshape(-1, 3), ends_b[:, ib].reshape(-1, 3))
+        return d.reshape(K, len(self.pairs)) - self._pair_radii
 
     # ------------------------------------------------------------- IK
     def ik(self, target: np.ndarray, weight: np.ndarray, q0: np.ndarray | None = None,
@@ -147,10 +147,7 @@ class ArmChain:
         mu = 1e-4
         active = None
         for _ in range(iterations):
-            pts = np.empty((n, len(self.fids), 3))
-            for j in range(n):
-                pts[j] = self.points(q + h * eye[j])
-            fj = posture_features(pts, self.arm_length)
+            fj = self.features(q[None] + h * eye)
             dj = fj - f
             dj[:, ANGLE_IDX] = (dj[:, ANGLE_IDX] + np.pi) % (2 * np.pi) - np.pi
             J = (weight[None, :] * dj / h).T                   # (features, n)

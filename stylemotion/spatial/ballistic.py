@@ -35,20 +35,53 @@ def landing(p: np.ndarray, v: np.ndarray, drag: float = 0.0, floor_z: float = 0.
     return sol.y_events[0][0][:2]
 
 
-def release_state(times: np.ndarray, hand: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+def landing_batch(p: np.ndarray, v: np.ndarray, drag: float = 0.0, floor_z: float = 0.0,
+                  g: float = G) -> np.ndarray:
+    """:func:`landing` of many release states (P, 3), (P, 3) -> (P, 2)."""
+    p, v = np.atleast_2d(np.asarray(p, float)), np.atleast_2d(np.asarray(v, float))
+    if drag > 0.0:
+        return np.array([landing(a, b, drag, floor_z, g) for a, b in zip(p, v)])
+    h = np.maximum(p[:, 2] - floor_z, 0.0)
+    flight = (v[:, 2] + np.sqrt(v[:, 2] ** 2 + 2 * g * h)) / g
+    return p[:, :2] + v[:, :2] * flight[:, None]
+
+
+def release_state(times: np.ndarray, hand: np.ndarray,
+                  peak: int | None = None) -> tuple[float, np.ndarray, np.ndarray]:
     """(time, position, velocity) of the hand at its peak speed on a sampled path,
-    refined between samples by a parabola through the speed peak."""
-    vel = np.gradient(hand, times, axis=0)
-    speed = np.linalg.norm(vel, axis=1)
-    i = int(np.argmax(speed))
-    frac = 0.0
-    if 0 < i < len(speed) - 1:
-        a, b, c = speed[i - 1], speed[i], speed[i + 1]
-        den = a - 2 * b + c
-        if den < 0:
-            frac = float(np.clip(0.5 * (a - c) / den, -0.5, 0.5))
-    j = i + (1 if frac > 0 else -1)
-    j = min(max(j, 0), len(speed) - 1)
-    w = abs(frac)
-    return (float((1 - w) * times[i] + w * times[j]), (1 - w) * hand[i] + w * hand[j],
-            (1 - w) * vel[i] + w * vel[j])
+    refined between samples by a parabola through the speed peak (``peak``: see
+    :func:`release_states`)."""
+    t, p, v = release_states(times, np.asarray(hand, float)[None], peak)
+    return float(t[0]), p[0], v[0]
+
+
+def release_states(times: np.ndarray, hands: np.ndarray, peak: int | None = None):
+    """:func:`release_state` of many paths (P, R, 3) sampled at the same ``times``:
+    times (P,), positions (P, 3), velocities (P, 3). ``peak``: take the peak at this
+    sample on every path (derivatives on one smooth piece: a perturbation that makes
+    another sample the fastest would otherwise jump)."""
+    times = np.asarray(times, float)
+    vel = np.gradient(hands, times, axis=1)
+    speed = np.linalg.norm(vel, axis=2)
+    P, R = speed.shape
+    rows = np.arange(P)
+    i = np.argmax(speed, axis=1) if peak is None else np.full(P, int(peak))
+    inner = (i > 0) & (i < R - 1)
+    a = speed[rows, np.maximum(i - 1, 0)]
+    b = speed[rows, i]
+    c = speed[rows, np.minimum(i + 1, R - 1)]
+    den = a - 2 * b + c
+    ok = inner & (den < 0)
+    frac = np.where(ok, np.clip(0.5 * (a - c) / np.where(ok, den, -1.0), -0.5, 0.5), 0.0)
+    j = np.clip(i + np.where(frac > 0, 1, -1), 0, R - 1)
+    w = np.abs(frac)
+    t = (1 - w) * times[i] + w * times[j]
+    pos = (1 - w)[:, None] * hands[rows, i] + w[:, None] * hands[rows, j]
+    v = (1 - w)[:, None] * vel[rows, i] + w[:, None] * vel[rows, j]
+    return t, pos, v
+
+
+def peak_sample(times: np.ndarray, hand: np.ndarray) -> int:
+    """The sample of the hand's peak speed on a path (R, 3)."""
+    vel = np.gradient(np.asarray(hand, float), np.asarray(times, float), axis=0)
+    return int(np.argmax(np.linalg.norm(vel, axis=1)))

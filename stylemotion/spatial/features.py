@@ -36,6 +36,13 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.cross for (..., 3) arrays without its axis bookkeeping (hot in the optimiser)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def arm_length(points: np.ndarray) -> float:
     """Shoulder-elbow + elbow-wrist + wrist-hand (median over frames for a capture)."""
     p = np.asarray(points, dtype=float).reshape(-1, len(POINTS), 3)
@@ -54,11 +61,11 @@ def posture_features(points: np.ndarray, arm_len: float) -> np.ndarray:
     y_c = _unit(p[..., _LSH, :] - sh)
     up = 0.5 * (p[..., _LSH, :] + sh) - p[..., _PEL, :]
     z_c = _unit(up - np.sum(up * y_c, axis=-1, keepdims=True) * y_c)
-    x_c = np.cross(y_c, z_c)
+    x_c = _cross(y_c, z_c)
     # wrist: hand direction in the forearm frame
     z_f = _unit(wr - el)
-    x_f = _unit(np.cross(y_c, z_f))
-    y_f = np.cross(z_f, x_f)
+    x_f = _unit(_cross(y_c, z_f))
+    y_f = _cross(z_f, x_f)
     d = _unit(ha - wr)
     dz = np.sum(d * z_f, axis=-1)
     out[..., 3] = np.arctan2(np.sum(d * x_f, axis=-1), dz)

@@ -20,10 +20,17 @@ arm capsules into the torso, pelvis and thighs beyond a clearance. E_ring:
 
 Soft mode: scipy.optimize.least_squares(method="lm") (Levenberg-Marquardt, as the
 thesis). Hard mode (the thesis' future work): SLSQP on E_style with the landing,
-joint band, speed fraction and clearance as inequality constraints.
+joint band, speed fraction and clearance as inequality constraints (one per sample),
+warm-started at the soft solution.
+
+Speed (issue 7: under 2 s per style): the chain kinematics run batched over all samples
+(stylemotion.spatial.kinematics), the spline is a precomputed linear basis
+(stylemotion.spatial.spline), and the Jacobians use the structure of the problem instead
+of one residual evaluation per variable (:meth:`StyleProblem.derivatives`).
 """
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass, field
 
@@ -34,6 +41,7 @@ from stylemotion.errors import StylemotionError
 from stylemotion.spatial import ballistic
 from stylemotion.spatial.arm import ArmChain
 from stylemotion.spatial.features import ANGLE_FEATURES, POSTURE_FEATURES
+from stylemotion.spatial.spline import natural_spline_basis, second_derivative_map
 from stylemotion.spatial.style import Style
 from stylemotion.spatial.taskmodel import task_model
 
@@ -47,6 +55,16 @@ SAMPLE_HZ = 60.0           # trajectory samples for the limit terms during optim
 COLLISION_HZ = 30.0
 RELEASE_HZ = 240.0
 RING_TOL_M = 0.02          # hard mode: the landing within this of the goal
+RING_HALF_M = RING_TOL_M / np.sqrt(2.0)
+CONTINUATION = ((1e-2, 60), (1.0, 60))   # soft mode: (penalty scale, LM evaluations)
+HARD_STEP = 0.05           # hard mode: SLSQP's box about the soft solution (rad, log s)
+HARD_TIMING_STEP = 0.05
+HARD_ITERATIONS = 30
+LIMIT_SLOTS = 384          # soft mode: angle and speed excesses given to LM (contacts: half)
+REPORT_FCL_BAND_M = 0.005  # report: python-fcl on the frames this close to the nearest one,
+REPORT_FCL_FRAMES = 12     # at most this many
+FEASIBLE_TOL = 1e-6        # hard mode: constraint violation counted as none
+HARD_PATIENCE = 8          # iterations without a better feasible point before stopping
 MIN_DURATION_S = 0.08
 _ANGLE = np.array([f in ANGLE_FEATURES for f in POSTURE_FEATURES])
 
@@ -96,6 +114,8 @@ class StyleProblem:
         self.n_keys = 2 * self.n_tasks + 1
         self.nj = len(self.chain.index)
         self._cache: dict[bytes, Evaluation] = {}
+        self._basis_cache: dict[bytes, dict] = {}
+        self._deriv_cache: dict = {}
         band_lo = (robot.safe_lower - robot.centre) / robot.half_range
         band_hi = (robot.safe_upper - robot.centre) / robot.half_range
         self.band = np.minimum(-band_lo, band_hi)[self.chain.index]
@@ -146,6 +166,10 @@ class StyleProblem:
         self.n_samples = max(int(times[-1] * SAMPLE_HZ), 8) + 1
         self.n_collision = max(int(times[-1] * COLLISION_HZ), 6) + 1
         self.n_release = max(int(durations[-1] * RELEASE_HZ), 8) + 1
+        n_limit = (self.n_samples + len(times)) * self.nj
+        self.n_slots = (min(n_limit, LIMIT_SLOTS), min(n_limit, LIMIT_SLOTS),
+                        min((self.n_collision + len(times)) * len(self.chain.pairs),
+                            LIMIT_SLOTS // 2))
         return x0
 
     def unpack(self, x):
@@ -159,6 +183,40 @@ class StyleProblem:
         return key_q, np.array(times), durations, fracs
 
     # ------------------------------------------------------------- evaluation
+    def _bases(self, times: np.ndarray) -> dict:
+        """Spline bases (the spline is linear in the key postures) at the limit,
+        collision and release samples for one set of key times; fixed sample counts
+        (set from the start point), so the residual keeps its size."""
+        tag = times.tobytes()
+        hit = self._basis_cache.get(tag)
+        if hit is not None:
+            return hit
+        t_end = times[-1]
+        ts = np.concatenate([np.linspace(0, t_end, self.n_samples), times])
+        tc = np.concatenate([np.linspace(0, t_end, self.n_collision), times])
+        tr = np.linspace(times[-3], times[-1], self.n_release) if self.ring else np.zeros(0)
+        # one basis call for all three sample sets (RELEASE is the last task)
+        S = second_derivative_map(times)
+        B0 = natural_spline_basis(times, np.concatenate([ts, tc, tr]), S=S)
+        ns, nc = len(ts), len(tc)
+        out = {"ts": ts, "B": B0[:ns], "Bd": natural_spline_basis(times, ts, 1, S=S), "tc": tc,
+               "Bc": B0[ns:ns + nc]}
+        if self.ring:
+            out["tr"], out["Br"] = tr, B0[ns + nc:]
+        if len(self._basis_cache) > 64:
+            self._basis_cache.clear()
+        self._basis_cache[tag] = out
+        return out
+
+    def _style_parts(self, feats, durations, fracs):
+        skills, res = {}, []
+        for k, name in enumerate(self.tasks):
+            vec = np.concatenate([feats[2 * k], feats[2 * k + 1], feats[2 * k + 2],
+                                  [durations[k], fracs[k]]])
+            skills[name] = vec
+            res.append(self.style.tasks[name].deviation(vec) / self.scale[name])
+        return skills, np.concatenate(res)
+
     def evaluate(self, x) -> Evaluation:
         x = np.asarray(x, dtype=float)
         tag = x.tobytes()
@@ -167,33 +225,21 @@ class StyleProblem:
             return hit
         chain = self.chain
         key_q, times, durations, fracs = self.unpack(x)
-        feats = np.array([chain.features(q) for q in key_q])
-        skills, style_res = {}, []
-        for k, name in enumerate(self.tasks):
-            vec = np.concatenate([feats[2 * k], feats[2 * k + 1], feats[2 * k + 2],
-                                  [durations[k], fracs[k]]])
-            skills[name] = vec
-            ts = self.style.tasks[name]
-            style_res.append(ts.deviation(vec) / self.scale[name])
-        sp = chain.spline(times, key_q)
-        t_end = times[-1]
-        # fixed sample counts (set from the start point): the residual keeps its size
-        ts_ = np.concatenate([np.linspace(0, t_end, self.n_samples), times])
-        q_s = sp(ts_)
-        qd_s = sp(ts_, 1)
-        angle = np.abs(q_s - chain.centre) / chain.half
-        speed = np.abs(qd_s) / chain.velocity
-        tc = np.concatenate([np.linspace(0, t_end, self.n_collision), times])
-        clearance = chain.clearances(sp(tc))
+        b = self._bases(times)
+        feats = chain.features(key_q)
+        skills, style_res = self._style_parts(feats, durations, fracs)
+        angle = np.abs(b["B"] @ key_q - chain.centre) / chain.half
+        speed = np.abs(b["Bd"] @ key_q) / chain.velocity
+        q_c = b["Bc"] @ key_q
+        clearance = chain.clearances(q_c)
         landing = release = None
         if self.ring:
-            a, b = times[-3], times[-1]          # RELEASE: the last task
-            tr = np.linspace(a, b, self.n_release)
-            hand = chain.hand_positions(sp(tr))
-            t_rel, p, v = ballistic.release_state(tr, hand)
+            hand = chain.hand_positions(b["Br"] @ key_q)
+            t_rel, p, v = ballistic.release_state(b["tr"], hand)
             landing = ballistic.landing(p, v, self.drag)
-            release = {"time_s": t_rel, "position": p, "velocity": v}
-        ev = Evaluation(times, key_q, skills, np.concatenate(style_res), landing, release,
+            release = {"time_s": t_rel, "position": p, "velocity": v,
+                       "peak": ballistic.peak_sample(b["tr"], hand)}
+        ev = Evaluation(times, key_q, skills, style_res, landing, release,
                         angle, speed, clearance)
         if len(self._cache) > 256:
             self._cache.clear()
@@ -214,6 +260,26 @@ class StyleProblem:
     def n_style(self) -> int:
         return self.n_tasks * (3 * len(POSTURE_FEATURES) + 2)
 
+    def slots(self, ev: Evaluation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Entries of the angle, speed and contact terms given to LM: the largest
+        excesses, at most LIMIT_SLOTS of each. The inactive entries are zero in the
+        residual and in its Jacobian, so leaving them out changes neither the sum of
+        squares nor LM's model (row order does not matter to it) while no more than
+        that many are active; beyond, the smallest excesses wait (the full terms are
+        still what :meth:`terms` reports and the motion is checked on every frame)."""
+        out = []
+        for values, k in zip(self.limit_residuals(ev), self.n_slots):
+            if k >= len(values):
+                out.append(np.arange(len(values)))
+                continue
+            active = np.flatnonzero(values > 0)
+            if len(active) > k:
+                active = np.sort(active[np.argpartition(-values[active], k - 1)[:k]])
+            # then inactive entries in order, so the slots stay put under small steps
+            rest = np.flatnonzero(values <= 0)[:k - len(active)]
+            out.append(np.concatenate([active, rest]))
+        return tuple(out)
+
     def residuals(self, x) -> np.ndarray:
         ev = self.evaluate(x)
         s = getattr(self, "_scale", 1.0)
@@ -221,96 +287,178 @@ class StyleProblem:
         parts = [ev.style_residual]
         if self.ring:
             parts.append(np.sqrt(l1) * (ev.landing - self.goal))
-        ang, spd, col = self.limit_residuals(ev)
-        parts += [np.sqrt(l2) * ang, np.sqrt(l2) * spd, np.sqrt(l2) * col]
+        terms = self.limit_residuals(ev)
+        for values, idx in zip(terms, self.slots(ev)):
+            parts.append(np.sqrt(l2) * values[idx])
         return np.concatenate(parts)
 
-    def jacobian(self, x) -> np.ndarray:
-        """Jacobian of :meth:`residuals`, using the structure: a key posture moves only
-        its own skill parameters, and the spline is linear in the key postures, so the
-        limit rows follow from the spline basis; the ring and contact rows use the hand
-        and capsule paths linearised about the current trajectory. Timing variables
-        (4 for two tasks) by forward differences of the whole residual."""
+    # ------------------------------------------------------------- derivatives
+    def derivatives(self, x, collision_rows=None, style_only: bool = False) -> dict:
+        """Derivatives of the measured quantities with respect to x, from the
+        structure: a key posture moves only its own skill parameters (batched
+        finite differences of the features); the spline is linear in the key postures,
+        so a sampled joint angle moves with the spline basis; the contact and ring
+        terms follow from the joint paths through the capsule distances (batched
+        finite differences in q) and the analytic hand Jacobians. The few timing
+        variables (durations, mid timings) by finite differences of the bases.
+
+        Returns {"style": (n_style, n), "dq_t"/"dqd_t": (samples, nj, timing) sample
+        paths per timing variable, "clear_rows", "clear": (rows, pairs, n),
+        "landing": (2, n)}; key-posture columns of the angle and speed ratios are
+        sign / scale x basis (see :meth:`jacobian`)."""
         x = np.asarray(x, dtype=float)
+        rows = (None if collision_rows is None else np.asarray(collision_rows, dtype=int))
+        tag = (x.tobytes(), None if rows is None else rows.tobytes(), style_only)
+        if self._deriv_cache.get("tag") == tag:
+            return self._deriv_cache["value"]
         ev = self.evaluate(x)
-        r0 = self.residuals(x)
         chain, nj, nk = self.chain, self.nj, self.n_keys
-        J = np.zeros((len(r0), len(x)))
-        key_q, times, _, _ = self.unpack(x)
-        nf = len(POSTURE_FEATURES)
-        n_style = len(ev.style_residual)
-        off = n_style + (2 if self.ring else 0)
-        n_s = ev.angle_ratio.shape[0]
-        off_ang, off_spd = off, off + n_s * nj
-        off_col = off_spd + n_s * nj
+        nz, n = nk * nj, len(x)
+        nt = n - nz
+        key_q, times, durations, fracs = self.unpack(x)
+        b = self._bases(times)
         h = 1e-6
-        # spline basis at the samples (the spline is linear in the key values)
-        eye = np.eye(nk)
-        sp_basis = chain.spline(times, eye)
-        t_end = times[-1]
-        ts_ = np.concatenate([np.linspace(0, t_end, self.n_samples), times])
-        B, Bd = sp_basis(ts_), sp_basis(ts_, 1)
-        sp = chain.spline(times, key_q)
-        q_s, qd_s = sp(ts_), sp(ts_, 1)
-        scale = getattr(self, "_scale", 1.0)
-        l2 = np.sqrt(scale * self.l2)
-        ang_on = ev.angle_ratio - ANGLE_AIM * self.band > 0
-        spd_on = ev.speed_ratio - SPEED_AIM * self.speed_bound > 0
-        sgn_q, sgn_qd = np.sign(q_s - chain.centre), np.sign(qd_s)
-        # contacts: only samples that are in contact have non-zero rows
-        tc = np.concatenate([np.linspace(0, t_end, self.n_collision), times])
-        Bc = sp_basis(tc)
-        col_on = ev.clearance < CLEARANCE_M
-        col_rows = np.flatnonzero(col_on.any(axis=1))
-        qc_on = sp(tc[col_rows]) if col_rows.size else None
-        # ring: hand path and its joint Jacobians on the release grid
-        if self.ring:
-            a, b = times[-3], times[-1]
-            tr = np.linspace(a, b, self.n_release)
-            Br = sp_basis(tr)
-            q_r = sp(tr)
-            hand = chain.hand_positions(q_r)
-            Jh = chain.hand_jacobians(q_r)                   # (R, 3, nj)
-            sq = np.sqrt(scale * self.l1)
+        ht = 1e-6
+        eye = np.eye(nj)
+        # timing perturbations: bases of the shifted key times
+        pert = []
+        for c in range(nt):
+            xp = x.copy()
+            xp[nz + c] += ht
+            _, tp, dp_, fp = self.unpack(xp)
+            pert.append((tp, dp_, fp, self._bases(tp)))
+        # --- style rows
+        nf = len(POSTURE_FEATURES)
+        feats = chain.features(key_q)
+        fj = chain.features(key_q[:, None, :] + h * eye[None])        # (nk, nj, nf)
+        dF = fj - feats[:, None, :]
+        dF[..., _ANGLE] = (dF[..., _ANGLE] + np.pi) % (2 * np.pi) - np.pi
+        dF /= h
+        D = np.zeros((self.n_style, n))
         for k in range(nk):
-            pts = np.array([chain.points(key_q[k] + h * e) for e in np.eye(nj)])
-            from stylemotion.spatial.features import posture_features
-            dF = posture_features(pts, chain.arm_length) - chain.features(key_q[k])
-            dF[:, _ANGLE] = (dF[:, _ANGLE] + np.pi) % (2 * np.pi) - np.pi
-            dF /= h                                         # (nj, nf)
             slots = []
             if k // 2 < self.n_tasks:
                 slots.append((k // 2, k % 2))
             if k % 2 == 0 and k > 0:
                 slots.append((k // 2 - 1, 2))
-            for j in range(nj):
-                c = k * nj + j
-                for task, slot in slots:
-                    rows = task * (3 * nf + 2) + slot * nf + np.arange(nf)
-                    J[rows, c] = dF[j] / self.scale[self.tasks[task]][slot * nf:(slot + 1) * nf]
-                J[off_ang + np.arange(n_s) * nj + j, c] = (
-                    l2 * ang_on[:, j] * sgn_q[:, j] / chain.half[j] * B[:, k])
-                J[off_spd + np.arange(n_s) * nj + j, c] = (
-                    l2 * spd_on[:, j] * sgn_qd[:, j] / chain.velocity[j] * Bd[:, k])
-                if col_rows.size:
-                    dq = np.zeros_like(qc_on)
-                    dq[:, j] = h * Bc[col_rows, k]
-                    dc = (chain.clearances(qc_on + dq) - ev.clearance[col_rows]) / h
-                    npairs = ev.clearance.shape[1]
-                    for i, srow in enumerate(col_rows):
-                        on = col_on[srow]
-                        rows = off_col + srow * npairs + np.flatnonzero(on)
-                        J[rows, c] = -l2 * dc[i, on] / COLLISION_UNIT_M
-                if self.ring:
-                    moved = hand + h * Jh[:, :, j] * Br[:, k:k + 1]
-                    _, p, v = ballistic.release_state(tr, moved)
-                    J[n_style:n_style + 2, c] = sq * (ballistic.landing(p, v, self.drag)
-                                                      - ev.landing) / h
-        for c in range(nk * nj, len(x)):
-            xp = x.copy()
-            xp[c] += 1e-6
-            J[:, c] = (self.residuals(xp) - r0) / 1e-6
+            for task, slot in slots:
+                srows = task * (3 * nf + 2) + slot * nf + np.arange(nf)
+                D[srows, k * nj:(k + 1) * nj] = (
+                    dF[k].T / self.scale[self.tasks[task]][slot * nf:(slot + 1) * nf, None])
+        for c, (tp, dp_, fp, _bp) in enumerate(pert):
+            D[:, nz + c] = (self._style_parts(feats, dp_, fp)[1] - ev.style_residual) / ht
+        out = {"style": D, "bases": b}
+        if style_only:
+            self._deriv_cache = {"tag": tag, "value": out}
+            return out
+        out["dq_t"] = np.stack([(bp["B"] - b["B"]) @ key_q / ht for *_, bp in pert], -1) \
+            if nt else np.zeros(b["B"].shape[:1] + (nj, 0))
+        out["dqd_t"] = np.stack([(bp["Bd"] - b["Bd"]) @ key_q / ht for *_, bp in pert], -1) \
+            if nt else np.zeros(b["B"].shape[:1] + (nj, 0))
+        # --- clearance rows: d clearance / dq at the chosen samples, then the chain rule
+        if rows is None:
+            rows = np.arange(len(b["tc"]))
+        out["clear_rows"] = rows
+        if rows.size:
+            q_c = b["Bc"][rows] @ key_q
+            moved = chain.clearances((q_c[:, None, :] + h * eye[None]).reshape(-1, nj))
+            G = (moved.reshape(len(rows), nj, -1) - ev.clearance[rows][:, None, :]) / h
+            G = G.transpose(0, 2, 1)                                      # (rows, pairs, nj)
+            C = np.empty((len(rows), G.shape[1], n))
+            C[:, :, :nz] = np.einsum("rpj,rk->rpkj", G, b["Bc"][rows]).reshape(len(rows), -1, nz)
+            if nt:
+                dqc = np.stack([(bp["Bc"][rows] - b["Bc"][rows]) @ key_q / ht
+                                for *_, bp in pert], -1)                 # (rows, nj, nt)
+                C[:, :, nz:] = np.einsum("rpj,rjt->rpt", G, dqc)
+            out["clear"] = C
+        else:
+            out["clear"] = np.zeros((0, len(chain.pairs), n))
+        # --- landing: the hand path moves with the spline basis and the hand Jacobians
+        if self.ring:
+            q_r = b["Br"] @ key_q
+            hand, Jh = chain.kin.position_jacobians(q_r, chain.n_points)   # (R,3), (R,3,nj)
+            R = len(q_r)
+            moved = (hand[None, None] + h * b["Br"].T[:, None, :, None]
+                     * Jh.transpose(2, 0, 1)[None]).reshape(nz, R, 3)
+            # on the current peak's piece (a step that makes another sample the fastest
+            # jumps the landing: no derivative, and a huge false one stalls LM)
+            peak = ev.release["peak"]
+            _, p_k, v_k = ballistic.release_states(b["tr"], moved, peak)
+            p0, v0 = ev.release["position"], ev.release["velocity"]
+            dP = np.empty((3, n))
+            dV = np.empty((3, n))
+            dP[:, :nz], dV[:, :nz] = ((p_k - p0) / h).T, ((v_k - v0) / h).T
+            for c, (*_, bp) in enumerate(pert):
+                # shifted key times: the joint path moves by (B' - B) Z, the hand by the
+                # Jacobian times that, and the release grid itself moves with them
+                dq = (bp["Br"] - b["Br"]) @ key_q
+                moved_t = hand + np.einsum("rij,rj->ri", Jh, dq)
+                _, p_t, v_t = ballistic.release_state(bp["tr"], moved_t, peak)
+                dP[:, nz + c], dV[:, nz + c] = (p_t - p0) / ht, (v_t - v0) / ht
+            # the flight itself: d landing / d (p, v) by differences of the flight
+            hl = 1e-7
+            st = np.concatenate([p0, v0])
+            pv = st[None] + hl * np.eye(6)
+            L = ballistic.landing_batch(pv[:, :3], pv[:, 3:], self.drag)
+            dL = ((L - ev.landing) / hl).T                                  # (2, 6)
+            out["landing"] = dL[:, :3] @ dP + dL[:, 3:] @ dV
+        self._deriv_cache = {"tag": tag, "value": out}
+        return out
+
+    def jacobian(self, x) -> np.ndarray:
+        """Jacobian of :meth:`residuals` (see :meth:`derivatives`); the limit and
+        contact rows are non-zero only where their term is active."""
+        x = np.asarray(x, dtype=float)
+        ev = self.evaluate(x)
+        chain = self.chain
+        n = len(x)
+        scale = getattr(self, "_scale", 1.0)
+        l2 = np.sqrt(scale * self.l2)
+        col_on = ev.clearance < CLEARANCE_M
+        d = self.derivatives(x, np.flatnonzero(col_on.any(axis=1)))
+        b = d["bases"]
+        n_style = len(ev.style_residual)
+        off = n_style + (2 if self.ring else 0)
+        ka, ks, kc = self.n_slots
+        J = np.zeros((off + ka + ks + kc, n))
+        J[:n_style] = d["style"]
+        if self.ring:
+            J[n_style:off] = np.sqrt(scale * self.l1) * d["landing"]
+        key_q = ev.key_q
+        ang, spd, col = self.limit_residuals(ev)
+        ia, is_, ic = self.slots(ev)
+        on = np.flatnonzero(ang[ia] > 0)
+        if on.size:
+            coef = l2 * np.sign(b["B"] @ key_q - chain.centre) / chain.half
+            J[off + on] = self._path_rows(coef, b["B"], d["dq_t"], n, ia[on])
+        on = np.flatnonzero(spd[is_] > 0)
+        if on.size:
+            coef = l2 * np.sign(b["Bd"] @ key_q) / chain.velocity
+            J[off + ka + on] = self._path_rows(coef, b["Bd"], d["dqd_t"], n, is_[on])
+        rows = d["clear_rows"]
+        on = np.flatnonzero(col[ic] > 0)
+        if on.size:
+            P = ev.clearance.shape[1]
+            sample, pair = np.divmod(ic[on], P)
+            where = np.searchsorted(rows, sample)
+            J[off + ka + ks + on] = -l2 / COLLISION_UNIT_M * d["clear"][where, pair]
         return J
+
+    def _path_rows(self, coef, B, dq_t, n, flat=None):
+        """Rows (len(flat), n) of coef[s, j] * d q(s, j) / dx for the entries
+        ``flat`` = s * joints + j (default all): the basis B[s, k] in column k * nj + j,
+        the timing paths dq_t[s, j, :] in the timing columns."""
+        S, nj = coef.shape
+        nk = B.shape[1]
+        if flat is None:
+            flat = np.arange(S * nj)
+        s_idx, j_idx = np.divmod(flat, nj)
+        c = coef[s_idx, j_idx]
+        out = np.zeros((len(flat), n))
+        cols = np.arange(nk)[None, :] * nj + j_idx[:, None]
+        out[np.arange(len(flat))[:, None], cols] = c[:, None] * B[s_idx]
+        out[:, nk * nj:] = c[:, None] * dq_t[s_idx, j_idx]
+        return out
 
     def terms(self, x) -> dict[str, float]:
         ev = self.evaluate(x)
@@ -325,16 +473,57 @@ class StyleProblem:
         return t
 
     # ------------------------------------------------------------- hard constraints
-    def constraints(self, x) -> np.ndarray:
-        """>= 0 when satisfied: per joint band and speed margins, per capsule pair
-        clearance, and the landing within RING_TOL_M of the goal."""
+    def constraints(self, x, rows: dict | None = None) -> np.ndarray:
+        """>= 0 when satisfied, one per sample: every joint's band and speed margin at
+        every limit sample, every capsule pair's clearance at every collision sample,
+        and the landing within RING_TOL_M of the goal; ``rows`` (from :meth:`screen`)
+        keeps a subset of the sample constraints."""
         ev = self.evaluate(x)
-        out = [ANGLE_AIM * self.band - ev.angle_ratio.max(axis=0),
-               SPEED_AIM * self.speed_bound - ev.speed_ratio.max(axis=0),
-               (ev.clearance.min(axis=0) - CLEARANCE_M) / COLLISION_UNIT_M]
+        out = [(ANGLE_AIM * self.band - ev.angle_ratio).ravel(),
+               (SPEED_AIM * self.speed_bound - ev.speed_ratio).ravel(),
+               ((ev.clearance - CLEARANCE_M) / COLLISION_UNIT_M).ravel()]
+        if rows is not None:
+            out = [o[rows[k]] for o, k in zip(out, ("angle", "speed", "clearance"))]
         if self.ring:
-            out.append([(RING_TOL_M ** 2 - np.sum((ev.landing - self.goal) ** 2)) / RING_TOL_M ** 2])
+            # the landing in the square of half-width RING_TOL_M / sqrt 2 about the goal
+            # (inside the RING_TOL_M circle; linear, so its gradient never vanishes)
+            off = (ev.landing - self.goal) / RING_HALF_M
+            out.append(np.concatenate([1.0 - off, 1.0 + off]))
         return np.concatenate([np.atleast_1d(o) for o in out])
+
+    def constraint_jacobian(self, x, rows: dict | None = None) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        ev = self.evaluate(x)
+        chain, n = self.chain, len(x)
+        S, P = ev.clearance.shape
+        if rows is None:
+            rows = {"angle": np.arange(ev.angle_ratio.size),
+                    "speed": np.arange(ev.speed_ratio.size), "clearance": np.arange(S * P)}
+        samples_c = np.unique(rows["clearance"] // P)
+        d = self.derivatives(x, samples_c)
+        b = d["bases"]
+        key_q = ev.key_q
+        coef_a = -np.sign(b["B"] @ key_q - chain.centre) / chain.half
+        coef_s = -np.sign(b["Bd"] @ key_q) / chain.velocity
+        pos = np.searchsorted(samples_c, rows["clearance"] // P)
+        parts = [self._path_rows(coef_a, b["B"], d["dq_t"], n, rows["angle"]),
+                 self._path_rows(coef_s, b["Bd"], d["dqd_t"], n, rows["speed"]),
+                 d["clear"][pos, rows["clearance"] % P] / COLLISION_UNIT_M]
+        if self.ring:
+            parts += [-d["landing"] / RING_HALF_M, d["landing"] / RING_HALF_M]
+        return np.vstack(parts)
+
+    def screen(self, x, angle_margin: float = 0.15, speed_margin: float = 0.15,
+               clearance_margin_m: float = 0.03) -> dict:
+        """The sample constraints near enough to their bound at ``x`` to matter for a
+        local solver (ratio within the margins of its aim, capsules within the margin
+        of the clearance); the rest are checked after the solve (see :func:`imitate`)."""
+        ev = self.evaluate(x)
+        angle = ev.angle_ratio > ANGLE_AIM * self.band - angle_margin
+        speed = ev.speed_ratio > SPEED_AIM * self.speed_bound - speed_margin
+        clear = ev.clearance < CLEARANCE_M + clearance_margin_m
+        return {"angle": np.flatnonzero(angle.ravel()), "speed": np.flatnonzero(speed.ravel()),
+                "clearance": np.flatnonzero(clear.ravel())}
 
 
 def imitate(style: Style, robot, goal_m: float | None = 2.5, lambda_ring=None,
@@ -343,6 +532,23 @@ def imitate(style: Style, robot, goal_m: float | None = 2.5, lambda_ring=None,
     """Phases 2 and 3: optimise the robot's skill parameters for ``style`` and rebuild
     the whole motion. Raises StylemotionError when the style needs a task model the
     robot cannot perform."""
+    # The matrices here are small: a multi-threaded BLAS only spins its threads
+    # (a 2190 x 49 QR takes 30x longer with OpenBLAS threads on a busy 2-core machine).
+    with _one_blas_thread():
+        return _imitate(style, robot, goal_m, lambda_ring, lambda_limits, hard, drag,
+                        rate_hz, max_nfev)
+
+
+def _one_blas_thread():
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:          # optional: without it BLAS keeps its own threads
+        return contextlib.nullcontext()
+    return threadpool_limits(1, user_api="blas")
+
+
+def _imitate(style, robot, goal_m, lambda_ring, lambda_limits, hard, drag, rate_hz,
+             max_nfev) -> ImitationResult:
     start = time.perf_counter()
     problem = StyleProblem(style, robot, goal_m, drag, lambda_ring, lambda_limits)
     x0 = problem.initial()
@@ -350,52 +556,101 @@ def imitate(style: Style, robot, goal_m: float | None = 2.5, lambda_ring=None,
     # (a continuation: at full weight from the start LM can stall where a limit kinks).
     x = x0
     nfev = 0
-    for scale in (1e-2, 1.0):
+    for scale, budget in CONTINUATION:
         problem.set_scale(scale)
         sol = least_squares(problem.residuals, x, jac=problem.jacobian, method="lm",
-                            x_scale="jac", max_nfev=max_nfev or 60, xtol=1e-6, ftol=1e-6)
+                            x_scale="jac", max_nfev=max_nfev or budget, xtol=1e-6, ftol=1e-6)
+        x, nfev = sol.x, nfev + int(sol.nfev)
+    # LM can stall (xtol after a failed first step) where the landing is ill-conditioned
+    # (a flat hand-speed peak): a ring still off the goal gets a fresh LM run
+    restarts = 0
+    while (problem.ring and restarts < 2 and np.linalg.norm(problem.evaluate(x).landing
+                                                             - problem.goal) > RING_TOL_M):
+        restarts += 1
+        sol = least_squares(problem.residuals, x, jac=problem.jacobian, method="lm",
+                            x_scale="jac", max_nfev=max_nfev or CONTINUATION[-1][1],
+                            xtol=1e-6, ftol=1e-6)
         x, nfev = sol.x, nfev + int(sol.nfev)
     info = {"method": "least_squares lm", "nfev": nfev, "status": int(sol.status),
-            "message": sol.message}
+            "message": sol.message, "restarts": restarts}
     if hard:
         # Hard constraints (the thesis' future work): SLSQP on E_style alone with the
         # band, speed fraction, clearance and landing as inequalities, warm-started at
-        # the soft solution (from the mean it costs minutes of finite differences).
-        n_style = problem.n_style
+        # the soft solution, in a box of HARD_STEP about it: the landing and the limits
+        # are far from linear over larger steps (SLSQP's first quasi-Newton steps, from
+        # an identity model, are the raw gradient), and the penalty solution is already
+        # close to the constrained one. E_style is scaled to 1 at the start.
+        x_w = x.copy()
+        r_w = problem.evaluate(x_w).style_residual
+        f_w = max(float(r_w @ r_w), 1e-9)
 
-        def objective(x):
-            r = problem.evaluate(x).style_residual
-            return float(r @ r)
+        def objective(z):
+            r = problem.evaluate(z).style_residual
+            return float(r @ r) / f_w
 
-        def gradient(x):
-            J = problem.jacobian(x)[:n_style]
-            return 2.0 * J.T @ problem.evaluate(x).style_residual
+        def gradient(z):
+            J = problem.derivatives(z, style_only=True)["style"]
+            return 2.0 / f_w * (J.T @ problem.evaluate(z).style_residual)
 
-        def cons_jac(x):
-            c0 = problem.constraints(x)
-            out = np.empty((len(c0), len(x)))
-            for i in range(len(x)):
-                xp = x.copy()
-                xp[i] += 1e-6
-                out[:, i] = (problem.constraints(xp) - c0) / 1e-6
-            return out
-        sol = minimize(objective, x, jac=gradient, method="SLSQP",
-                       constraints=[{"type": "ineq", "fun": problem.constraints,
-                                     "jac": cons_jac}],
-                       options={"maxiter": 30, "ftol": 1e-4})
-        # keep SLSQP's answer unless it ends less feasible than its warm start (it can
-        # stop early on these non-smooth max/min constraints); the report says which
         def violation(z):
             return float(np.maximum(-problem.constraints(z), 0.0).max())
-        v_soft, v_hard = violation(x), violation(sol.x)
-        kept = "slsqp" if v_hard <= max(v_soft, 1e-6) else "warm start"
-        if kept == "slsqp":
-            x = sol.x
-        info = {"method": "SLSQP", "warm_start": info, "nit": int(sol.nit),
+
+        # The landing is ill-conditioned where the hand speed has a plateau or two
+        # near-equal peaks (the release is at the highest speed, which then moves far
+        # for a small change), and SLSQP's linear models miss it: keep the best iterate
+        # no less feasible than the warm start, and stop once it has not improved for a
+        # while. The sample constraints far from their bound at the warm start are left
+        # out of the solve (screening) but every iterate is checked on all of them; a
+        # violated one joins the set and SLSQP runs again from the best point.
+        v_soft = violation(x_w)
+        limit = max(v_soft, FEASIBLE_TOL)
+        best = {"x": x_w, "f": objective(x_w), "v": v_soft, "stale": 0}
+
+        def better(v, f):
+            """Feasible beats infeasible; then the lower E_style; an infeasible point
+            counts when it is no worse than the warm start and halves the violation or
+            lowers E_style without more violation."""
+            if v <= FEASIBLE_TOL:
+                return best["v"] > FEASIBLE_TOL or f < best["f"] - 1e-12
+            if best["v"] <= FEASIBLE_TOL or v > limit:
+                return False
+            return v < 0.5 * best["v"] or (v <= best["v"] and f < best["f"] - 1e-12)
+
+        def watch(z):
+            v, f = violation(z), objective(z)
+            if better(v, f):
+                best.update(x=z.copy(), f=f, v=v, stale=0)
+            else:
+                best["stale"] += 1
+                if best["stale"] >= HARD_PATIENCE:
+                    raise StopIteration
+
+        rows = problem.screen(x)
+        step = np.full(len(x_w), HARD_STEP)
+        step[problem.n_keys * problem.nj:] = HARD_TIMING_STEP
+        bounds = list(zip(x_w - step, x_w + step))
+        nit, rounds = 0, 0
+        for rounds in range(1, 4):
+            best["stale"] = 0
+            cons = {"type": "ineq", "fun": lambda z, r=rows: problem.constraints(z, r),
+                    "jac": lambda z, r=rows: problem.constraint_jacobian(z, r)}
+            sol = minimize(objective, best["x"], jac=gradient, method="SLSQP", bounds=bounds,
+                           callback=watch, constraints=[cons],
+                           options={"maxiter": HARD_ITERATIONS, "ftol": 1e-7})
+            nit += int(sol.nit)
+            seen = min(problem.constraints(sol.x, rows).min(), 0.0)
+            if problem.constraints(sol.x).min() >= seen - 1e-9:     # none missed
+                break
+            more = problem.screen(sol.x)
+            rows = {k: np.union1d(rows[k], more[k]) for k in rows}
+        kept = "slsqp" if best["x"] is not x_w else "warm start"
+        v_hard = violation(sol.x)
+        x = best["x"]
+        info = {"method": "SLSQP", "warm_start": info, "nit": nit, "rounds": rounds,
                 "status": int(sol.status), "message": str(sol.message),
                 "success": bool(sol.success), "kept": kept,
-                "violation": {"warm_start": v_soft, "slsqp": v_hard},
-                "feasible": bool(np.all(problem.constraints(x) >= -1e-6))}
+                "violation": {"warm_start": v_soft, "slsqp_last": v_hard, "kept": best["v"]},
+                "feasible": bool(best["v"] <= FEASIBLE_TOL)}
     problem.set_scale(1.0)
     ev = problem.evaluate(x)
     motion = problem.chain.motion(ev.key_times, ev.key_q, rate_hz, metadata={
@@ -415,13 +670,20 @@ def build_report(problem: StyleProblem, result: ImitationResult) -> dict:
     skills = {t: dict(zip(names, [float(v) for v in ev.skills[t]])) for t in problem.tasks}
     angle = AngleLimit().ratio(motion, robot)
     speed = SpeedLimit().ratio(motion, robot)
-    # arm-torso contact on every exported frame, with python-fcl (the robot's own check)
-    qfull = list(robot.motion_configurations(motion))
-    arm_torso = [(a, "torso") for a in ("right_upper_arm", "right_forearm", "right_hand")
-                 if a in chain.caps and "torso" in chain.caps]
-    min_torso = min(robot.capsule_distance(q, a, b) for q in qfull[::2] for a, b in arm_torso) \
-        if arm_torso else None
+    # arm-torso contact on every exported frame: the batched capsule distances find the
+    # closest frames, python-fcl (the robot's own check) measures those
     clear = chain.clearances(motion.q[:, chain.index])
+    torso = [i for i, (a, b) in enumerate(chain.pairs) if b == "torso"]
+    min_torso = None
+    if torso:
+        near = clear[:, torso].min(axis=1)
+        # distinct postures only (the held start and end repeat), the closest few
+        _, first = np.unique(motion.q[:, chain.index], axis=0, return_index=True)
+        first = first[near[first] <= near.min() + REPORT_FCL_BAND_M]
+        frames = first[np.argsort(near[first])[:REPORT_FCL_FRAMES]]
+        qfull = list(robot.motion_configurations(motion))
+        min_torso = min(robot.capsule_distance(qfull[f], *chain.pairs[i])
+                        for f in frames for i in torso)
     report = {
         "style": problem.style.name, "task_model": model.name, "robot": robot.name,
         "mode": "hard" if result.solver["method"] == "SLSQP" else "soft",
