@@ -16,8 +16,10 @@ cancelled jobs and each channel's "superseded up to" counter, which the pipeline
 cancel callback reads, so a stale run stops at its next check rather than finishing);
 windows sharing the process never cancel each other's jobs. Results come back
 as app.viewdata.ViewData without the robot model and the capture (the robot is 7 MB
-pickled; the parent has its own cached copy) — arrays only, a few milliseconds to
-unpickle. No Qt here.
+pickled; the parent has its own cached copy), and without the retargeted source and
+its analysis when they are the ones sent last (REUSED: a tempo edit changes neither;
+the parent puts its copy back) — arrays only, ~1 MB, a few milliseconds to unpickle.
+No Qt here.
 """
 from __future__ import annotations
 
@@ -56,6 +58,7 @@ def _serve(conn) -> None:
     # and its plots, share the process without cancelling each other), or all at close.
     cancelled: set = set()
     superseded_upto: dict = {}
+    sent: dict = {}             # the parts of results the parent has already (reuse)
     everything = [False]
     send_lock = threading.Lock()
 
@@ -126,7 +129,8 @@ def _serve(conn) -> None:
                              compute_s)
             data.view_s = time.perf_counter() - started - compute_s
             data.server_job = job
-            data.generation = _without_models(generation)
+            data.generation = _without_models(generation, sent)
+            data.sent_at = time.perf_counter()     # the parent's clock too (monotonic)
             send(("done", job, data))
         except Cancelled:
             send(("cancelled", job))
@@ -138,10 +142,42 @@ def _serve(conn) -> None:
                                  "the project is unchanged"))
 
 
-def _without_models(generation):
-    """The Generation minus what the parent has or does not need (robot, capture)."""
+# Parts of a Generation that the pipeline's caches return unchanged from one run to the
+# next (a tempo edit changes neither the retargeted source nor its analysis): sent once,
+# then as the SAME marker that the parent replaces with the copy it received last
+# (GenerationServer._read; one connection, in order). About half of each result.
+REUSED = ("source_motion", "sequence")
+# A string, not an object of a class here: the child runs this file as __main__, whose
+# classes the parent could not unpickle.
+SAME = "<the same as in the last result>"
+
+
+def _without_models(generation, sent: dict | None = None):
+    """The Generation minus what the parent has or does not need (robot, capture), and
+    minus the parts ``sent`` records as already sent (updated here)."""
     import dataclasses
-    return dataclasses.replace(generation, robot=None, capture=None)
+    parts = {"robot": None, "capture": None}
+    if sent is not None:
+        for name in REUSED:
+            value = getattr(generation, name)
+            if sent.get(name) is value:
+                parts[name] = SAME
+            else:
+                sent[name] = value
+    return dataclasses.replace(generation, **parts)
+
+
+def _restore(data, received: dict) -> None:
+    """(Parent) the SAME markers of a result replaced by the parts received before."""
+    generation = getattr(data, "generation", None)
+    if generation is None:
+        return
+    for name in REUSED:
+        value = getattr(generation, name, None)
+        if isinstance(value, str) and value == SAME:
+            setattr(generation, name, received.get(name))
+        else:
+            received[name] = value
 
 
 def child_main(argv=None) -> int:
@@ -175,6 +211,7 @@ class GenerationServer:
         self._queues: dict = {}
         self._lock = threading.Lock()
         self.stopped = 0                  # stale runs the child stopped before their end
+        self._received: dict = {}         # reused parts of results, as last received
         key = secrets.token_bytes(32)
         folder = tempfile.mkdtemp(prefix="stylemotion-gen-")
         address = os.path.join(folder, "socket")
@@ -182,9 +219,13 @@ class GenerationServer:
         root = str(Path(__file__).resolve().parents[1])
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
-        self.process = subprocess.Popen([sys.executable, "-m", "app.generation_server", address,
-                                         "background" if role == "plots" else role],
-                                        stdin=subprocess.PIPE, env=env)
+        # -P: not the working directory first on sys.path (``-m`` puts it there): the
+        # child imports this checkout's app package (PYTHONPATH), never one that
+        # happens to sit in the folder the app was started from
+        self.process = subprocess.Popen(
+            [sys.executable, "-P", "-m", "app.generation_server", address,
+             "background" if role == "plots" else role],
+            stdin=subprocess.PIPE, env=env)
         self.process.stdin.write((key.hex() + "\n").encode())
         self.process.stdin.close()
         # accept() blocks: wait for the child in a thread so a child that dies while
@@ -252,9 +293,14 @@ class GenerationServer:
                 message = self._conn.recv()
             except (EOFError, OSError):
                 break
+            except Exception:      # a reply this process cannot read: say so, end as gone
+                traceback.print_exc(file=sys.stderr)
+                break
             kind, job = message[0], message[1]
             if kind == "cancelled":
                 self.stopped += 1
+            elif kind == "done":            # every result, stale or not: keeps the order
+                _restore(message[2], self._received)
             with self._lock:
                 q = self._queues.get(job)
             if q is not None:
@@ -283,16 +329,25 @@ class GenerationServer:
 
 
 _servers: dict = {}
-_server_lock = threading.Lock()
+_server_lock = threading.Lock()         # guards the two dicts, briefly
+_role_locks: dict = {}                  # role -> lock held while its server starts
 
 
 def server(role: str = "generate") -> GenerationServer:
     """The session's server for ``role`` ("generate", or "plots": the slow plot
-    figures, at a lower CPU priority), started, or restarted after it died, on use."""
+    figures, at a lower CPU priority), started, or restarted after it died, on use.
+    A server starting (~1 s: a new interpreter and its imports) holds up only the
+    callers of its own role: the first edit's generation never waits for the plots
+    server the first ZMP plot started."""
     with _server_lock:
-        current = _servers.get(role)
+        role_lock = _role_locks.setdefault(role, threading.Lock())
+    with role_lock:
+        with _server_lock:
+            current = _servers.get(role)
         if current is None or not current.alive:
-            current = _servers[role] = GenerationServer(role)
+            current = GenerationServer(role)
+            with _server_lock:
+                _servers[role] = current
         return current
 
 

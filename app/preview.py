@@ -3,20 +3,29 @@
 One render thread owns the one stylemotion.sim.render.Renderer (its GL context) for
 the whole session; the UI thread only posts "draw time t" requests (the newest wins,
 stale ones are dropped) and shows the images that come back, so neither a slow
-software-GL frame nor building a robot's scene ever stalls the UI."""
+software-GL frame nor building a robot's scene ever stalls the UI. The thread also
+scales each frame to the widget's size and pixel format (the UI thread only copies it
+to the screen), and can draw a motion ahead (``prepare``: a finished generation while
+it travels to the UI thread, so its first frame is ready when it is shown)."""
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 
 import numpy as np
-from PySide6.QtCore import QObject, QPoint, QSize, Qt, QTimer, Signal
-from PySide6.QtGui import QImage, QKeySequence, QPixmap
+from PySide6.QtCore import QObject, QPoint, QRectF, QSize, QSizeF, Qt, Signal
+from PySide6.QtGui import QImage, QPainter
 from PySide6.QtWidgets import (QCheckBox, QHBoxLayout, QLabel, QSizePolicy, QSlider,
                                QToolButton, QVBoxLayout, QWidget)
 
 RENDER_SIZE = (480, 360)
+# Mesa's software rasteriser (llvmpipe) draws in the render thread alone instead of in
+# one extra thread per core: a frame then takes a few ms longer, but never leaves the
+# UI thread a smaller share of a busy two-core machine while both are at work on the
+# same edit. (Read when the first GL context opens; no effect on a GPU driver.)
+os.environ.setdefault("LP_NUM_THREADS", "0")
 
 
 class Camera:
@@ -37,13 +46,47 @@ class Camera:
 
 
 class _Bridge(QObject):
-    frame = Signal(object, float, int)       # image (H, W, 3) uint8, time, serial
+    # the frame (H, W, 3) uint8, it scaled for the screen (QImage), time, serial
+    frame = Signal(object, object, float, int)
     ready = Signal(str)                      # robot name whose scene is loaded
     failed = Signal(str)
 
 
+def display_image(image: np.ndarray, size) -> QImage:
+    """``image`` scaled to fit ``size`` (w, h device pixels; None: as it is), in the
+    backing store's own pixel format so showing it is a plain copy. Any thread: the
+    render thread makes it, the UI thread only paints it."""
+    h, w, _ = image.shape
+    qimage = QImage(image.data, w, h, 3 * w, QImage.Format_RGB888)
+    if size is not None and size[0] > 0 and size[1] > 0 and (w, h) != tuple(size):
+        qimage = qimage.scaled(QSize(int(size[0]), int(size[1])), Qt.KeepAspectRatio,
+                               Qt.SmoothTransformation)
+    return qimage.convertToFormat(QImage.Format_RGB32)     # a copy: owns its pixels
+
+
+class _Shown:
+    """A motion ready to draw: its MuJoCo qpos per frame, ZMP points and rate."""
+
+    def __init__(self, model, motion):
+        from stylemotion.sim.scene import qpos_from_motion
+        if callable(motion):        # made here (a draft is re-timed in this thread)
+            motion = motion()
+        self.motion = motion
+        self.qpos = qpos_from_motion(model, motion) if motion is not None else None
+        zmp = motion.metadata.get("zmp") if motion is not None else None
+        self.zmp = None if zmp is None else np.asarray(zmp)[:, :2]
+        self.rate = motion.rate_hz if motion is not None else 120.0
+
+    def index(self, t: float) -> int | None:
+        if self.qpos is None:
+            return None
+        return int(np.clip(round(t * self.rate), 0, len(self.qpos) - 1))
+
+
 class RenderService:
-    """The render thread. ``set_robot`` / ``set_motion`` / ``request`` return at once."""
+    """The render thread. ``set_robot`` / ``set_motion`` / ``request`` / ``prepare``
+    return at once. Frames come scaled to the size asked for (``request(size=)``), so
+    the UI thread never scales an image."""
 
     def __init__(self, size=RENDER_SIZE):
         self.size = size
@@ -51,11 +94,14 @@ class RenderService:
         self._cond = threading.Condition()
         self._robot = None          # pending robot model
         self._motion = None         # pending (serial, motion)
-        self._request = None        # pending (time_s, camera tuple, serial)
+        self._request = None        # pending (time_s, camera tuple, serial, screen size)
+        self._prepare = None        # pending (motion, time_s, robot name)
+        self._view = ((160.0, -12.0, 3.6, 0.8), None)    # last camera tuple, screen size
         self._stop = False
         self.serial = 0
         self.robot_name = None
         self.frames_rendered = 0
+        self.frames_prepared = 0    # frames drawn ahead by ``prepare`` and then shown
         self.render_s = 0.0
         self._thread = threading.Thread(target=self._loop, name="stylemotion-render",
                                         daemon=True)
@@ -68,15 +114,33 @@ class RenderService:
             self._cond.notify()
 
     def set_motion(self, motion) -> int:
+        """Show ``motion`` (a RobotMotion, a function the render thread calls for one,
+        or None); returns the serial its frames will carry."""
         with self._cond:
+            if self._prepare is not None and self._prepare[0] is not motion:
+                self._prepare = None          # drawing ahead a motion that is not coming
             self.serial += 1
             self._motion = (self.serial, motion)
             self._cond.notify()
             return self.serial
 
-    def request(self, time_s: float, camera: Camera) -> None:
+    def request(self, time_s: float, camera: Camera, size=None) -> None:
+        """Draw the shown motion at ``time_s`` (the newest request wins), scaled to
+        ``size`` (w, h device pixels)."""
         with self._cond:
-            self._request = (float(time_s), camera.as_tuple(), self.serial)
+            size = None if size is None else (int(size[0]), int(size[1]))
+            self._view = (camera.as_tuple(), size)
+            self._request = (float(time_s), camera.as_tuple(), self.serial, size)
+            self._cond.notify()
+
+    # -- any thread ---------------------------------------------------------------
+    def prepare(self, motion, time_s: float, robot_name: str | None = None) -> None:
+        """Draw ``motion`` at ``time_s`` ahead, with the last request's camera and
+        size, while nothing else is pending: a motion about to be shown (a finished
+        generation on its way to the UI thread) then shows without waiting for a
+        render. Skipped when the scene is of another robot."""
+        with self._cond:
+            self._prepare = (motion, float(time_s), robot_name)
             self._cond.notify()
 
     def close(self) -> None:
@@ -89,16 +153,35 @@ class RenderService:
     def _loop(self):
         import mujoco
 
-        renderer = model = qpos = zmp = None
-        motion_rate = 120.0
+        renderer = model = None
+        shown = None                # _Shown of the current motion
+        prepared = None             # (_Shown, frame key, image, display image)
         camera = mujoco.MjvCamera()
         camera.type = mujoco.mjtCamera.mjCAMERA_FREE
         shown_serial = 0
         held_motion = None
+
+        def draw(target: _Shown | None, t, view):
+            (az, el, dist, height), size = view
+            started = time.perf_counter()
+            i = None if target is None else target.index(t)
+            if i is not None:
+                q = target.qpos[i]
+                base = q[:3]
+                point = None if target.zmp is None else target.zmp[i]
+            else:
+                q, base, point = None, renderer.data.qpos[:3], None
+            camera.lookat[:] = (base[0], base[1], height)
+            camera.azimuth, camera.elevation, camera.distance = az, el, dist
+            image = renderer.frame(q, zmp=point, support=i is not None)
+            display = display_image(image, size)
+            self.render_s = time.perf_counter() - started
+            return (i, view), image, display
+
         while True:
             with self._cond:
                 while not (self._stop or self._robot is not None or self._motion is not None
-                           or self._request is not None):
+                           or self._request is not None or self._prepare is not None):
                     self._cond.wait()
                 if self._stop:
                     break
@@ -107,6 +190,10 @@ class RenderService:
                 request = self._request
                 if robot is None and pending_motion is None:
                     self._request = None
+                ahead = None
+                if request is None and robot is None and pending_motion is None:
+                    ahead, self._prepare = self._prepare, None
+                view = self._view
             try:
                 if robot is not None:
                     from stylemotion.sim.render import Renderer
@@ -117,39 +204,39 @@ class RenderService:
                     model = scene(robot)
                     renderer = Renderer(model, *self.size, camera=camera)
                     self.robot_name = robot.name
-                    qpos = None
+                    shown = prepared = None
                     self.bridge.ready.emit(robot.name)
                 if pending_motion is None and held_motion is not None and model is not None:
                     pending_motion, held_motion = held_motion, None
                 if pending_motion is not None and model is not None:
-                    from stylemotion.sim.scene import qpos_from_motion
                     shown_serial, motion = pending_motion
-                    qpos = qpos_from_motion(model, motion) if motion is not None else None
-                    zmp = motion.metadata.get("zmp") if motion is not None else None
-                    zmp = None if zmp is None else np.asarray(zmp)[:, :2]
-                    motion_rate = motion.rate_hz if motion is not None else 120.0
+                    if prepared is not None and motion is not None and prepared[0].motion is motion:
+                        shown = prepared[0]
+                    else:
+                        shown = _Shown(model, motion)
+                        prepared = None
                 elif pending_motion is not None:
                     held_motion = pending_motion   # no scene yet: show it once there is one
+                if ahead is not None and renderer is not None:
+                    motion, t, name = ahead
+                    if name is None or name == self.robot_name:
+                        target = _Shown(model, motion)
+                        prepared = (target, *draw(target, t, view))
+                    continue
                 if request is None or renderer is None:
                     continue
                 with self._cond:
                     if self._request is request:
                         self._request = None
-                t, (az, el, dist, height), _serial = request
-                started = time.perf_counter()
-                if qpos is not None:
-                    i = int(np.clip(round(t * motion_rate), 0, len(qpos) - 1))
-                    q = qpos[i]
-                    base = q[:3]
-                    point = None if zmp is None else zmp[i]
+                t, cam, _serial, size = request
+                key = (None if shown is None else shown.index(t), (cam, size))
+                if prepared is not None and prepared[0] is shown and prepared[1] == key:
+                    _key, image, display = prepared[1:]
+                    self.frames_prepared += 1
                 else:
-                    q, base, point = None, renderer.data.qpos[:3], None
-                camera.lookat[:] = (base[0], base[1], height)
-                camera.azimuth, camera.elevation, camera.distance = az, el, dist
-                image = renderer.frame(q, zmp=point, support=qpos is not None)
-                self.render_s = time.perf_counter() - started
+                    _key, image, display = draw(shown, t, (cam, size))
                 self.frames_rendered += 1
-                self.bridge.frame.emit(image, t, shown_serial)
+                self.bridge.frame.emit(image, display, t, shown_serial)
             except Exception as error:      # GL missing, robot scene failing: say it
                 self.bridge.failed.emit(str(error))
         if renderer is not None:
@@ -157,10 +244,13 @@ class RenderService:
 
 
 class _ImageLabel(QLabel):
-    """Shows the frame; drag to orbit, wheel to zoom."""
+    """Shows the frame (a QImage the render thread scaled to this widget's size, drawn
+    as it is: no scaling and no layout pass on the UI thread); drag to orbit, wheel to
+    zoom. Its text shows while there is no frame."""
 
     orbited = Signal(float, float)
     zoomed = Signal(float)
+    resized = Signal()
 
     def __init__(self):
         super().__init__()
@@ -169,7 +259,12 @@ class _ImageLabel(QLabel):
         self.setSizePolicy(QSizePolicy.Expanding, QSizePolicy.Expanding)
         self.setStyleSheet("background: #202428; color: #c8c8c8;")
         self._last: QPoint | None = None
-        self.source = QPixmap()
+        self.frame: QImage | None = None
+
+    def target_size(self) -> tuple[int, int]:
+        """The frame size that fills this widget, in device pixels."""
+        ratio = self.devicePixelRatioF()
+        return (max(int(self.width() * ratio), 1), max(int(self.height() * ratio), 1))
 
     def mousePressEvent(self, event):
         self._last = event.position().toPoint()
@@ -189,18 +284,30 @@ class _ImageLabel(QLabel):
         steps = event.angleDelta().y() / 120.0
         self.zoomed.emit(math.pow(0.9, steps))
 
-    def set_image(self, pixmap: QPixmap):
-        self.source = pixmap
-        self._rescale()
+    def set_image(self, image: QImage):
+        if self.frame is None and self.text():
+            self.setText("")
+        self.frame = image
+        self.update()
 
     def resizeEvent(self, event):
         super().resizeEvent(event)
-        self._rescale()
+        self.resized.emit()          # a frame of the new size is asked for
 
-    def _rescale(self):
-        if not self.source.isNull():
-            self.setPixmap(self.source.scaled(self.size(), Qt.KeepAspectRatio,
-                                              Qt.SmoothTransformation))
+    def paintEvent(self, event):
+        super().paintEvent(event)    # the background (and the text, if any)
+        if self.frame is None or self.frame.isNull():
+            return
+        painter = QPainter(self)
+        ratio = self.devicePixelRatioF()
+        size = QSizeF(self.frame.width() / ratio, self.frame.height() / ratio)
+        if size.width() > self.width() + 0.5 or size.height() > self.height() + 0.5:
+            # an older frame bigger than the widget (shrunk): fit it until the new one
+            size.scale(QSizeF(self.size()), Qt.KeepAspectRatio)
+        x = int((self.width() - size.width()) / 2)
+        y = int((self.height() - size.height()) / 2)
+        painter.drawImage(QRectF(x, y, size.width(), size.height()), self.frame)
+        painter.end()
 
 
 class PreviewWidget(QWidget):
@@ -256,6 +363,7 @@ class PreviewWidget(QWidget):
         self.play.toggled.connect(self._toggled)
         self.image.orbited.connect(self._orbit)
         self.image.zoomed.connect(self._zoom)
+        self.image.resized.connect(self._resized)
         service.bridge.frame.connect(self._frame)
 
     # -- from the window ------------------------------------------------------------
@@ -272,7 +380,7 @@ class PreviewWidget(QWidget):
         self.slider.setValue(int(round(self.time_s * 1000)))
         self.slider.blockSignals(False)
         self.time_label.setText(f"{self.time_s:.2f} / {self.duration_s:.2f} s")
-        self.service.request(self.time_s, self.camera)
+        self.redraw()
 
     def set_draft(self, serial: int | None) -> None:
         """Frames of render serial ``serial`` are a draft (None: no draft is pending;
@@ -280,7 +388,7 @@ class PreviewWidget(QWidget):
         self.draft_serial = -1 if serial is None else int(serial)
 
     def redraw(self) -> None:
-        self.service.request(self.time_s, self.camera)
+        self.service.request(self.time_s, self.camera, self.image.target_size())
 
     # -- internals --------------------------------------------------------------------
     def _scrubbed(self, value: int):
@@ -298,7 +406,11 @@ class PreviewWidget(QWidget):
         self.camera.zoom(factor)
         self.redraw()
 
-    def _frame(self, image, time_s, serial):
+    def _resized(self):
+        if self.last_image is not None:
+            self.redraw()
+
+    def _frame(self, image, display, time_s, serial):
         if serial != self.service.serial:
             return              # a frame of a motion that has been replaced
         self.last_image = image
@@ -309,6 +421,4 @@ class PreviewWidget(QWidget):
         if draft != self.showing_draft:
             self.showing_draft = draft
             self.draft_badge.setVisible(draft)
-        h, w, _ = image.shape
-        qimage = QImage(image.data, w, h, 3 * w, QImage.Format_RGB888).copy()
-        self.image.set_image(QPixmap.fromImage(qimage))
+        self.image.set_image(display)

@@ -49,6 +49,7 @@ class _TaskBars(pg.GraphicsObject):
         self.brushes: list = []               # (brush, indices of its bars)
         self.bounds = QRectF()
         self._pixmaps: dict = {}
+        self._widths: dict = {}               # label text -> its width in pixels
         self._text_widths = np.zeros(0)
         self._text_height = self.metrics.height()
 
@@ -57,8 +58,11 @@ class _TaskBars(pg.GraphicsObject):
         self.prepareGeometryChange()
         self.bars = np.array([b[:3] for b in bars], float).reshape(-1, 3)
         self.labels = [b[3] for b in bars]
-        self._text_widths = np.array([self.metrics.horizontalAdvance(t) for t in self.labels],
-                                     float).reshape(-1)
+        widths = self._widths
+        for text in self.labels:
+            if text not in widths:
+                widths[text] = self.metrics.horizontalAdvance(text)
+        self._text_widths = np.array([widths[t] for t in self.labels], float).reshape(-1)
         colours: dict = {}
         for k, b in enumerate(bars):
             colours.setdefault(tuple(b[4]), []).append(k)
@@ -208,6 +212,16 @@ class TimelineWidget(pg.GraphicsLayoutWidget):
             sample.setCacheMode(QGraphicsItem.DeviceCoordinateCache)
             label.item.setCacheMode(QGraphicsItem.DeviceCoordinateCache)
         self._zmp_curve = self.zmp.plot(pen=pg.mkPen((230, 230, 120), width=1))
+        # What changes only with a generation (curves, beats, axes) is painted once into
+        # a device pixmap and blitted after: a cursor move or a marker drag repaints
+        # over it without re-drawing it, and greying a plot for a draft (its opacity)
+        # blends the pixmap instead of re-drawing every path with alpha (~10 ms).
+        cached = [self._beats, self._bars, self._zmp_curve.curve,
+                  *(c.curve for c in self._curves.values()),
+                  *(p.getAxis(a) for p in (self.tracks, self.ratios, self.zmp)
+                    for a in ("left", "bottom"))]
+        for item in cached:
+            item.setCacheMode(QGraphicsItem.DeviceCoordinateCache)
         self.zmp.addItem(pg.InfiniteLine(0.0, angle=0, movable=False,
                                          pen=pg.mkPen((235, 40, 40), width=1, style=Qt.DashLine)))
         self.scene().sigMouseClicked.connect(self._clicked)
@@ -320,6 +334,7 @@ class TimelineWidget(pg.GraphicsLayoutWidget):
             font = QFont()
             font.setPointSize(7)
             item = self._task_bars[who] = _TaskBars(font)
+            item.setCacheMode(QGraphicsItem.DeviceCoordinateCache)     # as the curves
             item.setZValue(-10)
             self.tracks.addItem(item)
         item.set_bars([(a, b, rows[track], label, _bar_colour(label))

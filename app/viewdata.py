@@ -40,6 +40,7 @@ class ViewData:
     project: object = None             # the project as it was generated
     view_s: float = 0.0                # time spent gathering the plot data
     server_job: int | None = None      # its job in the generation server process
+    sent_at: float = 0.0               # time.perf_counter() when the server sent it
 
     @property
     def motion(self):

@@ -5,16 +5,24 @@ that affects the motion cancels the running generation and starts a new one in t
 worker (the generation server process); the preview and the timeline show the newest
 finished generation. A tempo edit shows a draft at once (stylemotion.draft.retime of
 the shown motion, marked DRAFT on the preview, its fault views greyed) until the
-worker's motion replaces it."""
+worker's motion replaces it.
+
+Keeping the UI thread free while that happens (benchmarks/bench_app.py): frames are
+drawn, re-timed and scaled in the render thread (app/preview.py), which also draws a
+finished generation's frame while the result is on its way here; results and drafts
+reach the views in steps a timer turn apart (STEP_MS), each a small repaint; the
+objects loaded with a project are frozen out of the garbage collector's full passes."""
 from __future__ import annotations
 
+import gc
 import os
 import sys
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
-from PySide6.QtCore import QSettings, QStandardPaths, Qt, QTimer
+from PySide6.QtCore import QSettings, QStandardPaths, QThreadPool, Qt, QTimer
 from PySide6.QtGui import QAction, QKeySequence, QUndoGroup
 from PySide6.QtWidgets import (QComboBox, QDockWidget, QFileDialog, QLabel, QMainWindow,
                                QMessageBox, QProgressBar, QPushButton, QToolBar)
@@ -39,6 +47,12 @@ REGENERATE_DELAY_MS = 100
 # the timeline (hundreds of hand-overs) stalls for 100+ ms while the pipeline runs.
 GIL_SWITCH_INTERVAL_S = 0.0005
 PLAY_INTERVAL_MS = 33
+# The steps of showing a result (or a draft) run this far apart: a zero-delay timer
+# runs in the same event-loop pass as the one before it, so two steps, their repaint
+# and no input between them would add up to one stall.
+STEP_MS = 1
+# The progress bar repaints at once when its value changes: at most this often.
+PROGRESS_INTERVAL_S = 0.1
 DELETE_NEAR_S = 0.25            # Delete without a selection takes a keypose this near the cursor
 CAPTURE_FILTER = "Captures (*.bvh *.c3d *.BVH *.C3D);;All files (*)"
 PROJECT_FILTER = f"Stylemotion projects (*{SUFFIX});;All files (*)"
@@ -75,6 +89,8 @@ class MainWindow(QMainWindow):
         self.shown_generation = 0       # the generation every view shows (tables last)
         self._rendered_robot = None
         self._play_clock = None
+        self._progress_shown = 0.0
+        self._frozen_document = None
         if _spatial_available():
             GENERATION_INPUTS.add("styles")
 
@@ -83,7 +99,11 @@ class MainWindow(QMainWindow):
         self.autosave_fallback = fallback
         self.document = Document(Project(name="untitled"), self, autosave_fallback=fallback)
         self.undo_group = QUndoGroup(self)
-        self.runner = JobRunner(self)
+        # Generation jobs have threads of their own: in the shared pool (two threads on
+        # two cores) they waited behind a ZMP job starting its server process (~1 s).
+        self.generation_pool = QThreadPool(self)
+        self.generation_pool.setMaxThreadCount(2)     # a stale job ending, the new one
+        self.runner = JobRunner(self, pool=self.generation_pool)
         self.export_runner = JobRunner(self)
         self.audio_runner = JobRunner(self)
         self.zmp_runner = JobRunner(self)
@@ -424,13 +444,15 @@ class MainWindow(QMainWindow):
 
     # ------------------------------------------------------------------ document changes
     def _doc_changed(self, what: str):
-        self._refresh_all(what)
+        # a tempo edit's draft draws the keyposes at its own timing: once, there
+        drafting = what == "tempo" and self.view is not None and self.project.capture is not None
+        self._refresh_all("tempo-draft" if drafting else what)
         if what in GENERATION_INPUTS:
             in_flight = self.runner.busy or self._regen.isActive()
             self.runner.cancel(quiet=True)      # the running result is stale already
             self.zmp_runner.cancel(quiet=True)
-            if what == "tempo":
-                self._show_draft()
+            if what == "tempo" and not self._show_draft() and drafting:
+                self._draw_keyposes()
             # Leading and trailing edge: an edit while the worker is idle starts it at
             # once (next event-loop turn); edits while a run is in flight or pending
             # (a spin-box drag) wait for the burst to end, so a drag asks the worker
@@ -445,7 +467,7 @@ class MainWindow(QMainWindow):
         self.method_box.blockSignals(True)
         self.method_box.setCurrentText(self.project.method)
         self.method_box.blockSignals(False)
-        if what in ("all", "keyposes", "tempo"):
+        if what in ("all", "keyposes", "tempo"):     # ("tempo-draft": the draft draws them)
             self._draw_keyposes()
 
     def _update_title(self):
@@ -468,7 +490,7 @@ class MainWindow(QMainWindow):
     @property
     def duration_s(self) -> float:
         if self.draft is not None:
-            return float(self.draft.motion.duration_s)
+            return self.draft.duration_s
         return self.view.duration_s if self.view is not None else 0.0
 
     def to_out(self, t_src: float) -> float:
@@ -480,42 +502,51 @@ class MainWindow(QMainWindow):
         return float(t_out) if warp is None else float(warp.to_src(t_out))
 
     # ------------------------------------------------------------------ drafts
-    def _show_draft(self):
+    def _show_draft(self) -> bool:
         """A tempo edit: at once, the shown motion re-timed to the new tempo
         (stylemotion.draft.retime, ~1 ms), marked as a draft, until the worker's
-        result replaces it. Its faults are unknown: the fault views are greyed."""
+        result replaces it. Its faults are unknown: the fault views are greyed.
+        The preview, the keyposes and the cursor change now; the task bars, then the
+        plots and tables, in the next steps (each its own event-loop turn)."""
         if self.view is None or self.project.capture is None:
-            return
-        from stylemotion.draft import retime
+            return False
+        # (imported by now: the first result's unpickling imported it)
         from stylemotion.temporal import TimeWarp
 
         seq = self.view.generation.sequence
         try:
             warp = TimeWarp.build(seq.keypose_times_s, seq.duration_s,
                                   project_tempo(self.project))
-            motion = retime(self.view.motion, self.view.warp, warp)
         except Exception as error:     # a draft is a courtesy: the real run still comes
             self.status_label.setText(f"no draft preview ({error})")
-            return
-        self.draft = DraftView(motion=motion, warp=warp, tempo=project_tempo(self.project))
+            return False
+        self.draft = draft = DraftView(self.view.motion, self.view.warp, warp,
+                                       tempo=project_tempo(self.project))
         self.drafts += 1
-        self.draft.serial = self.render.set_motion(motion)
-        self.preview.set_duration(motion.duration_s)
+        # re-timed in the render thread, which needs it first (its frame); the views
+        # here need only its timing
+        self.draft.serial = self.render.set_motion(lambda: draft.motion)
+        self.preview.set_duration(draft.duration_s)
         self.preview.set_draft(self.draft.serial)
-        shown = self.view.warp
-        self.timeline.set_draft(True, motion.duration_s, parts=("tracks",),
-                                retime=lambda t: warp.to_out(shown.to_src(t)))
+        self.timeline.set_draft(True, draft.duration_s, parts=())
         self._draw_keyposes()
         self.set_cursor(self.cursor_s)
-        # the plots and the fault table grey in the next turn: two smaller repaints
-        draft = self.draft
-        QTimer.singleShot(0, lambda: self._grey_for_draft(draft))
+        shown = self.view.warp
+        QTimer.singleShot(STEP_MS, lambda: self._draft_tracks(
+            draft, lambda t: warp.to_out(shown.to_src(t))))
+        return True
+
+    def _draft_tracks(self, draft, retime):
+        """The previous motion's task bars and beats at the draft's timing."""
+        if self.draft is draft:
+            self.timeline.set_draft(True, parts=("tracks",), retime=retime)
+            QTimer.singleShot(STEP_MS, lambda: self._grey_for_draft(draft))
 
     def _grey_for_draft(self, draft):
         if self.draft is draft:
             self.timeline.set_draft(True, parts=("plots",))
             self.fault_panel.set_draft(True)
-        self.status_label.setText("draft: the motion re-timed; computing the new motion…")
+            self.status_label.setText("draft: the motion re-timed; computing the new motion…")
 
     def _clear_draft(self):
         if self.draft is not None:
@@ -531,7 +562,15 @@ class MainWindow(QMainWindow):
             self.status_label.setText("no capture: File > New from capture")
             return
         self.requests += 1
-        self.runner.request(generation_job(self.project))
+        self.runner.request(generation_job(self.project, on_result=self._draw_ahead))
+
+    def _draw_ahead(self, data):
+        """(The job's thread) the render thread draws the finished motion's frame at
+        the cursor while the result travels to the UI thread."""
+        generation = data.generation
+        self.render.prepare(generation.motion,
+                            min(max(self.cursor_s, 0.0), max(data.duration_s, 0.0)),
+                            generation.robot.name)
 
     def cancel(self):
         self.runner.cancel()
@@ -548,9 +587,14 @@ class MainWindow(QMainWindow):
 
     def _gen_progress(self, fraction: float, message: str):
         # QProgressBar.setValue repaints at once (synchronously): at most every 1 %
+        # and every PROGRESS_INTERVAL_S
         value = int(1000 * fraction)
-        if abs(value - self.progress.value()) >= 10 or value >= 1000 or value < self.progress.value():
+        now = time.perf_counter()
+        if ((abs(value - self.progress.value()) >= 10
+             and now - self._progress_shown >= PROGRESS_INTERVAL_S)
+                or value >= 1000 or value < self.progress.value()):
             self.progress.setValue(value)
+            self._progress_shown = now
         text = f"{message} %p%"
         if text != self.progress.format():
             self.progress.setFormat(text)
@@ -576,7 +620,7 @@ class MainWindow(QMainWindow):
         self.preview.set_draft(None)
         self.set_cursor(self.cursor_s)
         serial = self.generations
-        QTimer.singleShot(0, lambda: self._show_timeline(data, serial))
+        QTimer.singleShot(STEP_MS, lambda: self._show_timeline(data, serial))
 
     def _show_timeline(self, data, serial):
         if serial != self.generations or self.draft is not None:
@@ -585,19 +629,26 @@ class MainWindow(QMainWindow):
         self.timeline.set_view_tracks(data)
         self._draw_keyposes()
         self.timeline.set_cursor(self.cursor_s)
-        QTimer.singleShot(0, lambda: self._show_plots(data, serial))
+        QTimer.singleShot(STEP_MS, lambda: self._show_plots(data, serial))
 
     def _show_plots(self, data, serial):
         if serial != self.generations or self.draft is not None:
             return
         self.timeline.set_draft(False, parts=("plots",))
         self.timeline.set_view_plots(data)
-        QTimer.singleShot(0, lambda: self._show_tables(data, serial))
+        QTimer.singleShot(STEP_MS, lambda: self._show_tables(data, serial))
 
     def _show_tables(self, data, serial):
         if serial != self.generations or self.draft is not None:
             return
         self.shown_generation = serial
+        if self._frozen_document is not self.document:
+            # Everything loaded so far (Qt, the robot, its scene, the first result) lives
+            # as long as the project: out of the collector's sight, a full collection
+            # (~100 ms over it, at any allocation, e.g. while a result is read) never
+            # stalls an edit. Once per project: garbage frozen with it is bounded.
+            gc.freeze()
+            self._frozen_document = self.document
         self.fault_panel.set_draft(False)
         generation = data.generation
         self.fault_panel.set_report(generation.report, generation.motion.rate_hz)
@@ -828,12 +879,26 @@ class MainWindow(QMainWindow):
 
 
 class DraftView:
-    """A draft shown after a tempo edit: the motion, its warp, the tempo it is for and
-    the render serial of its frames."""
+    """A draft shown after a tempo edit: the shown motion re-timed from its warp to
+    ``warp`` (made on first use, in whichever thread asks first: the render thread),
+    the tempo it is for and the render serial of its frames."""
 
-    def __init__(self, motion, warp, tempo):
-        self.motion, self.warp, self.tempo = motion, warp, tempo
+    def __init__(self, shown_motion, shown_warp, warp, tempo):
+        from stylemotion.draft import retimed_frames
+        self._source = (shown_motion, shown_warp)
+        self.warp, self.tempo = warp, tempo
         self.serial = -1
+        self.duration_s = (retimed_frames(shown_motion.rate_hz, warp) - 1) / shown_motion.rate_hz
+        self._motion = None
+        self._lock = threading.Lock()
+
+    @property
+    def motion(self):
+        with self._lock:
+            if self._motion is None:
+                from stylemotion.draft import retime
+                self._motion = retime(*self._source, self.warp)
+            return self._motion
 
 
 class _Recover(commands.ProjectCommand):

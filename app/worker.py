@@ -154,16 +154,19 @@ WORKER_MODE = os.environ.get("STYLEMOTION_APP_WORKER", "process")
 POLL_S = 0.02
 
 
-def generation_job(project, mode: str | None = None, **options):
-    """The job of generating ``project`` (a copy: later edits never race the worker)."""
+def generation_job(project, mode: str | None = None, on_result=None, **options):
+    """The job of generating ``project`` (a copy: later edits never race the worker).
+    ``on_result(data)`` is called in the job's thread with a result that is still
+    current, before it goes to the UI thread (the window starts drawing its preview
+    frame there)."""
     snapshot = project.copy()
-    in_thread = _thread_job(snapshot, options)
+    in_thread = _thread_job(snapshot, options, on_result)
     if (mode or WORKER_MODE) == "process":
-        return _process_job(snapshot, options, fallback=in_thread)
+        return _process_job(snapshot, options, fallback=in_thread, on_result=on_result)
     return in_thread
 
 
-def _thread_job(snapshot, options):
+def _thread_job(snapshot, options, on_result=None):
     tempo = options.get("tempo")
 
     def run(progress, cancel):
@@ -176,12 +179,14 @@ def _thread_job(snapshot, options):
         data = view_data(generation, used, compute_s)
         data.project = snapshot
         data.view_s = time.perf_counter() - started - compute_s
+        if on_result is not None and not cancel():
+            on_result(data)
         return data
 
     return run
 
 
-def _process_job(snapshot, options, fallback):
+def _process_job(snapshot, options, fallback, on_result=None):
     def run(progress, cancel):
         from app.generation_server import ServerGone, server
         try:
@@ -216,6 +221,8 @@ def _process_job(snapshot, options, fallback):
             srv.forget(job)
         data.generation.robot = robot
         data.project = snapshot
+        if on_result is not None and not cancel():
+            on_result(data)
         return data
 
     return run

@@ -99,6 +99,7 @@ def main(argv=None) -> int:
     window.wait_frame()
     beat = Heartbeat()
     drafts, latencies, stalls, draft_stalls, stall_cpus = [], [], [], [], []
+    overheads, deliveries = [], []
     tempi = [1.1, 0.9, 1.2, 1.0, 0.85, 1.15][:max(args.repeats, 1)]
     for tempo in tempi:
         before = window.generations
@@ -126,8 +127,13 @@ def main(argv=None) -> int:
                 print("timed out", window.errors)
                 return 1
             time.sleep(0.001)
-        latency = time.perf_counter() - t0
+        shown_at = time.perf_counter()
+        latency = shown_at - t0
         stall = beat.stop()
+        # the app's share: the edit to the final frame minus the server's generation,
+        # and the server's send to the frame on screen (transfer, the UI's turn, render)
+        overheads.append(latency - window.view.compute_s)
+        deliveries.append(shown_at - window.view.sent_at if window.view.sent_at else float("nan"))
         stall_cpus.append(beat.worst_cpu)
         drafts.append(draft if draft is not None else float("nan"))
         latencies.append(latency)
@@ -148,6 +154,9 @@ def main(argv=None) -> int:
           f"worst UI stall {1000 * max(stalls):.1f} ms (goal <= 50), "
           f"median {1000 * median(stalls):.1f} ms; UI-thread CPU time in the worst stalls "
           f"median {1000 * median(stall_cpus):.1f} ms, max {1000 * max(stall_cpus):.1f} ms")
+    print(f"the app's share of the final latency (all but the server's generation) median "
+          f"{1000 * median(overheads):.1f} ms, of which from the server's send to the frame "
+          f"on screen {1000 * median(deliveries):.1f} ms")
     # A spin-box drag: ten ticks 40 ms apart. Every tick shows its draft; the worker
     # is asked at the first tick and after the last (the first run is stopped).
     time.sleep(0.2)
@@ -173,6 +182,8 @@ def main(argv=None) -> int:
           f"(tempo {window.view.project.tempo:.2f}); longest UI stall {1000 * beat.stop():.1f} ms "
           f"(UI-thread CPU in it {1000 * beat.worst_cpu:.1f} ms)")
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    print(f"preview frames drawn ahead of the UI thread (while a result travelled to it): "
+          f"{window.render.frames_prepared} of {window.render.frames_rendered} shown")
     print(f"worker: {args.worker}; load average {load} on {os.cpu_count()} CPUs (timings "
           "scale with the load other programs put on the machine)")
     window.document.undo_stack.setClean()

@@ -9,12 +9,19 @@ inspected, so nothing about its limits, balance or collisions is known. Callers 
 say it is a draft (the app greys its fault markers and marks the preview).
 
     retime(motion, from_warp, to_warp) -> RobotMotion
+    retimed_frames(rate_hz, to_warp) -> int     (its frame count, without re-timing)
 """
 from __future__ import annotations
 
 import numpy as np
 
 from stylemotion.motion import RobotMotion
+
+
+def retimed_frames(rate_hz: float, to_warp) -> int:
+    """The number of frames ``retime`` gives at ``rate_hz`` for ``to_warp`` (its
+    duration is ``(n - 1) / rate_hz``), known before the re-timing is done."""
+    return int(np.floor(float(to_warp.duration_out) * float(rate_hz) + 1e-9)) + 1
 
 
 def retime(motion: RobotMotion, from_warp, to_warp) -> RobotMotion:
@@ -24,7 +31,7 @@ def retime(motion: RobotMotion, from_warp, to_warp) -> RobotMotion:
     orientation by normalised linear interpolation of the quaternions (adjacent frames
     at 120 Hz differ by a few degrees, where that equals slerp to display accuracy)."""
     rate = float(motion.rate_hz)
-    n_out = int(np.floor(float(to_warp.duration_out) * rate + 1e-9)) + 1
+    n_out = retimed_frames(rate, to_warp)
     times = np.arange(n_out) / rate
     src = np.asarray(to_warp.to_src(times), float)
     old = np.asarray(from_warp.to_out(src), float)

@@ -304,6 +304,47 @@ def test_a_new_edit_cancels_the_stale_run(window):
     assert window.project.tempo == 1.0
 
 
+def test_the_computed_frame_is_drawn_ahead_and_matches_a_fresh_render(window):
+    """The render thread draws a finished generation's frame while the result travels
+    to the UI thread; what is shown is the frame of that motion at the cursor, as a
+    renderer of its own draws it, scaled to the preview's size by the render thread."""
+    import mujoco
+    from stylemotion.sim.render import Renderer
+    from stylemotion.sim.scene import qpos_from_motion, scene
+
+    window.set_cursor(4.0)
+    assert window.wait_frame()
+    ahead = window.render.frames_prepared
+    window.tempo_panel.ratio.setValue(1.2)
+    _regenerated(window, window.generations)
+    assert window.wait_frame()
+    assert window.render.frames_prepared == ahead + 1
+    assert window.preview.shown_serial == window.render.serial
+    assert not window.preview.showing_draft and window.preview.last_image_time == 4.0
+    # the same frame, drawn here from the shown motion with the preview's camera
+    motion = window.view.motion
+    model = scene(window.view.generation.robot)
+    qpos = qpos_from_motion(model, motion)[int(round(4.0 * motion.rate_hz))]
+    az, el, dist, height = window.preview.camera.as_tuple()
+    camera = mujoco.MjvCamera()
+    camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+    camera.lookat[:] = (qpos[0], qpos[1], height)
+    camera.azimuth, camera.elevation, camera.distance = az, el, dist
+    with Renderer(model, *window.render.size, camera=camera) as own:
+        expected = own.frame(qpos, support=True).astype(int)
+    shown = window.preview.last_image.astype(int)
+    assert shown.shape == expected.shape
+    assert np.abs(shown - expected).mean() < 1.0
+    # shown as it came: fitted to the widget (one side equal, 4:3 kept)
+    frame, label = window.preview.image.frame, window.preview.image.target_size()
+    assert frame.width() <= label[0] and frame.height() <= label[1]
+    assert frame.width() == label[0] or frame.height() == label[1]
+    assert frame.width() * 3 == pytest.approx(frame.height() * 4, abs=4)
+    window.document.undo_stack.undo()
+    _regenerated(window, window.generations)
+    assert window.project.tempo == 1.0
+
+
 def test_export_from_the_app_matches_the_cli_byte_for_byte(window, workdir):
     from app.export_dialog import ExportDialog
     from stylemotion.cli import main as cli_main
@@ -413,3 +454,26 @@ def test_screenshot_shows_markers_and_the_robot(window, workdir):
     columns = np.flatnonzero(orange.sum(axis=0) > 40)
     groups = np.split(columns, np.flatnonzero(np.diff(columns) > 2) + 1)
     assert len(groups) == len(load_project(SAMPLE).keyposes) == 17
+
+
+def test_a_resized_preview_gets_a_frame_of_its_new_size(window, qtbot):
+    # Last in the file: the docks may not come back to the same sizes, and the
+    # screenshot test crops by this window's layout.
+    window.set_cursor(3.0)
+    assert window.wait_frame()
+    label = window.preview.image
+
+    def fits():       # fitted to the widget: within it, one side equal
+        w, h = label.target_size()
+        f = label.frame
+        return f.width() <= w and f.height() <= h and (f.width() == w or f.height() == h)
+    assert fits()
+    before = label.frame.size()
+    window.resize(SIZE[0] - 300, SIZE[1] - 200)
+    try:
+        qtbot.waitUntil(lambda: label.frame.size() != before and fits(), timeout=5000)
+        assert label.frame.width() < before.width() or label.frame.height() < before.height()
+        assert window.preview.last_image_time == 3.0
+    finally:
+        window.resize(*SIZE)
+        qtbot.waitUntil(fits, timeout=5000)

@@ -131,3 +131,24 @@ def test_requests_on_other_channels_do_not_supersede_each_other(qtbot, project):
         srv.forget(job)
     assert results[a][0] == "done" and results[a][2].generation.report["tempo"] == 1.1
     assert results[b][0] == "done" and results[b][2].generation.report["tempo"] == 0.9
+
+
+def test_parts_that_did_not_change_are_sent_once_and_restored(qtbot, project):
+    # A tempo edit changes neither the retargeted source nor its analysis: the server
+    # sends them with the first result only; the next ones get the parent's copy.
+    from app.generation_server import SAME, server
+    from app.worker import generation_job
+    from stylemotion import pipeline
+
+    first, second = project.copy(), project.copy()
+    first.tempo, second.tempo = 1.15, 0.95
+    a = generation_job(first, mode="process")(lambda f, m: None, lambda: False)
+    b = generation_job(second, mode="process")(lambda f, m: None, lambda: False)
+    local = pipeline.generate(second)
+    assert b.generation.sequence is a.generation.sequence             # reused, not resent
+    assert b.generation.source_motion is a.generation.source_motion
+    assert b.generation.sequence is not SAME
+    assert np.array_equal(b.generation.source_motion.q, local.source_motion.q)
+    assert np.allclose(b.generation.sequence.keypose_times_s, local.sequence.keypose_times_s)
+    assert np.array_equal(b.motion.q, local.motion.q)
+    assert server()._received["sequence"] is b.generation.sequence
