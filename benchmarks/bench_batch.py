@@ -2,10 +2,12 @@
 LocalCluster (goal: --jobs 2 at least 1.7x --jobs 1 on a 2-core machine).
 
 Run: .venv/bin/python benchmarks/bench_batch.py [--projects 4] [--tempos 0.85,1,1.2]
-     [--robots talos,g1] [--method styles] [--bpm 120] [--cycles 1] [--repeats 3]
+     [--robots talos,g1] [--method styles] [--bpm 120] [--cycles 4] [--repeats 3]
 
-The library is made of short synthetic dances (stylemotion.samples.folk_dance) in a
-temporary folder. Each mode runs ``stylemotion batch`` as a fresh process into an empty
+The library is made of synthetic dances (stylemotion.samples.folk_dance) in a
+temporary folder; by default 17.5 s long (--cycles 4), about the bundled sample's 21 s.
+Shorter clips (--cycles 1: 5.5 s) show less speed-up: every process pays ~1.5 s of
+imports (scipy, pinocchio, MuJoCo) that a 2-worker run cannot share out. Each mode runs ``stylemotion batch`` as a fresh process into an empty
 OUTDIR, so every mode pays its own imports and retargeting, as a user would; the Dask
 cluster is started before the clock (a cluster is long-lived in practice) but its
 workers start cold. --allow-faults, so every job writes its file whatever the inspector
@@ -87,7 +89,8 @@ def main() -> None:
     parser.add_argument("--method", default="styles", choices=("styles", "proportional"))
     parser.add_argument("--formats", default="csv")
     parser.add_argument("--bpm", type=float, default=120.0)
-    parser.add_argument("--cycles", type=int, default=1)
+    parser.add_argument("--cycles", type=int, default=4,
+                        help="8-beat cycles per dance (default 4: 17.5 s dances)")
     parser.add_argument("--repeats", type=int, default=3,
                         help="interleaved rounds of --jobs 1 and --jobs 2 (default 3)")
     args = parser.parse_args()
