@@ -63,6 +63,7 @@ from pathlib import Path
 from typing import Callable
 
 import stylemotion
+from stylemotion.blas import one_blas_thread
 from stylemotion.errors import StylemotionError
 
 PROJECT_SUFFIX = ".smproj"
@@ -374,19 +375,6 @@ def _init_worker(events, cancel) -> None:
     _EVENTS, _CANCEL = events, cancel
 
 
-@contextmanager
-def _single_threaded_blas():
-    """One BLAS thread inside a job: workers do not fight over cores, and sums come out
-    in the same order (the same bytes) whether the batch ran in 1, N or a cluster."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:         # pragma: no cover - threadpoolctl comes with scipy stacks
-        yield
-        return
-    with threadpool_limits(limits=1, user_api="blas"):
-        yield
-
-
 def run_group(group: Group, on_done: Callable[[JobResult], None] | None = None,
               cancel: Callable[[], bool] | None = None) -> list[JobResult]:
     """Run a group's jobs one after the other in this process (top level, so worker
@@ -394,7 +382,9 @@ def run_group(group: Group, on_done: Callable[[JobResult], None] | None = None,
     if cancel is None and _CANCEL is not None:
         cancel = _CANCEL.is_set
     results = []
-    with _single_threaded_blas():
+    # one BLAS thread: workers do not fight over cores, and the bytes are the same
+    # whether the batch ran in 1, N or a cluster of workers
+    with one_blas_thread():
         for job in group.jobs:
             if cancel is not None and cancel():
                 result = JobResult(job, "cancelled", "cancelled before it started")

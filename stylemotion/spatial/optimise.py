@@ -30,13 +30,13 @@ of one residual evaluation per variable (:meth:`StyleProblem.derivatives`).
 """
 from __future__ import annotations
 
-import contextlib
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import least_squares, minimize
 
+from stylemotion.blas import one_blas_thread
 from stylemotion.errors import StylemotionError
 from stylemotion.spatial import ballistic
 from stylemotion.spatial.arm import ArmChain
@@ -534,17 +534,9 @@ def imitate(style: Style, robot, goal_m: float | None = 2.5, lambda_ring=None,
     robot cannot perform."""
     # The matrices here are small: a multi-threaded BLAS only spins its threads
     # (a 2190 x 49 QR takes 30x longer with OpenBLAS threads on a busy 2-core machine).
-    with _one_blas_thread():
+    with one_blas_thread():
         return _imitate(style, robot, goal_m, lambda_ring, lambda_limits, hard, drag,
                         rate_hz, max_nfev)
-
-
-def _one_blas_thread():
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:          # optional: without it BLAS keeps its own threads
-        return contextlib.nullcontext()
-    return threadpool_limits(1, user_api="blas")
 
 
 def _imitate(style, robot, goal_m, lambda_ring, lambda_limits, hard, drag, rate_hz,
