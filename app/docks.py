@@ -19,7 +19,7 @@ from stylemotion.project import Beats
 DEFAULT_SKILL_PARAMETERS = ("hand_position", "wrist_pitch", "wrist_yaw", "elbow_direction",
                             "torso_roll", "torso_pitch", "torso_yaw", "stance_yaw",
                             "duration", "mid_timing")
-BLEND_KEY = "style_blend"
+from stylemotion.project import STYLE_BLEND_KEY as BLEND_KEY  # noqa: E402
 
 
 def skill_parameters() -> tuple[str, ...]:
@@ -195,6 +195,7 @@ class StylePanel(QWidget):
     and a blend between the first two styles. Stored in project.styles."""
 
     add_file_requested = Signal()
+    imitate_requested = Signal()
 
     def __init__(self, document, parent=None):
         super().__init__(parent)
@@ -215,6 +216,10 @@ class StylePanel(QWidget):
         self.blend = QSlider(Qt.Horizontal)
         self.blend.setRange(0, 100)
         self.blend_label = QLabel()
+        self.imitate_button = QPushButton("Imitate on the robot")
+        self.imitate_button.setToolTip("Optimise the robot's motion for the style (thesis "
+                                       "ch. 4) with these weights; shown in the preview")
+        self.imitate_button.clicked.connect(self.imitate_requested)
         try:
             import stylemotion.spatial  # noqa: F401
             note = ""
@@ -237,6 +242,7 @@ class StylePanel(QWidget):
         row = QHBoxLayout()
         row.addWidget(add)
         row.addWidget(remove)
+        row.addWidget(self.imitate_button)
         layout.addLayout(row)
         blend_row = QHBoxLayout()
         blend_row.addWidget(QLabel("Blend 1 ↔ 2"))
@@ -279,6 +285,7 @@ class StylePanel(QWidget):
             self.weights.setItem(row, 0, QTableWidgetItem("" if value is None else f"{value:g}"))
         self.blend.setValue(int(round(100 * s.weights.get(BLEND_KEY, 0.0))))
         self.blend.setEnabled(len(s.files) >= 2)
+        self.imitate_button.setEnabled(bool(s.files))
         self.blend_label.setText(f"{self.blend.value()} %")
         self.files.clear()
         for f in s.files:

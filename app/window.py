@@ -107,6 +107,8 @@ class MainWindow(QMainWindow):
         self.export_runner = JobRunner(self)
         self.audio_runner = JobRunner(self)
         self.zmp_runner = JobRunner(self)
+        self.style_runner = JobRunner(self)
+        self.imitation = None       # the last style imitation (ImitationResult)
         self.render = RenderService()
 
         # views
@@ -156,6 +158,8 @@ class MainWindow(QMainWindow):
         self.zmp_runner.finished.connect(self._zmp_ready)
         self.audio_runner.finished.connect(self._audio_beats)
         self.audio_runner.failed.connect(self.show_error)
+        self.style_runner.finished.connect(self._imitated)
+        self.style_runner.failed.connect(lambda m: (self._set_busy(False), self.show_error(m)))
         self.render.bridge.failed.connect(lambda m: self.show_error(f"preview: {m}"))
 
         self.timeline.cursorMoved.connect(self.set_cursor)
@@ -173,6 +177,7 @@ class MainWindow(QMainWindow):
         self.tempo_panel.load_audio_requested.connect(self.load_audio)
         self.tempo_panel.segment_requested.connect(self.add_tempo_change)
         self.style_panel.add_file_requested.connect(self._add_style_file)
+        self.style_panel.imitate_requested.connect(self.imitate_style)
 
         self._attach(self.document)
         self.resize(1400, 900)
@@ -416,7 +421,8 @@ class MainWindow(QMainWindow):
         if self.document.dirty:
             self.document.autosave()     # kept for recovery: "discard" in a crash-proof way
         self._play.stop()
-        for runner in (self.runner, self.zmp_runner, self.export_runner, self.audio_runner):
+        for runner in (self.runner, self.zmp_runner, self.export_runner, self.audio_runner,
+                       self.style_runner):
             runner.cancel(quiet=True)
         self.render.close()
         event.accept()
@@ -809,6 +815,42 @@ class MainWindow(QMainWindow):
         path, _ = QFileDialog.getOpenFileName(self, "Style file", "", "All files (*)")
         if path:
             self.style_panel.add_file(path)
+
+    # ------------------------------------------------------------------ style
+    def imitate_style(self):
+        """The project's style imitated on its robot (pipeline.imitate_style) in the
+        background; the preview then shows it until the next edit regenerates the
+        dance."""
+        snapshot = self.project.copy()
+
+        def run(progress, cancel):
+            from stylemotion import pipeline
+            progress(0.1, "imitating the style")
+            return pipeline.imitate_style(snapshot)
+        self._set_busy(True, "imitating the style…")
+        self.style_runner.request(run)
+
+    def _imitated(self, result):
+        self._set_busy(False)
+        self.imitation = result
+        report = result.report
+        parts = [f"{report['style']} ({report['task_model']}) on {report['robot']}, "
+                 f"{report['seconds']:.1f} s"]
+        if "ring" in report:
+            parts.append(f"ring {100 * report['ring']['distance_to_goal_m']:.1f} cm from "
+                         "the goal")
+        c = report["constraints"]
+        parts.append(f"angle ratio {c['max_angle_ratio']:.3f}, speed ratio "
+                     f"{c['max_speed_ratio']:.3f}")
+        self.render.set_motion(result.motion)
+        self.preview.set_duration(result.motion.duration_s)
+        self.preview.set_draft(None)
+        self.cursor_s = 0.0
+        self.preview.show_time(0.0)
+        summary = "; ".join(parts)
+        self.style_panel.imitate_button.setToolTip(summary)
+        self.status_label.setText(f"the preview shows the style imitation: {summary} "
+                                  "(an edit shows the dance again)")
 
     # ------------------------------------------------------------------ export
     def default_export_settings(self) -> ExportSettings:

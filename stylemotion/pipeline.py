@@ -241,6 +241,31 @@ def _beats_key(project):
 _default = Pipeline()
 
 
+def imitate_style(project, robot: str | None = None, goal_m: float = 2.5,
+                  hard: bool = False):
+    """The project's spatial style (thesis ch. 4) imitated on ``robot`` (default the
+    project's): its first style file, or the blend of the first two at the project's
+    blend weight, with its λ1, λ2 and skill-parameter weights. Returns the
+    stylemotion.spatial.optimise.ImitationResult (motion and report)."""
+    from stylemotion.project import STYLE_BLEND_KEY
+    from stylemotion.robot import load_robot
+    from stylemotion.spatial.optimise import imitate
+    from stylemotion.spatial.style import blend, load_style
+
+    settings = project.styles
+    if not settings.files:
+        raise StylemotionError("the project has no style file: add one (`stylemotion style "
+                               "extract DEMOS... -o STYLE.json` makes one from demonstrations)")
+    weights = dict(settings.weights)
+    mix = float(weights.pop(STYLE_BLEND_KEY, 0.0))
+    style = load_style(settings.files[0])
+    if len(settings.files) >= 2 and mix > 0:
+        style = blend(style, load_style(settings.files[1]), mix)
+    model = load_robot(robot or project.robot, robot_overrides(project) or None)
+    return imitate(style, model, goal_m, lambda_ring=settings.lambda_ring,
+                   lambda_limits=settings.lambda_limits, hard=hard, weights=weights)
+
+
 def generate(project, **options) -> Generation:
     """``Pipeline.generate`` on the process-wide cached pipeline."""
     return _default.generate(project, **options)

@@ -80,10 +80,14 @@ class TempoSegment:
     tempo: float
 
 
+STYLE_BLEND_KEY = "style_blend"
+
+
 @dataclass
 class StyleSettings:
     """Style files (spatial styles, thesis ch. 4) and the optimisation weights
-    (λ1 = ``lambda_ring``, λ2 = ``lambda_limits``, per-parameter weights)."""
+    (λ1 = ``lambda_ring``, λ2 = ``lambda_limits``, per-skill-parameter weights; the
+    entry STYLE_BLEND_KEY is the blend between the first two files, 0 = the first)."""
     files: list[Path] = field(default_factory=list)
     lambda_ring: float | None = None
     lambda_limits: float | None = None

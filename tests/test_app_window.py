@@ -348,6 +348,45 @@ def test_the_computed_frame_is_drawn_ahead_and_matches_a_fresh_render(window):
     assert window.project.tempo == 1.0
 
 
+def test_the_style_dock_imitates_the_style_and_the_preview_shows_it(window, workdir):
+    """Style dock: a style file, λ1 and a skill-parameter weight, then 'Imitate on the
+    robot' runs pipeline.imitate_style in the background; the preview shows the
+    imitation (its own duration), the dock says how close the ring came, and the
+    weight reached the optimiser. Undoing the file shows the dance again."""
+    from stylemotion import samples
+    from stylemotion.spatial.style import extract_style
+    from stylemotion.spatial.taskmodel import track_from_capture
+
+    style = extract_style("ringtoss", [track_from_capture(c)
+                                       for c in samples.ring_toss("A", 12, 0)], "A")
+    path = style.save(workdir / "player_a.json")
+    before = window.generations
+    panel = window.style_panel
+    assert not panel.imitate_button.isEnabled()          # no style file yet
+    assert panel.add_file(path)
+    window.wait_generated(120)
+    row = list(panel.params).index("duration")
+    panel.weights.item(row, 0).setText("4")             # edits the project's weights
+    window.wait_generated(120)
+    assert window.project.styles.weights["duration"] == 4.0
+    assert panel.imitate_button.isEnabled()
+    dance_s = window.view.duration_s
+    panel.imitate_button.click()
+    assert window.style_runner.wait(120), window.errors
+    result = window.imitation
+    assert result is not None and result.report["weights"] == {"duration": 4.0}
+    assert result.report["ring"]["distance_to_goal_m"] < 0.05
+    assert "cm from the goal" in window.status_label.text()
+    assert window.preview.duration_s == pytest.approx(result.motion.duration_s)
+    assert abs(result.motion.duration_s - dance_s) > 1.0
+    assert window.wait_frame()
+    window.document.undo_stack.undo()                   # the weight
+    window.document.undo_stack.undo()                   # the file
+    _regenerated(window, before)
+    assert not window.project.styles.files
+    assert window.preview.duration_s == pytest.approx(window.view.duration_s)
+
+
 def test_export_from_the_app_matches_the_cli_byte_for_byte(window, workdir):
     from app.export_dialog import ExportDialog
     from stylemotion.cli import main as cli_main

@@ -86,3 +86,10 @@ def test_generate_cli_bad_input_exits_2(argv, message, short_project, tmp_path, 
     assert main(argv) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "x.csv").exists()
+
+
+def test_imitate_style_needs_a_style_file(short_project):
+    from stylemotion.errors import StylemotionError
+    from stylemotion.project import load_project
+    with pytest.raises(StylemotionError, match="no style file"):
+        pipeline.imitate_style(load_project(short_project))

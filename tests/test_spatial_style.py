@@ -78,3 +78,37 @@ def test_cli_extract_classify_blend(tmp_path, capsys):
     assert load_style(tmp_path / "AC.json").metadata["blend"]["weight"] == 0.3
     assert main(["style", "blend", str(tmp_path / "A.json"), str(tmp_path / "C.json"),
                  "--weight", "3", "-o", str(tmp_path / "x.json")]) == 2
+
+
+def test_a_skill_parameter_weight_pulls_that_parameter_to_the_style():
+    """The app's per-parameter weights reach E_style: weighting 'duration' (or
+    'hand_z') 100x brings the robot's value of it much closer to the style's mean, in
+    units of the style's own spread, and an unknown name is refused."""
+    from stylemotion import samples
+    from stylemotion.errors import StylemotionError
+    from stylemotion.robot import load_robot
+    from stylemotion.spatial.optimise import imitate
+    from stylemotion.spatial.style import extract_style
+    from stylemotion.spatial.taskmodel import track_from_capture
+
+    style = extract_style("ringtoss", [track_from_capture(c)
+                                       for c in samples.ring_toss("B", 12, 0)], "B")
+    robot = load_robot("talos")
+
+    def z(result, kind):
+        out = []
+        for task, values in result.report["skill_parameters"].items():
+            ts = style.tasks[task]
+            for i, name in enumerate(values):
+                if name.split(".", 1)[-1] == kind:
+                    out.append(abs(values[name] - ts.mean[i]) / np.sqrt(ts.floored_variance[i]))
+        return max(out)
+
+    plain = imitate(style, robot, 2.5)
+    for kind in ("duration", "hand_z"):
+        weighted = imitate(style, robot, 2.5, weights={kind: 100.0})
+        assert weighted.report["weights"] == {kind: 100.0}
+        assert z(weighted, kind) < 0.5 * z(plain, kind), (kind, z(weighted, kind), z(plain, kind))
+        assert weighted.report["ring"]["distance_to_goal_m"] < 0.05
+    with pytest.raises(StylemotionError, match="unknown skill parameter 'wingspan'"):
+        imitate(style, robot, 2.5, weights={"wingspan": 2.0})

@@ -93,11 +93,33 @@ class ImitationResult:
     report: dict = field(default_factory=dict)
 
 
+MIN_WEIGHT = 1e-3   # a zero weight would drop a key-posture target altogether
+
+
+def parameter_weights(model, weights: dict | None) -> np.ndarray:
+    """Per skill parameter of ``model``: the weight of its kind (the name after
+    'start.', 'mid.' or 'end.', e.g. 'hand_z', 'duration'), default 1."""
+    names = model.parameter_names()
+    kinds = [n.split(".", 1)[-1] for n in names]
+    out = np.ones(len(names))
+    for kind, value in (weights or {}).items():
+        if kind not in kinds:
+            raise StylemotionError(
+                f"unknown skill parameter '{kind}' for the {model.name} task; the weights "
+                f"are for {', '.join(dict.fromkeys(kinds))}")
+        value = float(value)
+        if not np.isfinite(value) or value < 0:
+            raise StylemotionError(f"the weight of {kind} must be a number >= 0, not {value}")
+        out[[i for i, k in enumerate(kinds) if k == kind]] = max(value, MIN_WEIGHT)
+    return out
+
+
 class StyleProblem:
     """One robot imitating one style (one task model)."""
 
     def __init__(self, style: Style, robot, goal_m: float | None = 2.5, drag: float = 0.0,
-                 lambda_ring: float | None = None, lambda_limits: float | None = None):
+                 lambda_ring: float | None = None, lambda_limits: float | None = None,
+                 weights: dict | None = None):
         self.style = style
         self.model = task_model(style.task_model)
         self.robot = robot
@@ -120,10 +142,14 @@ class StyleProblem:
         band_hi = (robot.safe_upper - robot.centre) / robot.half_range
         self.band = np.minimum(-band_lo, band_hi)[self.chain.index]
         self.speed_bound = (robot.safe_velocity / robot.velocity_limit)[self.chain.index]
+        self.weights = parameter_weights(self.model, weights)
+        # A weight w on a skill parameter scales its style residual by sqrt(w): folded
+        # into the residual's scale, so the key-posture targets and the Jacobians
+        # follow it without a term of their own.
         self.scale = {}
         for name in self.tasks:
             ts = style.tasks[name]
-            self.scale[name] = np.sqrt(ts.floored_variance)
+            self.scale[name] = np.sqrt(ts.floored_variance) / np.sqrt(self.weights)
 
     # ------------------------------------------------------------- variables
     def key_targets(self) -> tuple[np.ndarray, np.ndarray]:
@@ -528,21 +554,23 @@ class StyleProblem:
 
 def imitate(style: Style, robot, goal_m: float | None = 2.5, lambda_ring=None,
             lambda_limits=None, hard: bool = False, drag: float = 0.0,
-            rate_hz: float = 120.0, max_nfev: int | None = None) -> ImitationResult:
+            rate_hz: float = 120.0, max_nfev: int | None = None,
+            weights: dict | None = None) -> ImitationResult:
     """Phases 2 and 3: optimise the robot's skill parameters for ``style`` and rebuild
-    the whole motion. Raises StylemotionError when the style needs a task model the
-    robot cannot perform."""
+    the whole motion. ``weights``: {skill-parameter kind: weight} in E_style (default
+    1 each). Raises StylemotionError when the style needs a task model the robot
+    cannot perform."""
     # The matrices here are small: a multi-threaded BLAS only spins its threads
     # (a 2190 x 49 QR takes 30x longer with OpenBLAS threads on a busy 2-core machine).
     with one_blas_thread():
         return _imitate(style, robot, goal_m, lambda_ring, lambda_limits, hard, drag,
-                        rate_hz, max_nfev)
+                        rate_hz, max_nfev, weights)
 
 
 def _imitate(style, robot, goal_m, lambda_ring, lambda_limits, hard, drag, rate_hz,
-             max_nfev) -> ImitationResult:
+             max_nfev, weights=None) -> ImitationResult:
     start = time.perf_counter()
-    problem = StyleProblem(style, robot, goal_m, drag, lambda_ring, lambda_limits)
+    problem = StyleProblem(style, robot, goal_m, drag, lambda_ring, lambda_limits, weights)
     x0 = problem.initial()
     # Soft (thesis): LM from the mean, with the penalty weights raised in two steps
     # (a continuation: at full weight from the start LM can stall where a limit kinks).
@@ -681,6 +709,8 @@ def build_report(problem: StyleProblem, result: ImitationResult) -> dict:
         "mode": "hard" if result.solver["method"] == "SLSQP" else "soft",
         "solver": result.solver, "seconds": result.seconds,
         "skill_parameters": skills,
+        "weights": {k: float(w) for k, w in zip(
+            [n.split(".", 1)[-1] for n in names], problem.weights) if w != 1.0},
         "key_frames": [{"time_s": float(t), "q": dict(zip(chain.names, map(float, q)))}
                        for t, q in zip(ev.key_times, ev.key_q)],
         "terms": result.terms,
