@@ -112,3 +112,17 @@ def test_a_skill_parameter_weight_pulls_that_parameter_to_the_style():
         assert weighted.report["ring"]["distance_to_goal_m"] < 0.05
     with pytest.raises(StylemotionError, match="unknown skill parameter 'wingspan'"):
         imitate(style, robot, 2.5, weights={"wingspan": 2.0})
+
+
+@pytest.mark.parametrize("weight, message", [("duration=x", "give PARAMETER=NUMBER"),
+                                             ("wingspan=2", "unknown skill parameter"),
+                                             ("duration=-1", "must be a number >= 0")])
+def test_style_imitate_cli_refuses_a_bad_weight(weight, message, tmp_path, capsys):
+    from stylemotion.cli import main
+    style = extract_style("ringtoss", [track_from_capture(c)
+                                       for c in samples.ring_toss("A", 6, 0)], "A")
+    path = style.save(tmp_path / "a.json")
+    out = tmp_path / "im.csv"
+    assert main(["style", "imitate", str(path), "--weight", weight, "-o", str(out)]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()

@@ -33,6 +33,9 @@ def register(subparsers) -> None:
                    help="quadratic air drag of the ring, 1/m (default 0: the thesis' model)")
     p.add_argument("--hard", action="store_true",
                    help="limits, contacts and the landing as hard constraints (SLSQP)")
+    p.add_argument("--weight", action="append", default=[], metavar="PARAMETER=W",
+                   help="weight of a skill parameter in E_style, e.g. duration=4 or "
+                        "hand_z=2 (repeatable; default 1 each)")
     p.add_argument("-o", "--output", required=True, help="output CSV motion")
     p.add_argument("--report", help="JSON report of the optimisation")
     p.set_defaults(func=run_imitate)
@@ -77,10 +80,20 @@ def run_imitate(args) -> int:
     from stylemotion.robot import load_robot
     from stylemotion.spatial.optimise import imitate
     from stylemotion.spatial.style import load_style
+    from stylemotion.errors import StylemotionError
+    weights = {}
+    for item in args.weight:
+        name, _, value = item.partition("=")
+        try:
+            weights[name.strip()] = float(value)
+        except ValueError:
+            raise StylemotionError(f"--weight {item}: give PARAMETER=NUMBER, e.g. "
+                                   "duration=4") from None
     style = load_style(args.style)
     robot = load_robot(args.robot)
     result = imitate(style, robot, goal_m=args.goal, lambda_ring=args.lambda_ring,
-                     lambda_limits=args.lambda_limits, hard=args.hard, drag=args.drag)
+                     lambda_limits=args.lambda_limits, hard=args.hard, drag=args.drag,
+                     weights=weights)
     write_csv(result.motion, args.output)
     if args.report:
         with atomic_write(Path(args.report), "w") as handle:
