@@ -42,6 +42,20 @@ def online_sample_project(folder: Path, robot_name: str):
     return new_project(save_bvh(sample.capture, folder / "folk.bvh"), robot=robot_name)
 
 
+def graft_speed_ratios(motion, segments) -> dict:
+    """{graft frame: the largest frame-to-frame change of joint speed within a few
+    frames of the graft / the largest anywhere else} (issue 6 asks <= 1.2)."""
+    import numpy as np
+    v = np.diff(motion.q, axis=0) * motion.rate_hz
+    dv = np.abs(np.diff(v, axis=0)).max(axis=1)    # dv[i]: speed change into frame i + 1
+    grafts = [s.first_frame for s in segments[1:]]
+    near = np.zeros(len(dv), bool)
+    for f in grafts:
+        near[max(f - 3, 0):f + 2] = True
+    elsewhere = dv[~near].max()
+    return {f: float(dv[max(f - 3, 0):f + 2].max() / elsewhere) for f in grafts}
+
+
 def online_quasi_run(choreography, robot, schedule, folder: Path):
     """The schedule generated segment by segment (quasi-online), written as CSV and read
     back: (generator, motion, motion read back)."""

@@ -15,7 +15,7 @@ from stylemotion.temporal.live import LiveSession
 from stylemotion.temporal.online import (OnlineGenerator, choreography_of, pollard_track,
                                          quintic, schedule_tempo)
 
-from conftest import online_quasi_run, online_sample_project
+from conftest import graft_speed_ratios, online_quasi_run, online_sample_project
 
 SCHEDULE = [(0, 0.85), (3, 1.0), (6, 1.2)]
 
@@ -69,15 +69,8 @@ def test_segments_tile_the_output_time_at_the_schedule_keyposes(quasi, chor):
 
 def test_joint_speed_is_continuous_at_the_grafts(quasi):
     gen, _, back = quasi
-    v = np.diff(back.q, axis=0) * back.rate_hz
-    dv = np.abs(np.diff(v, axis=0)).max(axis=1)    # dv[i]: speed change into frame i + 1
-    grafts = [s.first_frame for s in gen.segments[1:]]
-    near = np.zeros(len(dv), bool)
-    for f in grafts:
-        near[max(f - 3, 0):f + 2] = True
-    elsewhere = dv[~near].max()
-    for f in grafts:
-        assert dv[max(f - 3, 0):f + 2].max() <= 1.2 * elsewhere, f"graft at frame {f}"
+    ratios = graft_speed_ratios(back, gen.segments)
+    assert max(ratios.values()) <= 1.2, ratios
 
 
 def test_zmp_stays_in_the_support_polygon_including_the_blends(quasi):
@@ -123,14 +116,8 @@ def test_window_planning_keeps_bounds_grafts_and_balance(windowed):
     assert m.duration_s == pytest.approx(gen.segments[-1].end_s, abs=1 / m.rate_hz)
     assert AngleLimit().max_ratio(m, robot) <= 0.8 + 1e-6
     assert SpeedLimit().max_ratio(m, robot) <= 0.65 + 1e-6
-    v = np.diff(m.q, axis=0) * m.rate_hz
-    dv = np.abs(np.diff(v, axis=0)).max(axis=1)
-    grafts = [s.first_frame for s in gen.segments[1:]]
-    near = np.zeros(len(dv), bool)
-    for f in grafts:
-        near[max(f - 3, 0):f + 2] = True
-    for f in grafts:
-        assert dv[max(f - 3, 0):f + 2].max() <= 1.2 * dv[~near].max()
+    ratios = graft_speed_ratios(m, gen.segments)
+    assert max(ratios.values()) <= 1.2, ratios
     margins = balance.zmp_margins(balance.zmp_from_motion(m, robot),
                                   balance.support_track(m, robot))
     assert margins[2:-2].min() >= -0.01

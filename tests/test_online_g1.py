@@ -12,7 +12,7 @@ from stylemotion.export.csv_motion import read_csv
 from stylemotion.robot.limits import AngleLimit, SpeedLimit
 from stylemotion.temporal.online import OnlineGenerator, choreography_of, schedule_tempo
 
-from conftest import online_quasi_run, online_sample_project
+from conftest import graft_speed_ratios, online_quasi_run, online_sample_project
 
 SCHEDULE = [(0, 0.85), (3, 1.0), (6, 1.2)]
 
@@ -48,14 +48,7 @@ def test_g1_grafted_csv_stays_inside_the_band_and_speed_bound(quasi):
 
 def test_g1_joint_speed_is_continuous_at_the_grafts(quasi):
     gen, _, back = quasi
-    v = np.diff(back.q, axis=0) * back.rate_hz
-    dv = np.abs(np.diff(v, axis=0)).max(axis=1)
-    grafts = [s.first_frame for s in gen.segments[1:]]
-    near = np.zeros(len(dv), bool)
-    for f in grafts:
-        near[max(f - 3, 0):f + 2] = True
-    elsewhere = dv[~near].max()
-    worst = {f: round(float(dv[max(f - 3, 0):f + 2].max() / elsewhere), 3) for f in grafts}
+    worst = {f: round(r, 3) for f, r in graft_speed_ratios(back, gen.segments).items()}
     print("G1 graft speed-change ratios:", worst)
     assert max(worst.values()) <= 1.2, worst
 
@@ -125,14 +118,7 @@ def test_g1_window_planning_keeps_bounds_grafts_and_balance(windowed):
     assert sum(p.startswith("window") for p in plans) >= len(plans) - 1
     assert AngleLimit().max_ratio(m, robot) <= 0.8 + 1e-6
     assert SpeedLimit().max_ratio(m, robot) <= 0.65 + 1e-6
-    v = np.diff(m.q, axis=0) * m.rate_hz
-    dv = np.abs(np.diff(v, axis=0)).max(axis=1)
-    grafts = [s.first_frame for s in gen.segments[1:]]
-    near = np.zeros(len(dv), bool)
-    for f in grafts:
-        near[max(f - 3, 0):f + 2] = True
-    worst = {f: round(float(dv[max(f - 3, 0):f + 2].max() / dv[~near].max()), 3)
-             for f in grafts}
+    worst = {f: round(r, 3) for f, r in graft_speed_ratios(m, gen.segments).items()}
     margins = balance.zmp_margins(balance.zmp_from_motion(m, robot),
                                   balance.support_track(m, robot))
     print(f"G1 window: graft ratios {worst}, ZMP min margin {margins[2:-2].min():.4f} m")
