@@ -102,14 +102,50 @@ def test_soft_clip_bends_onto_the_band_without_a_corner():
     assert np.allclose(soft[inside, 0], q[inside, 0])
 
 
-@pytest.mark.xfail(strict=True, reason="issue 8 open on G1: the sample dance at 1.0 tips over "
-                   "a sole's edge in single support within 5-11 s (the plan puts the ZMP 12 mm "
-                   "inside a 7.6 cm wide sole; a stance foot also slips 0.08 rad in yaw), with "
-                   "or without torque limits, feed-forward and stabilizer")
-def test_sample_dance_stays_up_on_g1():
-    generation = pipeline.generate(load_project(SAMPLE), tempo=1.0, robot="g1")
-    report = rollout(generation.motion, generation.robot)
+@pytest.fixture(scope="module")
+def g1_generations():
+    project = load_project(SAMPLE)
+    return {tempo: pipeline.generate(project, tempo=tempo, robot="g1") for tempo in (1.0, 1.5)}
+
+
+@pytest.fixture(scope="module")
+def g1_reports(g1_generations):
+    return {tempo: rollout(g.motion, g.robot) for tempo, g in g1_generations.items()}
+
+
+@pytest.mark.parametrize("tempo", [1.0, 1.5])
+def test_sample_dance_stays_up_on_g1(g1_reports, tempo):
+    # Issue 8 on G1: it fell at 5 s while its servos were TALOS-sized (robots/g1/robot.toml
+    # [sim] now models G1's own actuators).
+    report = g1_reports[tempo]
+    assert report.torque_limits and report.feedforward and report.stabilizer
     assert not report.fell, f"fell at {report.fell_at_s} s: {report.fall_reason}"
+    assert report.simulated_s == pytest.approx(report.duration_s)
+    assert report.min_base_height_m > 0.8 * report.nominal_base_height_m
+    assert report.max_foot_slip_m < 0.02
+
+
+@pytest.mark.parametrize("tempo", [1.0, 1.5])
+def test_g1_arms_follow_under_the_torque_limits(g1_reports, tempo):
+    # With the TALOS-sized armature the arms needed twice their effort (armature x
+    # acceleration) and hung 0.46-0.97 rad behind; now 0.23 / 0.26 rad.
+    assert g1_reports[tempo].max_tracking_error_rad < 0.3, g1_reports[tempo].worst_tracked_joint
+
+
+def test_measured_zmp_tracks_the_plan_on_g1_at_tempo_1(g1_reports):
+    # 3.6 cm RMS over the whole dance (TALOS: 3.1 cm); 14 cm with the stiff servos.
+    assert g1_reports[1.0].zmp_rms_error_m < 0.045
+
+
+def test_talos_sized_servos_topple_g1(g1_generations):
+    # The finding of issue 8: the same plan, G1 with the scene's default (TALOS-sized)
+    # servos: its rigid legs rock the 7.6 cm soles onto their edges and it falls.
+    from stylemotion.robot import load_robot
+    from stylemotion.sim.scene import _ARMATURE_PER_NM, _FULL_EFFORT_ERROR_RAD
+    stiff = load_robot("g1", {"sim": {"servo_full_effort_error_rad": _FULL_EFFORT_ERROR_RAD,
+                                      "armature_per_nm": _ARMATURE_PER_NM}})
+    report = rollout(g1_generations[1.0].motion, stiff)
+    assert report.fell and report.fell_at_s < 10.0
 
 
 def test_a_shove_topples_the_standing_robot_and_a_nudge_does_not():

@@ -99,3 +99,13 @@ def test_simulate_cli_exit_status_and_report(tmp_path, robot, sway):
         assert key in up_report and key in down_report
     assert up_report["fell"] is False and up_report["fell_at_s"] is None
     assert down_report["fell"] is True and down_report["fell_at_s"] > 0
+
+
+def test_report_keeps_the_simulated_trajectory(robot, sway_report):
+    # The executed MuJoCo qpos per motion frame: what a diagnosis replays kinematically.
+    qpos = sway_report.qpos
+    assert qpos.shape == (len(sway_report.times), 7 + len(robot.joint_names))
+    assert np.isfinite(qpos).all()
+    assert np.allclose(qpos[1:, 2], sway_report.base_height[1:])
+    # The base moved with the sway (not a copy of the first frame).
+    assert np.ptp(qpos[:, 1]) > 0.02

@@ -112,3 +112,74 @@ def test_qpos_from_motion_rejects_joints_of_another_robot(model):
                          ("no_such_joint",), np.zeros((2, 1)))
     with pytest.raises(StylemotionError, match="no_such_joint"):
         qpos_from_motion(model, motion)
+
+
+def _servo_figures(model):
+    """(name, effort, kp, armature) of every position servo."""
+    info = scene_info(model)
+    out = []
+    for servo in info.servo_actuators:
+        joint = int(model.actuator_trnid[servo, 0])
+        out.append((model.joint(joint).name, float(model.jnt_actfrcrange[joint, 1]),
+                    float(model.actuator_gainprm[servo, 0]),
+                    float(model.dof_armature[model.jnt_dofadr[joint]])))
+    return out
+
+
+def test_servo_gains_and_armature_follow_robot_toml_sim(robot, model):
+    from stylemotion.sim.scene import _ARMATURE_PER_NM, _FULL_EFFORT_ERROR_RAD
+    sim = robot.config.get("sim", {})
+    error = sim.get("servo_full_effort_error_rad", _FULL_EFFORT_ERROR_RAD)
+    per_nm = sim.get("armature_per_nm", _ARMATURE_PER_NM)
+    for name, effort, kp, armature in _servo_figures(model):
+        assert kp == pytest.approx(effort / error, rel=1e-9), name
+        assert armature == pytest.approx(per_nm * effort, rel=1e-9), name
+        # Every robot keeps a servo frequency the 2 ms step integrates safely.
+        assert 150.0 < np.sqrt(kp / armature) < 300.0, name
+    if robot.name == "g1":
+        # G1's own actuators: knee (7520-22, 139 N m) ~0.028 kg m^2, full torque at 0.1 rad.
+        figures = {name: (kp, armature) for name, _, kp, armature in _servo_figures(model)}
+        kp, armature = figures["left_knee_joint"]
+        assert kp == pytest.approx(1390.0) and armature == pytest.approx(0.0278)
+
+
+def test_a_bad_sim_setting_is_a_user_error():
+    robot = load_robot("g1", {"sim": {"servo_full_effort_error_rad": -0.1}})
+    with pytest.raises(StylemotionError, match="servo_full_effort_error_rad"):
+        scene(robot)
+
+
+def test_mujoco_and_pinocchio_models_agree_body_by_body(robot, model):
+    """Mass, centre of mass and inertia of every moving body, world frame, at a
+    random posture: the physics check and the planner simulate the same robot."""
+    import pinocchio as pin
+    rng = np.random.default_rng(3)
+    q = np.clip(robot.default_q + rng.uniform(-0.4, 0.4, len(robot.default_q)),
+                robot.lower, robot.upper)
+    base, quat = np.array([0.1, -0.2, 0.9]), np.array([0.96, 0.1, -0.2, 0.17])
+    quat /= np.linalg.norm(quat)
+    qfull = robot.configuration(base, quat, q)
+    pin.forwardKinematics(robot.model, robot.data, qfull)
+    data = mujoco.MjData(model)
+    names = qpos_order(model)
+    data.qpos[:7] = np.r_[base, quat]
+    for name, value in zip(robot.joint_names, q):
+        data.qpos[names.index(name)] = value
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_comPos(model, data)
+    assert model.nbody - 1 == robot.model.njoints - 1       # world + one body per joint
+    checked = 0
+    for j in range(1, robot.model.njoints):
+        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, robot.model.names[j])
+        body = int(model.jnt_bodyid[jid]) if jid >= 0 else scene_info(model).root_body
+        inertia, placement = robot.model.inertias[j], robot.data.oMi[j]
+        assert model.body_mass[body] == pytest.approx(inertia.mass, rel=1e-9)
+        assert np.allclose(data.xipos[body], placement.act(inertia.lever), atol=1e-9)
+        rot = data.ximat[body].reshape(3, 3)
+        world_mj = rot @ np.diag(model.body_inertia[body]) @ rot.T
+        world_pin = placement.rotation @ inertia.inertia @ placement.rotation.T
+        assert np.allclose(world_mj, world_pin, atol=1e-6 * max(1.0, np.trace(world_pin)))
+        checked += 1
+    assert checked == robot.model.njoints - 1
+    assert np.allclose(data.subtree_com[scene_info(model).root_body],
+                       pin.centerOfMass(robot.model, robot.data, qfull), atol=1e-9)

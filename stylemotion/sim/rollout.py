@@ -72,6 +72,7 @@ class RolloutReport:
     zmp_planned: np.ndarray = field(repr=False, default=None)
     tracking_error: np.ndarray = field(repr=False, default=None)
     foot_slip: np.ndarray = field(repr=False, default=None)
+    qpos: np.ndarray = field(repr=False, default=None)   # (F, nq) simulated MuJoCo qpos
 
     def to_dict(self, series: bool = False) -> dict:
         """JSON-ready dict (NaN -> None); ``series`` adds the per-frame arrays."""
@@ -218,10 +219,16 @@ def rollout(motion: RobotMotion, robot, feedforward: bool = True, *, fixed_base:
                     f"{fall_height_fraction:.0%} of its {nominal:.3f} m start height")
         return ""
 
-    # Start: first pose, at rest; hold it while the contacts take the weight.
+    # Start: first pose, at rest; hold it while the contacts take the weight. With the
+    # feed-forward on, the controller holds it as it will run the motion: with the
+    # static torques of that pose (otherwise soft servos sag while settling and spring
+    # back when the feed-forward starts: G1's stand probe began with a 7 cm ZMP kick).
     data.qpos[:] = plan[0]
     data.qvel[:] = 0.0
     set_ctrl(targets[0])
+    if feedforward:
+        rest = np.zeros((1, model.nv))
+        data.ctrl[info.feedforward_actuators] = _feedforward(model, info, plan[:1], rest, rest)[0]
     fell_at, reason = None, ""
     settle_steps = int(round(settle_s / dt_sim))
     for _ in range(max(settle_steps // 4, 1) if settle_steps else 0):
@@ -232,6 +239,8 @@ def rollout(motion: RobotMotion, robot, feedforward: bool = True, *, fixed_base:
             break
 
     base_height = np.full(n, np.nan)
+    qpos_series = np.full((n, model.nq), np.nan)
+    qpos_series[0] = data.qpos
     tracking = np.full(n, np.nan)
     slip_series = np.full(n, np.nan)
     zmp_meas = np.full((n, 2), np.nan)
@@ -275,6 +284,7 @@ def rollout(motion: RobotMotion, robot, feedforward: bool = True, *, fixed_base:
             mujoco.mj_step(model, data)
             steps_done += 1
         last_frame = k
+        qpos_series[k] = data.qpos
 
         joint_err = np.abs(data.qpos[info.qpos_adr] - targets[k])
         np.maximum(worst_joint_err, joint_err, out=worst_joint_err)
@@ -333,7 +343,8 @@ def rollout(motion: RobotMotion, robot, feedforward: bool = True, *, fixed_base:
         worst_torque_joint=info.joint_names[worst_torque] if info.joint_names else "",
         torque_limits=bool(torque_limits),
         times=motion.times, base_height=base_height, zmp_measured=zmp_meas,
-        zmp_planned=zmp_plan, tracking_error=tracking, foot_slip=slip_series)
+        zmp_planned=zmp_plan, tracking_error=tracking, foot_slip=slip_series,
+        qpos=qpos_series)
 
 
 def _feedforward(model, info, plan, plan_qvel, plan_qacc,

@@ -49,11 +49,13 @@ DECIMATE_AGG = 2.0   # fast-simplification aggressiveness; its default 7 turns G
 _FLOOR_BIT, _ROBOT_BIT, _LEFT_BIT, _RIGHT_BIT = 1, 2, 4, 8
 
 # Servos per joint, from the URDF effort limit e (MuJoCo's URDF import keeps it as the
-# joint's actuatorfrcrange, which clamps the total actuator torque): kp = e / 0.015 rad
-# (full torque at 15 mrad error: TALOS knee 2e4 N m/rad), armature = 1.5e-3 s^2 * e
+# joint's actuatorfrcrange, which clamps the total actuator torque): kp = e / 7.5 mrad
+# (full torque at 7.5 mrad error: TALOS knee 4e4 N m/rad), armature = 3.02e-3 s^2 * e
 # (reflected rotor inertia), so every servo has the same natural frequency
 # sqrt(kp / armature) ~ 210 rad/s, safe at the 2 ms step; critically damped (MuJoCo's
-# dampratio, on each joint's inertia at qpos0).
+# dampratio, on each joint's inertia at qpos0). A robot.toml [sim] section may set
+# servo_full_effort_error_rad and armature_per_nm for its own actuators (see
+# robots/g1/robot.toml: G1's stiff-servo legs rock its narrow soles onto their edges).
 _FULL_EFFORT_ERROR_RAD = 0.0075
 _ARMATURE_PER_NM = 0.00302
 _DAMPING_OVER_KP = 0.002    # passive joint damping
@@ -378,14 +380,15 @@ def _build_spec(robot, fixed_base: bool, mesh_cell_m: float = 0.0,
     # Servos on every actuated joint, named as the joint; targets clipped to its range.
     servo_joints = [j for j in spec.joints
                     if j.type in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)]
+    full_effort_error, armature_per_nm = _servo_settings(robot)
     for joint in servo_joints:
         effort = float(joint.actfrcrange[1])
         if not (joint.actfrclimited != mujoco.mjtLimited.mjLIMITED_FALSE and effort > 0):
             effort = _FALLBACK_EFFORT_PER_KG * total_mass
             joint.actfrclimited = mujoco.mjtLimited.mjLIMITED_TRUE
             joint.actfrcrange = [-effort, effort]
-        kp = effort / _FULL_EFFORT_ERROR_RAD
-        joint.armature = _ARMATURE_PER_NM * effort
+        kp = effort / full_effort_error
+        joint.armature = armature_per_nm * effort
         joint.damping = [_DAMPING_OVER_KP * kp, 0.0, 0.0]  # linear term only
         joint.frictionloss = 0.0
         act = spec.add_actuator(name=joint.name, target=joint.name,
@@ -409,6 +412,23 @@ def _build_spec(robot, fixed_base: bool, mesh_cell_m: float = 0.0,
                     quat=_look_at_quat(eye, target), fovy=45.0)
     _decorate(spec, height_m)
     return spec, foot_body_names
+
+
+def _servo_settings(robot) -> tuple[float, float]:
+    """(full-effort error in rad, armature per N m of effort) from robot.toml [sim]."""
+    sim = robot.config.get("sim", {})
+    values = []
+    for key, default in (("servo_full_effort_error_rad", _FULL_EFFORT_ERROR_RAD),
+                         ("armature_per_nm", _ARMATURE_PER_NM)):
+        try:
+            value = float(sim.get(key, default))
+        except (TypeError, ValueError):
+            value = float("nan")
+        if not np.isfinite(value) or value <= 0:
+            raise StylemotionError(f"robot.toml [sim] {key} must be a positive number, "
+                                   f"not {sim.get(key)!r}", where=f"robot {robot.name}")
+        values.append(value)
+    return values[0], values[1]
 
 
 def _place_sole_boxes(spec, model, robot, foot_info) -> None:
@@ -500,7 +520,8 @@ def scene(robot, fixed_base: bool = False, mesh_cell_m: float = MESH_CELL_M,
     returns a fresh copy of a cached model, so callers may change options freely.
     """
     key = (str(robot.name), str(robot.urdf_path), repr(sorted(robot.config.get("sole", {}).items())),
-           repr(sorted(robot.config.get("frames", {}).items())), tuple(np.round(robot.default_q, 9)))
+           repr(sorted(robot.config.get("frames", {}).items())), tuple(np.round(robot.default_q, 9)),
+           _servo_settings(robot))
     key += (bool(fixed_base), float(mesh_cell_m), float(visual_face_fraction))
     if key not in _CACHE:
         _CACHE[key] = _build_model(robot, bool(fixed_base), float(mesh_cell_m),
