@@ -1,12 +1,16 @@
 """Retargeting speed: frames per second for TALOS on the 63 s Bandai dance at 120 Hz.
 
-Run: .venv/bin/python benchmarks/bench_retarget.py [--robot talos] [--repeat 1]
-Prints the IK-only rate and the whole ``retarget`` call (targets, IK, tracking figures).
+Run: .venv/bin/python benchmarks/bench_retarget.py [--robot talos] [--repeat 3]
+Prints, per run, the IK-only rate (wall clock and CPU time: on a shared machine the CPU
+figure is the steadier one) and the whole ``retarget`` call (targets, IK, tracking
+figures); with --repeat N > 1 also the medians, and the load average while measuring.
+Goal (issue 3): >= 2,000 IK frames/s on one core.
 """
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import time
 from pathlib import Path
 
@@ -24,6 +28,7 @@ def main() -> None:
     parser.add_argument("--capture", default=str(DANCE))
     parser.add_argument("--legacy", action="store_true",
                         help="the solver as before strict contacts and the hybrid box QP")
+    parser.add_argument("--ik-only", action="store_true", help="skip the whole-retarget timing")
     args = parser.parse_args()
 
     from stylemotion.capture import load
@@ -33,24 +38,40 @@ def main() -> None:
 
     capture = load(args.capture)
     robot = load_robot(args.robot)
-    print(f"capture: {capture.n_frames} frames at {capture.rate_hz:g} Hz "
+    n = capture.n_frames
+    print(f"capture: {n} frames at {capture.rate_hz:g} Hz "
           f"({capture.duration_s:.1f} s); robot {robot.name} ({robot.n_joints} joints)")
     settings = ik.SolverSettings(strict_contacts=False, qp_solver="pivot") if args.legacy \
         else ik.SolverSettings()
+    walls, cpus, wholes, loads = [], [], [], []
     for _ in range(args.repeat):
         started = time.perf_counter()
         tg = targets.build(capture, robot)
         t_targets = time.perf_counter() - started
-        started = time.perf_counter()
+        started, cpu = time.perf_counter(), time.process_time()
         result = ik.solve(robot, tg, settings)
-        t_ik = time.perf_counter() - started
-        started = time.perf_counter()
-        retarget_with_details(capture, robot, solver_settings=settings)
-        t_all = time.perf_counter() - started
-        n = capture.n_frames
-        print(f"targets {t_targets:.2f} s; IK {t_ik:.2f} s = {n / t_ik:.0f} frames/s "
-              f"({result.solves / n:.2f} box-QP solves per frame); whole retarget "
-              f"{t_all:.2f} s = {n / t_all:.0f} frames/s")
+        t_ik, c_ik = time.perf_counter() - started, time.process_time() - cpu
+        walls.append(t_ik)
+        cpus.append(c_ik)
+        loads.append(os.getloadavg()[0])
+        line = (f"targets {t_targets:.2f} s; IK {t_ik:.2f} s = {n / t_ik:.0f} frames/s "
+                f"(CPU {c_ik:.2f} s = {n / c_ik:.0f} frames/s; "
+                f"{result.solves / n:.2f} box-QP solves per frame)")
+        if not args.ik_only:
+            started = time.perf_counter()
+            retarget_with_details(capture, robot, solver_settings=settings)
+            t_all = time.perf_counter() - started
+            wholes.append(t_all)
+            line += f"; whole retarget {t_all:.2f} s = {n / t_all:.0f} frames/s"
+        print(line + f"; load {loads[-1]:.2f}", flush=True)
+    if args.repeat > 1:
+        wall, cpu = statistics.median(walls), statistics.median(cpus)
+        line = (f"median of {args.repeat}: IK {wall:.2f} s = {n / wall:.0f} frames/s "
+                f"(CPU {n / cpu:.0f} frames/s)")
+        if wholes:
+            whole = statistics.median(wholes)
+            line += f"; whole retarget {whole:.2f} s = {n / whole:.0f} frames/s"
+        print(line + f"; load {statistics.median(loads):.2f}")
 
 
 if __name__ == "__main__":

@@ -14,6 +14,29 @@ from __future__ import annotations
 import numpy as np
 
 
+
+def _public_solve1(a, b, signature=None):
+    return np.linalg.solve(a, b)
+
+
+def _checked_solve1():
+    """numpy.linalg.solve's own LAPACK gufunc (private: same bits without the argument
+    checks), if this numpy has it with the call signature used here and it agrees with
+    the public call on a test system; else the public call."""
+    try:
+        from numpy.linalg._umath_linalg import solve1
+        a = np.array([[4.0, 1.0], [1.0, 3.0]])
+        b = np.array([1.0, 2.0])
+        if np.array_equal(solve1(a, b, signature="dd->d"), np.linalg.solve(a, b)):
+            return solve1
+    except Exception:   # pragma: no cover - another numpy: the public call
+        pass
+    return _public_solve1
+
+
+_solve1 = _checked_solve1()
+
+
 def _solve_free(H, g, x, free, out):
     """out[free] = the minimiser over the free variables with the others held at x."""
     fi = np.flatnonzero(free)
@@ -163,36 +186,60 @@ def solve_box_qp_batch(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndar
     return x_out, state, solves
 
 
-def _primal_active_set(H, g, lo, hi, x, state, max_iter, tol):
+def _solve(M, rhs):
+    """numpy.linalg.solve(M, rhs) for a 1-D rhs, bit for bit: its LAPACK gufunc called
+    directly (numpy.linalg.solve spends most of its 5 us checking arguments; the IK
+    makes some 90,000 such solves a dance). A singular M (never seen: H is damped) goes
+    through numpy.linalg.solve, which raises as before."""
+    x = _solve1(M, rhs, signature="dd->d")
+    if not np.isfinite(x).all():
+        return np.linalg.solve(M, rhs)
+    return x
+
+
+def _free_solution(H, g, x, fi, bi):
+    """The minimiser over the free variables ``fi`` with the bound ones ``bi`` held at x
+    (the same arithmetic as _solve_free, in fewer numpy calls)."""
+    rhs = g.take(fi)
+    Hf = H.take(fi, 0)
+    if bi.size:
+        rhs = rhs - Hf.take(bi, 1) @ x.take(bi)
+    return _solve(Hf.take(fi, 1), rhs)
+
+
+def _primal_active_set(H, g, lo, hi, x, state, max_iter, tol, gtol):
     """Primal active-set method from a feasible ``x``: each step solves on the free set,
     walks towards that solution until a bound blocks (which then binds), or, when
     nothing blocks, frees the bound variable whose multiplier has the wrong sign. For a
     positive definite H the cost falls at every step, so it cannot cycle."""
+    lo_t, hi_t = lo - tol, hi + tol
     solves = 0
-    for _ in range(max_iter):
-        free = state == 0
-        solves += 1
+    for solves in range(1, max_iter + 1):
+        fi = (state == 0).nonzero()[0]
         target = x.copy()
-        if free.any():
-            _solve_free(H, g, x, free, target)
-        step = target - x
-        over = free & ((target < lo - tol) | (target > hi + tol))
-        if over.any():
-            idx = np.flatnonzero(over)
-            room = np.where(step[idx] < 0, lo[idx] - x[idx], hi[idx] - x[idx])
-            ratio = np.clip(room / step[idx], 0.0, 1.0)
-            j = int(np.argmin(ratio))
-            x = x + ratio[j] * step
-            block = idx[j]
-            state[block] = -1 if step[block] < 0 else 1
-            x[block] = lo[block] if state[block] < 0 else hi[block]
-            continue
+        if fi.size:
+            sol = _free_solution(H, g, x, fi, state.nonzero()[0])
+            target[fi] = sol
+            over = ((sol < lo_t.take(fi)) | (sol > hi_t.take(fi))).nonzero()[0]
+            if over.size:
+                step = target - x
+                idx = fi[over]
+                s_i, x_i = step[idx], x[idx]
+                room = np.where(s_i < 0, lo[idx] - x_i, hi[idx] - x_i)
+                ratio = np.clip(room / s_i, 0.0, 1.0)
+                j = int(np.argmin(ratio))
+                x = x + ratio[j] * step
+                block = idx[j]
+                if s_i[j] < 0:
+                    state[block], x[block] = -1, lo[block]
+                else:
+                    state[block], x[block] = 1, hi[block]
+                continue
         x = target
-        grad = H @ x - g
-        scale = tol + 1e-12 * (np.abs(g).max() + np.abs(H).max() * max(np.abs(lo).max(), np.abs(hi).max()))
-        wrong = np.where(state < 0, -grad, np.where(state > 0, grad, 0.0))
+        # state * grad > 0: a bound variable's multiplier of the wrong sign (0 if free).
+        wrong = state * (H @ x - g)
         j = int(np.argmax(wrong))
-        if wrong[j] <= scale:
+        if wrong[j] <= gtol:
             np.clip(x, lo, hi, out=x)
             return x, state, solves, True
         state[j] = 0
@@ -207,22 +254,46 @@ def solve_box_qp_hybrid(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.nda
     warm-started active set for up to ``pivots`` solves (usually enough: one or two),
     then, instead of scipy's BVLS (milliseconds a call; about one IK frame in ten of
     the Bandai dance needed it), a primal active-set method from the last pivoting
-    iterate clipped into the box. BVLS remains the last resort."""
+    iterate clipped into the box. BVLS remains the last resort. Needs lo <= hi.
+
+    Written for few numpy calls per solve (each is a 32-38 variable problem, so call
+    overhead, not arithmetic, is the cost), with the arithmetic of the plain version
+    kept operation for operation: the IK's result is chaotic in rounding (a 1e-9 change
+    in one solve moves the Bandai dance's joints by up to 4 rad later on), so its
+    answers must not change in the last bit."""
     n = g.shape[0]
-    state = np.zeros(n, dtype=np.int8) if active is None else active.astype(np.int8).copy()
-    x = np.empty(n)
+    state = np.zeros(n, dtype=np.int8) if active is None else active.astype(np.int8)
+    x = np.zeros(n)
     gtol = tol + 1e-12 * (np.abs(g).max() + np.abs(H).max() * max(np.abs(lo).max(), np.abs(hi).max()))
+    lo_t, hi_t = lo - tol, hi + tol
     solves = 0
     for solves in range(1, pivots + 1):
-        below, above, wrong = _pivot(H, g, lo, hi, state, x, tol, gtol)
-        if not (below.any() or above.any() or wrong.any()):
+        # The bound variables at their bounds (the free ones are overwritten below).
+        x = np.where(state < 0, lo, hi)
+        fi = (state == 0).nonzero()[0]
+        if fi.size:   # _free_solution, inline (the commonest path of the IK)
+            rhs = g.take(fi)
+            Hf = H.take(fi, 0)
+            bi = state.nonzero()[0]
+            if bi.size:
+                rhs = rhs - Hf.take(bi, 1) @ x.take(bi)
+            x[fi] = _solve1(Hf.take(fi, 1), rhs, signature="dd->d")
+        grad = H @ x - g
+        # A bound variable sits at lo or hi (lo <= hi), so only free ones can be below
+        # or above; state * grad > gtol is a multiplier of the wrong sign.
+        below = x < lo_t
+        above = x > hi_t
+        wrong = state * grad > gtol
+        if not (below | above | wrong).any():
+            if not np.isfinite(x).all():   # a singular block (H not damped): as before
+                return solve_box_qp(H, g, lo, hi, active, max_iter=pivots, tol=tol)
             return x, state, solves
         state[below] = -1
         state[above] = 1
         state[wrong] = 0
     x = np.clip(x, lo, hi)
     state = np.where(x <= lo, -1, np.where(x >= hi, 1, 0)).astype(np.int8)
-    x, state, more, ok = _primal_active_set(H, g, lo, hi, x, state, max_iter, tol)
+    x, state, more, ok = _primal_active_set(H, g, lo, hi, x, state, max_iter, tol, gtol)
     if ok:
         return x, state, solves + more
     x, state, last = solve_box_qp(H, g, lo, hi, state, max_iter=1, tol=tol)

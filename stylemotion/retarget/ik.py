@@ -40,6 +40,30 @@ from stylemotion.retarget.targets import rot_z, yaw_of
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
+
+def _checked_inv():
+    """numpy.linalg.inv's own LAPACK gufunc (private: same bits without the argument
+    checks) if this numpy has it with this signature and it agrees with the public
+    call on a test matrix; else the public call (see boxqp._checked_solve1)."""
+    try:
+        from numpy.linalg._umath_linalg import inv
+        m = np.array([[4.0, 1.0], [1.0, 3.0]])
+        if np.array_equal(inv(m, signature="d->d"), np.linalg.inv(m)):
+            return inv
+    except Exception:   # pragma: no cover - another numpy: the public call
+        pass
+    return lambda M, signature=None: np.linalg.inv(M)
+
+
+_inv_gufunc = _checked_inv()
+
+
+def _inv(M):
+    """numpy.linalg.inv(M), bit for bit, without its argument checks (see boxqp._solve)."""
+    out = _inv_gufunc(M, signature="d->d")
+    return out if np.isfinite(out).all() else np.linalg.inv(M)
+
+
 @dataclass
 class SolverSettings:
     iterations: int = 3            # Gauss-Newton steps per frame (warm started)
@@ -182,11 +206,10 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
     # heavily weighted task.
     foot_tasks = [i for i, t in enumerate(targets.tasks) if t.kind == "foot"]
     contact_runs = {i: contact_mod.runs(targets.tasks[i].contact) for i in foot_tasks}
-    run_starts = {i: {s: e for s, e in runs_} for i, runs_ in contact_runs.items()}
     current_root = -1
     corners = robot.sole_corners_local
     rows = sum((3 if t.pos is not None else 0) + (3 if t.rot is not None else 0) for t in tasks)
-    rows += 2 * len(corners)
+    rows += 2 * len(corners) + 1   # floor rows: the non-root sole corners, the pelvis
     A = np.zeros((rows, nv))
     b = np.zeros(rows)
     rcfg = robot.config.get("retarget", {})
@@ -204,8 +227,6 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
         else np.asarray(targets.posture_weight, dtype=float)
     reg = np.full(nv, damping)
     reg[6:] += w_post_j
-    diag = np.arange(nv)
-    jdiag = np.arange(n)
     sqrt_floor = np.sqrt(settings.strict_floor_weight if settings.strict_contacts
                          else settings.floor_weight)
     corr = np.array([settings.root_slide] * 2 + [settings.root_correction]
@@ -263,6 +284,48 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
         qp, qp_args = solve_box_qp_hybrid, {"pivots": settings.qp_pivots}
     else:
         qp, qp_args = solve_box_qp, {"max_iter": settings.qp_max_iter}
+
+    # Gathering the task rows: one slot per frame whose Jacobian or placement a step
+    # uses (plus a zero slot for tasks not relative to another frame); each task's
+    # rows are plus_rows minus minus_rows of the stacked Jacobians, in task order.
+    slot_of: dict[int, int] = {}
+    for fid in [f for t in tasks for f in (t.fid, t.rel_fid) if f >= 0] + feet + [pelvis_fid]:
+        if fid >= 0 and fid not in slot_of:
+            slot_of[fid] = len(slot_of)
+    slot_fids = list(slot_of)
+    zero_slot = len(slot_fids)
+    zero_jac, zero_pos = np.zeros((6, nv)), np.zeros(3)
+    plus, minus, wrows, pos_tasks, pos_slot, pos_rel, pos_rows, rot_tasks, scaled = \
+        [], [], [], [], [], [], [], [], []
+    for ti, t in enumerate(tasks):
+        s_, rel = slot_of[t.fid], slot_of.get(t.rel_fid, zero_slot)
+        pr = rr = -1
+        if t.pos is not None:
+            pr = len(plus)
+            plus += [6 * s_ + i for i in range(3)]
+            minus += [6 * rel + i for i in range(3)]
+            wrows += list(np.broadcast_to(t.wp, (3,)))
+            pos_tasks.append(ti)
+            pos_slot.append(s_)
+            pos_rel.append(rel)
+            pos_rows.append(list(range(pr, pr + 3)))
+        if t.rot is not None:
+            rr = len(plus)
+            plus += [6 * s_ + 3 + i for i in range(3)]
+            minus += [6 * zero_slot + i for i in range(3)]
+            wrows += [t.wr] * 3
+            rot_tasks.append((ti, rr, s_))
+        if t.scale is not None:
+            scaled.append((ti, t, pr, rr))
+    r_tasks = len(plus)
+    plus_rows, minus_rows = np.array(plus, dtype=np.intp), np.array(minus, dtype=np.intp)
+    wbase = np.array(wrows, dtype=float)
+    pos_slot, pos_rel = np.array(pos_slot, dtype=np.intp), np.array(pos_rel, dtype=np.intp)
+    pos_rows = np.array(pos_rows, dtype=np.intp).reshape(-1, 3)
+    ebuf = np.empty(r_tasks)
+    feet_slots = [slot_of[fid] for fid in feet]
+    pelvis_slot = slot_of.get(pelvis_fid, -1)
+    reg_j = reg[6:].copy()
 
     for k in range(F):
         first = k == 0
@@ -337,6 +400,20 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
                                   - dyaw) @ gr[i]
         it = 0
         last_step = np.inf
+        # Task weights of this frame (the feet's depend on contact and root), the same
+        # products as t.wp * s_k taken once a frame instead of once a step.
+        wvec = wbase.copy()
+        for ti, t, pr, rr in scaled:
+            s_k = t.scale[k]
+            if s_k == 1.0 and ti != current_root:
+                s_k = stance_boost
+            if pr >= 0:
+                wvec[pr:pr + 3] = t.wp * s_k
+            if rr >= 0:
+                wvec[rr:rr + 3] = t.wr * s_k
+        GP = np.array([gp[ti] for ti in pos_tasks]) if pos_tasks else None
+        wcol = wvec[:, None]
+        root_slot = slot_of[tasks[current_root].fid] if current_root >= 0 and not first else -1
         while True:
             computeJ(model, data, q)
             update(model, data)
@@ -349,90 +426,75 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
                     unsettled[k] = True
                     break
             it += 1
-            jac = {}   # frame Jacobians of this linearisation, each computed once
             # Strict contacts: steps beyond the usual count shrink, so that the linearised
             # pins and floor rows converge instead of trading errors step after step.
             tr_k = tr if not strict or it <= iterations else tr * 0.6 ** (it - iterations)
-            r = 0
-            for ti, t in enumerate(tasks):
-                M = oMf[t.fid]
-                J = jac.get(t.fid)
-                if J is None:
-                    J = jac[t.fid] = getJ(model, data, t.fid, LWA)
-                if t.scale is not None:
-                    s_k = t.scale[k]
-                    if s_k == 1.0 and ti != current_root:
-                        s_k = stance_boost
-                    wp, wr = t.wp * s_k, t.wr * s_k
-                else:
-                    wp, wr = t.wp, t.wr
-                if t.pos is not None:
-                    if t.rel_fid >= 0:
-                        Mr = oMf[t.rel_fid]
-                        e = gp[ti] - (M.translation - Mr.translation)
-                        Jr = jac.get(t.rel_fid)
-                        if Jr is None:
-                            Jr = jac[t.rel_fid] = getJ(model, data, t.rel_fid, LWA)
-                        Jp = J[:3] - Jr[:3]
-                    else:
-                        e = gp[ti] - M.translation
-                        Jp = J[:3]
-                    A[r:r + 3] = Jp * wp[:, None]
-                    b[r:r + 3] = e * wp
-                    r += 3
-                if t.rot is not None:
-                    A[r:r + 3] = J[3:] * wr
-                    b[r:r + 3] = log3(gr[ti] @ M.rotation.T) * wr
-                    r += 3
+            # Every frame Jacobian and placement of this linearisation, each fetched once;
+            # the task rows are then gathered from them in a few array operations with
+            # the same arithmetic per entry as a task-by-task assembly.
+            Ms = [oMf[fid] for fid in slot_fids]
+            Jall = [getJ(model, data, fid, LWA) for fid in slot_fids]
+            Jflat = np.concatenate(Jall + [zero_jac])
+            Tall = np.array([M.translation for M in Ms] + [zero_pos])
+            A[:r_tasks] = (Jflat.take(plus_rows, 0) - Jflat.take(minus_rows, 0)) * wcol
+            if pos_tasks:
+                ebuf[pos_rows] = GP - (Tall[pos_slot] - Tall[pos_rel])
+            for ti, rr, s_ in rot_tasks:
+                ebuf[rr:rr + 3] = log3(gr[ti] @ Ms[s_].rotation.T)
+            np.multiply(ebuf, wvec, out=b[:r_tasks])
+            r = r_tasks
             # The floor is a hard constraint on every sole corner of a foot that is not
             # the root (the root's pin is on the floor, flat): corners near the floor are
             # watched; those the step would leave below z = 0 are held at z = 0 by a
             # stiff row (active set: solve, add the corners that end below, re-solve).
             m = 0
-            root_fid = tasks[current_root].fid if current_root >= 0 and not first else -1
-            for fid in feet:
-                if fid == root_fid:
+            for s_ in feet_slots:
+                if s_ == root_slot:
                     continue
-                M = oMf[fid]
+                M = Ms[s_]
                 world = corners @ M.rotation.T
                 z = world[:, 2] + M.translation[2]
-                near = np.flatnonzero(z < watch)
-                if near.size:
-                    J = jac.get(fid)
-                    if J is None:
-                        J = jac[fid] = getJ(model, data, fid, LWA)
-                    for c in near:
-                        rx, ry = world[c, 0], world[c, 1]
-                        floor_a[m] = J[2] + ry * J[3] - rx * J[4]
-                        floor_z[m] = z[c]
-                        m += 1
-            if body_floor is not None and pelvis_fid >= 0:
+                near = (z < watch).nonzero()[0]
+                c = near.size
+                if c:
+                    J = Jall[s_]
+                    wn = world[near]
+                    floor_a[m:m + c] = J[2] + wn[:, 1:2] * J[3] - wn[:, 0:1] * J[4]
+                    floor_z[m:m + c] = z[near]
+                    m += c
+            if body_floor is not None and pelvis_slot >= 0:
                 # The pelvis stays above pelvis_floor: without it, a robot whose feet
                 # are held on the floor can fold its body through it after a performer
                 # rolling on the floor.
-                zp = oMf[pelvis_fid].translation[2] - body_floor
+                zp = Tall[pelvis_slot, 2] - body_floor
                 if zp < watch:
-                    J = jac.get(pelvis_fid)
-                    if J is None:
-                        J = jac[pelvis_fid] = getJ(model, data, pelvis_fid, LWA)
-                    floor_a[m] = J[2]
+                    floor_a[m] = Jall[pelvis_slot][2]
                     floor_z[m] = zp
                     m += 1
             on = np.zeros(m, dtype=bool)
             rt = current_root if not first else -1
+            qj = q[7:]
+            post = w_post_j * (q_ref - qj)
+            lo_j = np.maximum(jlo - qj, -tr_k)
+            hi_j = np.minimum(jhi - qj, tr_k)
             if rt >= 0:
-                t = tasks[rt]
-                M = oMf[t.fid]
-                Jc = jac.get(t.fid)
-                if Jc is None:
-                    Jc = getJ(model, data, t.fid, LWA)
+                M = Ms[root_slot]
+                Jc = Jall[root_slot]
                 ec = np.concatenate([gp[rt] - M.translation, log3(gr[rt] @ M.rotation.T)])
                 root_off = float(np.abs(ec[:3]).max())
                 np.clip(ec, -corr, corr, out=ec)
                 # dq_base = t0 + T dq_joints keeps the root foot on its pin (to first order).
-                P = np.linalg.inv(Jc[:, :6])
+                P = _inv(Jc[:, :6])
                 T = -P @ Jc[:, 6:]
                 t0 = P @ ec
+            else:
+                if first:
+                    lo[:6], hi[:6] = -0.2, 0.2
+                else:
+                    lo[:6] = -base_step - base_moved
+                    hi[:6] = base_step - base_moved
+                lo[6:] = lo_j
+                hi[6:] = hi_j
             for _attempt in range(4):
                 na = int(on.sum())
                 if na:
@@ -446,26 +508,17 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
                     Aj = Ar[:, 6:] + Ab @ T
                     bj = br - Ab @ t0
                     H = Aj.T @ Aj
-                    H[jdiag, jdiag] += reg[6:]
-                    g = Aj.T @ bj + w_post_j * (q_ref - q[7:])
-                    dqj, active_j, solves = qp(
-                        H, g, np.maximum(jlo - q[7:], -tr_k), np.minimum(jhi - q[7:], tr_k),
-                        active[6:], **qp_args)
+                    H.ravel()[::n + 1] += reg_j
+                    g = Aj.T @ bj + post
+                    dqj, active_j, solves = qp(H, g, lo_j, hi_j, active[6:], **qp_args)
                     active[6:] = active_j
                     active[:6] = 0
                     dq = np.concatenate([t0 + T @ dqj, dqj])
                 else:
                     H = Ar.T @ Ar
-                    H[diag, diag] += reg
+                    H.ravel()[::nv + 1] += reg
                     g = Ar.T @ br
-                    g[6:] += w_post_j * (q_ref - q[7:])
-                    if first:
-                        lo[:6], hi[:6] = -0.2, 0.2
-                    else:
-                        lo[:6] = -base_step - base_moved
-                        hi[:6] = base_step - base_moved
-                    lo[6:] = np.maximum(jlo - q[7:], -tr_k)
-                    hi[6:] = np.minimum(jhi - q[7:], tr_k)
+                    g[6:] += post
                     dq, active, solves = qp(H, g, lo, hi, active, **qp_args)
                 total_solves += solves
                 if m == 0:
