@@ -65,3 +65,36 @@ def detect(ankle: np.ndarray, toe: np.ndarray, rate_hz: float,
         if (e - s + 1) < settings.min_contact_s * rate_hz:
             contact[s:e + 1] = False
     return contact
+
+
+def fill_supported_gaps(left: np.ndarray, right: np.ndarray, pelvis_z: np.ndarray,
+                        rate_hz: float, max_gap_s: float = 0.25,
+                        flight_accel_mps2: float = -2.5) -> None:
+    """Both feet down, in place, through each short gap between one foot's contact and
+    the other's in which the pelvis does not fall.
+
+    Why: a heel strike and a toe-off roll the foot on its heel or toe, which height and
+    speed of ankle and toe do not show as still, so a walk's double support reads as
+    both feet up. A true flight has the pelvis accelerating down at nearly g; over a
+    walk's gap it accelerates *up* (+0.6..+2.7 m/s^2 on the Bandai walks; hops in the
+    Bandai dance -5..-14). ``left``/``right`` are (F,) bool masks."""
+    n = len(left)
+    max_len = int(round(max_gap_s * rate_hz))
+    padded = np.concatenate([[False], ~left & ~right, [False]])
+    edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
+    for a, b in zip(edges[::2].tolist(), edges[1::2].tolist()):   # half-open gap [a, b)
+        if a == 0 or b == n or b - a > max_len:
+            continue
+        before_left, after_left = bool(left[a - 1]), bool(left[b])
+        # the same foot again (a hop on it), or both feet at an edge: not a walk's gap
+        if before_left == after_left or (left[a - 1] and right[a - 1]) \
+                or (left[b] and right[b]):
+            continue
+        # the pelvis' vertical acceleration: a parabola through the gap and a couple of
+        # frames either side, so short gaps still have a fit
+        lo, hi = max(0, a - 2), min(n, b + 2)
+        t = np.arange(lo, hi) / rate_hz
+        accel = 2.0 * np.polyfit(t - t.mean(), pelvis_z[lo:hi], 2)[0]
+        if accel >= flight_accel_mps2:
+            left[a:b] = True
+            right[a:b] = True

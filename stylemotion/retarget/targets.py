@@ -4,12 +4,16 @@ Pelvis and feet scale by the leg-length ratio, hands and elbows by the arm-lengt
 relative to the shoulders. Feet the capture shows on the floor are pinned for the whole
 contact (flat, at the position and yaw where the contact starts); between contacts the
 swing follows the capture, blended so that it leaves and reaches the pins smoothly.
+The feet keep a minimum stance width (``min_stance_width``): a performer's feet may
+stand together or walk on a line, a robot's wider hips then put its feet and shins
+inside each other; a foot landing too near the standing one lands farther out.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 from scipy.spatial.transform import Rotation
 
 from stylemotion.errors import StylemotionError
@@ -190,6 +194,144 @@ def _unwrap_blend(values: np.ndarray, contact: np.ndarray, pinned: np.ndarray) -
     return out
 
 
+def _foot_values(j, side, contact, pelvis_forward, scale_xy, leg_scale, measures):
+    """(F, 5) ankle x, y, z (scaled, above the floor), yaw and pitch of one foot."""
+    ankle, toe = j(f"{side}_ankle"), j(f"{side}_toe")
+    along = toe - ankle
+    # The foot's heading from ankle to toe; a pointed foot (toe under the ankle)
+    # has none, so it fades to the pelvis' heading as the projection shrinks.
+    flat = along[:, :2]
+    length = np.linalg.norm(flat, axis=1)
+    w = np.clip((length - 0.04) / 0.05, 0.0, 1.0)[:, None]
+    heading = w * flat / np.maximum(length, 1e-9)[:, None] + (1 - w) * pelvis_forward
+    yaw = np.unwrap(np.arctan2(heading[:, 1], heading[:, 0]))
+    elevation = np.arctan2(along[:, 2], np.linalg.norm(along[:, :2], axis=1))
+    ref = np.median(elevation[contact]) if contact.any() else np.median(elevation)
+    pitch = np.clip(-(elevation - ref), -0.6, 0.6)
+    raw = scale_xy(ankle)
+    raw[:, 2] = leg_scale * (ankle[:, 2] - measures["ankle_floor_m"][side])
+    return np.column_stack([raw, yaw, pitch])
+
+
+STANCE_WIDTH_CLEARANCE_M = 0.02   # leg capsules this far apart at the minimum width
+
+
+def min_stance_width(robot) -> float:
+    """The narrowest distance between the feet, sideways, the robot may stand with:
+    [retarget] min_stance_width_m, or the width at which its legs, parallel as in the
+    default posture, keep STANCE_WIDTH_CLEARANCE_M between their closest capsules."""
+    rcfg = robot.config.get("retarget", {})
+    if "min_stance_width_m" in rcfg:
+        return float(rcfg["min_stance_width_m"])
+    from stylemotion.robot.capsules import LEG_COLLISION_PAIRS
+    qfull = robot.default_configuration()
+    robot.kinematics(qfull)
+    feet = [robot.data.oMf[robot.frame_id(robot.role_frame(f"{s}_foot"))].translation
+            for s in SIDES]
+    default_width = float(abs(feet[0][1] - feet[1][1]))
+    names = {c.name for c in robot.capsules}
+    gaps = [robot.capsule_distance(qfull, a, b) for a, b in LEG_COLLISION_PAIRS
+            if a in names and b in names]
+    if not gaps:
+        return 0.0
+    return float(np.clip(default_width - min(gaps) + STANCE_WIDTH_CLEARANCE_M, 0.0,
+                         default_width))
+
+
+def _left_axis(yaw):
+    return np.stack([-np.sin(yaw), np.cos(yaw)], axis=-1)
+
+
+def _pin_frames(contact: np.ndarray, observed: np.ndarray) -> dict:
+    """contact run start -> the frame whose pose pins it: the run's first frame the
+    detector itself saw down (``observed``), else its first frame."""
+    out = {}
+    for s, e in contact_mod.runs(contact):
+        seen = np.flatnonzero(observed[s:e + 1])
+        out[s] = s + int(seen[0]) if len(seen) else s
+    return out
+
+
+def _stance_width_offsets(values: dict, contacts: dict, width: float, rate: float,
+                          pin_at: dict) -> dict:
+    """side -> (F, 2) horizontal shifts that keep each foot at least ``width`` sideways
+    (in the standing foot's frame) from the other: a contact that starts too near the
+    other, standing foot is shifted out as a whole (its pin moves, it never slides);
+    both starting together share the shift; a swing passing too near the standing foot
+    bulges out smoothly, and vanishes at lift-off and landing."""
+    n = len(contacts["left"])
+    offsets = {side: np.zeros((n, 2)) for side in SIDES}
+    if width <= 0:
+        return offsets
+    sign = {"left": 1.0, "right": -1.0}
+    other = {"left": "right", "right": "left"}
+    starts = sorted((s, side, e) for side in SIDES for s, e in contact_mod.runs(contacts[side]))
+    done = set()
+    for s, side, e in starts:
+        if (s, side) in done:
+            continue
+        o = other[side]
+        if not contacts[o][s]:
+            continue          # landing from a flight: nothing stands to keep clear of
+        o_run = next((a, b) for a, b in contact_mod.runs(contacts[o]) if a <= s <= b)
+        p = {k: values[k][pin_at[k][a], :2] + offsets[k][s]
+             for k, a in ((side, s), (o, o_run[0]))}
+        together = o_run[0] == s
+        yaw = (0.5 * (values["left"][s, 3] + values["right"][s, 3]) if together
+               else values[o][s, 3])
+        axis = _left_axis(yaw)
+        sep = float((p["left"] - p["right"]) @ axis)
+        # crossed feet (a cross-step, a spin) are kept apart on the side they are on:
+        # pushing one through the other leg would be worse than the crossing
+        side_of = 1.0 if sep >= 0 else -1.0
+        deficit = width - abs(sep)
+        if deficit <= 0:
+            continue
+        if together:        # both feet start down here: each moves half
+            done.add((s, o))
+            for k in SIDES:
+                run = next((a, b) for a, b in contact_mod.runs(contacts[k]) if a == s)
+                offsets[k][run[0]:run[1] + 1] += side_of * sign[k] * 0.5 * deficit * axis
+        else:
+            offsets[side][s:e + 1] += side_of * sign[side] * deficit * axis
+    # swings: the shift goes linearly from the pin's before to the pin's after, then any
+    # frame still too near the standing foot is pushed out (a smooth bulge)
+    smooth = max(1.0, 0.03 * rate)
+    for side in SIDES:
+        o = other[side]
+        off = offsets[side]
+        for a, b in contact_mod.runs(~contacts[side]):
+            before, after = a - 1, b + 1
+            off_a = off[before] if before >= 0 else (off[after] if after < n else 0.0)
+            off_b = off[after] if after < n else off_a
+            u = ((np.arange(a, b + 1) - before) / float(after - before))[:, None]
+            off[a:b + 1] = (1 - u) * off_a + u * off_b
+            pos = values[side][a:b + 1, :2] + off[a:b + 1]
+            other_pos = values[o][a:b + 1, :2] + offsets[o][a:b + 1]
+            axis = _left_axis(values[o][a:b + 1, 3])
+            sep = sign[side] * np.einsum("fi,fi->f", pos - other_pos, axis)
+            deficit = np.where(contacts[o][a:b + 1], np.maximum(width - np.abs(sep), 0.0), 0.0)
+            if not deficit.any():
+                continue
+            # out on the side the foot is on (its own, or crossed over): each side's
+            # push is a smoothed upper envelope of the deficit there
+            bulge = np.zeros(len(deficit))
+            for side_of in (1.0, -1.0):
+                d = np.where((sep >= 0) == (side_of > 0), deficit, 0.0)
+                if d.any():
+                    bulge += side_of * gaussian_filter1d(maximum_filter1d(
+                        d, int(4 * smooth) | 1, mode="nearest"), smooth, mode="nearest")
+            # the bulge fades out toward a lift-off and a landing, not toward the
+            # capture's first or last frame (a foot in the air there is held down)
+            k = np.arange(b - a + 1)
+            rise = (k + 1) if a > 0 else np.full(len(k), np.inf)
+            fall = (b - a + 1 - k) if b < n - 1 else np.full(len(k), np.inf)
+            taper = np.minimum(1.0, np.minimum(rise, fall) / (2 * smooth))
+            bulge *= np.sin(0.5 * np.pi * taper) ** 2
+            off[a:b + 1] += sign[side] * bulge[:, None] * axis
+    return offsets
+
+
 def _chain_length(robot, frames: list[str]) -> float:
     """Summed distances between consecutive frames with every joint at zero."""
     import pinocchio as pin
@@ -231,6 +373,13 @@ def build(capture, robot, settings=contact_mod.ContactSettings()) -> Targets:
     n = capture.n_frames
     contacts = {side: contact_mod.detect(j(f"{side}_ankle"), j(f"{side}_toe"), rate, settings)
                 for side in SIDES}
+    observed = {side: c.copy() for side, c in contacts.items()}
+    if "pelvis" in capture.joint_names:
+        contact_mod.fill_supported_gaps(contacts["left"], contacts["right"],
+                                        j("pelvis")[:, 2], rate)
+    # a contact a double-support gap extended back in time (the landing heel) is
+    # pinned where the foot came to rest, not where the heel first touched
+    pin_at = {side: _pin_frames(contacts[side], observed[side]) for side in SIDES}
     measures = performer_measures(capture, contacts, settings)
     robot_leg = _chain_length(robot, rcfg["leg_chain"])
     robot_arm = _chain_length(robot, rcfg["arm_chain"])
@@ -263,6 +412,13 @@ def build(capture, robot, settings=contact_mod.ContactSettings()) -> Targets:
 
     lateral_hips = j("left_hip") - j("right_hip")
     pelvis_forward = _unit(np.column_stack([lateral_hips[:, 1], -lateral_hips[:, 0]]))
+    foot_values = {side: _foot_values(j, side, contacts[side], pelvis_forward, scale_xy,
+                                      leg_scale, measures) for side in SIDES}
+    width = min_stance_width(robot)
+    measures["min_stance_width_m"] = width
+    for side, offset in _stance_width_offsets(foot_values, contacts, width, rate,
+                                              pin_at).items():
+        foot_values[side][:, :2] += offset
     tasks: list[Target] = []
     for entry in rcfg.get("targets", []):
         kind, joint, frame = entry["kind"], entry["joint"], entry["frame"]
@@ -277,24 +433,11 @@ def build(capture, robot, settings=contact_mod.ContactSettings()) -> Targets:
         R0 = default_rot[frame]
         if kind == "foot":
             contact = contacts[side]
-            ankle, toe = j(f"{side}_ankle"), j(f"{side}_toe")
-            along = toe - ankle
-            # The foot's heading from ankle to toe; a pointed foot (toe under the ankle)
-            # has none, so it fades to the pelvis' heading as the projection shrinks.
-            flat = along[:, :2]
-            length = np.linalg.norm(flat, axis=1)
-            w = np.clip((length - 0.04) / 0.05, 0.0, 1.0)[:, None]
-            heading = w * flat / np.maximum(length, 1e-9)[:, None] + (1 - w) * pelvis_forward
-            yaw = np.unwrap(np.arctan2(heading[:, 1], heading[:, 0]))
-            elevation = np.arctan2(along[:, 2], np.linalg.norm(along[:, :2], axis=1))
-            ref = np.median(elevation[contact]) if contact.any() else np.median(elevation)
-            pitch = np.clip(-(elevation - ref), -0.6, 0.6)
-            raw = scale_xy(ankle)
-            raw[:, 2] = leg_scale * (ankle[:, 2] - measures["ankle_floor_m"][side])
-            values = np.column_stack([raw, yaw, pitch])
+            values = foot_values[side]
             pinned = values.copy()
             for s, e in contact_mod.runs(contact):
-                pinned[s:e + 1] = [values[s, 0], values[s, 1], 0.0, values[s, 3], 0.0]
+                k = pin_at[side][s]
+                pinned[s:e + 1] = [values[k, 0], values[k, 1], 0.0, values[k, 3], 0.0]
             track = _unwrap_blend(values, contact, pinned)
             rot = rot_z(track[:, 3]) @ rot_y(track[:, 4]) @ R0
             pos = track[:, :3]

@@ -25,6 +25,7 @@ from scipy.interpolate import CubicSpline
 from scipy.ndimage import gaussian_filter1d
 
 from stylemotion import defaults
+from stylemotion.retarget.contacts import fill_supported_gaps
 from stylemotion.tasks._edges import minjerk_edges
 
 FEET = ("left", "right")
@@ -62,6 +63,10 @@ class StepParams:
     pelvis_floor_m: float = 0.30
     hand_floor_m: float = 0.08
     min_other_contact_s: float = 0.05
+    # A short both-feet-up gap in which the pelvis does not fall is double support
+    # (stylemotion.retarget.contacts.fill_supported_gaps).
+    supported_gap_max_s: float = 0.25
+    flight_accel_mps2: float = -2.5
 
 
 @dataclass
@@ -256,7 +261,11 @@ def foot_contact(capture, params: StepParams | None = None) -> FootContact:
         d, res = _refine_edges(d, pts[foot, "ankle"], pts[foot, "toe"], p, rate)
         residuals.extend(res)
         down[foot] = d
-        swings[foot] = _swing_times(d, pts[foot, "ankle"], p, rate)
+    if "pelvis" in capture.joint_names:
+        fill_supported_gaps(down["left"], down["right"], capture.joint("pelvis")[:, 2], rate,
+                            p.supported_gap_max_s, p.flight_accel_mps2)
+    for foot in FEET:
+        swings[foot] = _swing_times(down[foot], pts[foot, "ankle"], p, rate)
     noise = float(np.median(residuals)) if residuals else 0.0
     return FootContact(down=down, ankle_rest_m=ankle_rest, toe_rest_m=toe_rest,
                        clearance=clearance, noise_m=noise, swings=swings)
