@@ -300,6 +300,41 @@ class LegIK:
     def leg_columns(self) -> list[int]:
         return self.legs["left"][1] + self.legs["right"][1]
 
+    def _reach_geometry(self):
+        """side -> (hip in the base frame (3,), ankle in the foot frame (3,), the leg's
+        longest hip-to-ankle distance inside the band: every leg joint at 0, or at the
+        band edge nearest 0 — the knee, where the band keeps it bent)."""
+        if getattr(self, "_reach", None) is None:
+            import pinocchio as pin
+            robot = self.robot
+            q = robot.default_q.copy()
+            cols = self.leg_columns
+            q[cols] = np.clip(0.0, robot.safe_lower[cols], robot.safe_upper[cols])
+            model, data = robot.model, robot.model.createData()
+            pin.forwardKinematics(model, data, robot.configuration(
+                np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), q))
+            self._reach = {}
+            for side, (chain, _, fr, fp) in self.legs.items():
+                hip, ankle = data.oMi[chain[0]].translation, data.oMi[chain[-1]].translation
+                self._reach[side] = (self.kin.pl_pos[chain[0]].copy(), -fr.T @ fp,
+                                     float(np.linalg.norm(ankle - hip)))
+        return self._reach
+
+    def reach_ceiling(self, base_xy, base_rot, foot_pos, foot_rot, fraction: float = 1.0):
+        """(F,) the highest base height at which both legs reach their feet with each
+        hip-to-ankle distance at most ``fraction`` of the leg's longest inside the band
+        (1: only where the leg would otherwise miss; lower fractions also lowered the
+        sample's G1 waist where it reached, and its ZMP margin paid); a foot too far
+        sideways for any height puts the ceiling at its ankle height."""
+        ceiling = np.full(len(base_xy), np.inf)
+        for side, (hip_b, ankle_f, length) in self._reach_geometry().items():
+            hip_off = np.einsum("fij,j->fi", base_rot, hip_b)
+            ankle = foot_pos[side] + np.einsum("fij,j->fi", foot_rot[side], ankle_f)
+            d_xy = np.linalg.norm(base_xy + hip_off[:, :2] - ankle[:, :2], axis=1)
+            rise = np.sqrt(np.maximum((fraction * length) ** 2 - d_xy ** 2, 0.0))
+            ceiling = np.minimum(ceiling, ankle[:, 2] + rise - hip_off[:, 2])
+        return ceiling
+
     def _fk(self, side, base_rot, base_pos, qleg):
         """Foot pose, joint axes and joint origins of a leg in component layout:
         base_rot (3, 3, F), base_pos (3, F), qleg (F, 6) -> Rf (3, 3, F), pf (3, F),

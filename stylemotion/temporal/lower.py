@@ -5,7 +5,12 @@ next STEP; the swing follows eq. 3.11 through start, middle and landing point. E
 STEP carries a stride scale alpha (Phase 3b, eq. 3.3-3.4): it lands at
 r0 + alpha (target - r0) with height alpha h, r0 being wherever the foot actually is,
 so a shrunk STEP is caught up by the next one toward the dance's original floor
-pattern, and alpha -> 0 is standing still (always feasible).
+pattern, and alpha -> 0 is standing still (always feasible). The catching up never
+asks for a stride longer than the performer's: where the original place is farther
+(a walk, whose every shrunk step leaves the feet farther behind the capture's), the
+foot lands where the performer's foot landed relative to the other, standing foot,
+moved toward the original place as far as that stride allows. Without this a walk
+cascades: each short step makes the next one longer, until every step is removed.
 """
 from __future__ import annotations
 
@@ -83,15 +88,24 @@ def feet(plans: list[StepPlan], start_feet: dict, times: np.ndarray) -> Feet:
         pos[side] = np.empty((n, 3))
         yaw[side] = np.empty(n)
     last = {"left": 0, "right": 0}
-    for plan in sorted(plans, key=lambda p: p.t0):
+    ordered = sorted(plans, key=lambda p: p.t0)
+    source = {side: (np.array(p, float), float(y)) for side, (p, y) in start_feet.items()}
+    for n_done, plan in enumerate(ordered):
         side = plan.foot
+        other = "right" if side == "left" else "left"
         r0, y0 = cur[side]
+        # the other foot stands through this landing (no overlapping swing of it)
+        other_down = not any(o.foot == other and o.t0 < plan.tf and o.tf > plan.tf
+                             for o in ordered)
+        target, target_yaw = _reachable_target(plan, r0, cur[other], source[other],
+                                               other_down)
+        source[side] = (np.asarray(plan.step.rf, float), float(plan.step.yawf))
         if plan.removed:
             rf, yf = r0.copy(), y0
         else:
-            rf = r0 + plan.alpha * (plan.target - r0)
+            rf = r0 + plan.alpha * (target - r0)
             rf[2] = 0.0
-            yf0 = y0 + float(np.angle(np.exp(1j * (plan.step.yawf - y0))))
+            yf0 = y0 + float(np.angle(np.exp(1j * (target_yaw - y0))))
             yf = y0 + plan.alpha * (yf0 - y0)
         plan.r0, plan.rf, plan.yaw0, plan.yawf = r0, rf, y0, yf
         i0 = int(np.clip(np.ceil(plan.t0 / dt - 1e-9), 0, n))
@@ -130,6 +144,33 @@ def feet(plans: list[StepPlan], start_feet: dict, times: np.ndarray) -> Feet:
         pos[side][last[side]:] = cur[side][0]
         yaw[side][last[side]:] = cur[side][1]
     return Feet(pos=pos, yaw=yaw, contact=contact, swing=swing)
+
+
+def _reachable_target(plan: StepPlan, r0, other_now, other_source, other_down: bool):
+    """(landing target, landing yaw) of a STEP starting from r0 (see the module doc):
+    the original target when it is no farther than the performer's stride, otherwise
+    the performer's landing relative to the standing other foot, moved toward the
+    original target while the stride stays within the performer's."""
+    target = np.asarray(plan.target, float)
+    yaw = float(plan.step.yawf)
+    stride = float(np.linalg.norm((np.asarray(plan.step.rf) - plan.step.r0)[:2]))
+    if not other_down or np.linalg.norm((target - r0)[:2]) <= stride + 1e-6:
+        return target, yaw
+    (p_now, y_now), (p_src, y_src) = other_now, other_source
+    turn = y_now - y_src
+    c, s = np.cos(turn), np.sin(turn)
+    d = target - p_src
+    relative = p_now + np.array([c * d[0] - s * d[1], s * d[0] + c * d[1], d[2]])
+    yaw_rel = yaw + turn
+    # the largest lam in [0, 1] with |relative + lam (target - relative) - r0| <= limit
+    limit = max(stride, float(np.linalg.norm((relative - r0)[:2])))
+    a, b = (relative - r0)[:2], (target - relative)[:2]
+    bb, ab, aa = float(b @ b), float(a @ b), float(a @ a) - limit ** 2
+    lam = 0.0
+    if bb > 1e-12:
+        lam = float(np.clip((-ab + np.sqrt(max(ab * ab - bb * aa, 0.0))) / bb, 0.0, 1.0))
+    dyaw = float(np.angle(np.exp(1j * (yaw - yaw_rel))))
+    return relative + lam * (target - relative), yaw_rel + lam * dyaw
 
 
 def alpha_of(E: float, floor: float = 0.5) -> float:

@@ -26,6 +26,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import gaussian_filter1d, minimum_filter1d
 from scipy.spatial.transform import Rotation, Slerp
 
 from stylemotion import balance, defaults
@@ -46,6 +47,13 @@ SWING_TILT_CLEARANCE_M = 0.01
 SWING_TILT_WEIGHT = 0.05
 # With both feet down, a stretched leg missing by up to this lowers the waist (G1)
 STANCE_LOWER_MAX_MISS_M = 0.005
+# The waist is kept under the legs' reach over the feet (a walk's long strides), eased
+# over this Gaussian sigma and by at most this much (beyond, the loop's own reach
+# faults take over).
+REACH_CEILING = True
+REACH_CEILING_SMOOTH_S = 0.05
+REACH_CEILING_ACCEL = 0.3
+REACH_CEILING_MAX_M = 0.25
 ZMP_WARM_START = True     # the ZMP filter starts from the previous pass's correction
 # Refinement passes before the ZMP filter is forced on: a budget counted in passes, not
 # seconds, so that the same inputs give the same motion on any machine and under any
@@ -264,9 +272,37 @@ class _Plan:
             plan.t0, plan.tf = t
         return lower.feet(self.steps, self.chor.start_feet, self.times)
 
-    def base_height(self):
-        return (self.chor.standing_height_m - middle.depth(self.squats, self.times)
-                - self.dip)
+    def base_height(self, feet=None):
+        """The waist height: standing level, less the SQUATs' depth and the dips the
+        loop dug; with ``feet``, also kept under the legs' reach over Algorithm 3.1's
+        waist (a long stride needs a lower waist: a walk's double support), smoothly."""
+        z = target_z = (self.chor.standing_height_m - middle.depth(self.squats, self.times)
+                        - self.dip)
+        if feet is None or not REACH_CEILING:
+            return z
+        cached = getattr(self, "_ceiling", None)
+        if cached is not None and cached[0] is feet and np.array_equal(cached[1], self.dip):
+            return cached[2]
+        ceiling = self.ik.reach_ceiling(self.initial_waist(feet), self.base_rotation(feet),
+                                        feet.pos, {s: feet.rot(s) for s in ("left", "right")})
+        self.reach_lowering_m = 0.0
+        if (z > ceiling).any():
+            # a lower envelope, eroded then smoothed so it stays under the ceiling and
+            # the waist does not drop faster than it may (eased over ~0.3 s)
+            floor_z = z - REACH_CEILING_MAX_M
+            target = np.clip(np.minimum(z, ceiling), floor_z, None)
+            # a Gaussian-eased drop of depth D peaks at 0.242 D / sigma^2 of vertical
+            # acceleration: sigma keeps it under REACH_CEILING_ACCEL (a fraction of g)
+            drop = float((z - target).max())
+            sigma = max(REACH_CEILING_SMOOTH_S, np.sqrt(0.242 * drop / (
+                REACH_CEILING_ACCEL * defaults.GRAVITY))) * self.rate
+            width = int(6 * sigma) | 1
+            eased = gaussian_filter1d(minimum_filter1d(target, width, mode="nearest"), sigma,
+                                      mode="nearest")
+            z = np.minimum(z, eased)
+            self.reach_lowering_m = float((target_z - z).max())
+        self._ceiling = (feet, self.dip.copy(), z)
+        return z
 
     def lower_waist(self, frames, resid, too_far):
         """Add a smooth dip of the waist height over each run of ``frames`` (a foot out
@@ -282,8 +318,10 @@ class _Plan:
                 amount = -amount
             lo, hi = max(a - half, 0), min(b + half, n)
             t = np.arange(lo, hi)
-            ramp_in = np.clip((t - lo) / max(a - lo, 1), 0, 1)
-            ramp_out = np.clip((hi - 1 - t) / max(hi - 1 - b, 1), 0, 1)
+            # a run at the motion's first or last frame is lowered right to that end
+            ramp_in = np.clip((t - lo) / max(a - lo, 1), 0, 1) if a > 0 else np.ones(len(t))
+            ramp_out = (np.clip((hi - 1 - t) / max(hi - 1 - b, 1), 0, 1) if b < n
+                        else np.ones(len(t)))
             u = np.minimum(ramp_in, ramp_out)
             bump = u ** 3 * (10 - 15 * u + 6 * u ** 2)
             self.dip[lo:hi] += amount * bump     # a repeated miss digs deeper
@@ -369,7 +407,7 @@ class _Plan:
         """Base pose and leg IK of every frame; with ``window`` only those frames (the
         IK is per frame, so they come out as in a whole solve) and the warm start of
         the next solve is left as it was."""
-        base_pos = np.column_stack([waist_xy, self.base_height()])
+        base_pos = np.column_stack([waist_xy, self.base_height(feet)])
         base_rot = self.base_rotation(feet)
         q0 = np.empty((len(self.times), self.robot.n_joints))
         q0[:, self.upper_cols] = self.q_upper
@@ -433,7 +471,7 @@ class _Plan:
         q0 = np.zeros((len(self.times), self.robot.n_joints))
         q0[:, self.upper_cols] = self.q_upper
         q0[:, self.other_cols] = self.q_src[:, self.other_cols]
-        split = self.kin.zmp_split(self.base_rotation(feet), self.base_height(), q0, legs,
+        split = self.kin.zmp_split(self.base_rotation(feet), self.base_height(feet), q0, legs,
                                    1.0 / self.rate)
         ends = [self.ik.legs[s][0][-1] for s in ("left", "right")]
 
@@ -719,6 +757,10 @@ def scale(choreography, robot, tempo, method: str = "styles", progress=None,
     else:
         if not (ins.clean and zmp_on):
             stopped = f"iteration cap {cap} reached with faults left"
+    if getattr(plan, "reach_lowering_m", 0.0) > 1e-3:
+        plan.mods.append({"task": "waist", "phase": "middle",
+                          "what": "waist kept within the legs' reach over the feet",
+                          "by": round(plan.reach_lowering_m, 4)})
     if stopped is not None:
         plan.mods.append({"task": "fault inspector loop", "phase": "loop",
                           "what": "stopped early", "by": iterations, "reason": stopped})
