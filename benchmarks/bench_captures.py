@@ -1,0 +1,60 @@
+"""Prints what temporal scaling leaves on every capture of a folder: the bounds, the
+ZMP margin, the closest leg capsules and the unfixed faults by kind, per robot.
+
+Not a speed benchmark: a generalisation check on captures the suite does not pin
+down (the Bandai bows and walks, the C3D trials), so a change that helps one dance
+and hurts others shows here.
+Run: .venv/bin/python benchmarks/bench_captures.py [--robot talos,g1] [--tempo 1.0]
+                                                 [GLOB ...]
+     default GLOBs: ../shared/captures/bandai/dataset-1_*.bvh (bows, walks, the dance
+     excepted: it has its own benchmark) and ../shared/captures/c3d/*.c3d
+"""
+from __future__ import annotations
+
+import argparse
+import glob
+import time
+from collections import Counter
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "captures"
+DEFAULT = [str(SHARED / "bandai" / "dataset-1_bow_*.bvh"),
+           str(SHARED / "bandai" / "dataset-1_walk_*.bvh"), str(SHARED / "c3d" / "*.c3d")]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("globs", nargs="*", default=DEFAULT)
+    ap.add_argument("--robot", default="talos,g1")
+    ap.add_argument("--tempo", type=float, default=1.0)
+    args = ap.parse_args()
+    from stylemotion import pipeline
+    from stylemotion.errors import StylemotionError
+    files = sorted({f for g in args.globs for f in glob.glob(g)})
+    if not files:
+        print(f"skipped: no capture matches {args.globs}")
+        return
+    for robot in args.robot.split(","):
+        clean = 0
+        print(f"robot {robot}, tempo {args.tempo}: {len(files)} captures")
+        for f in files:
+            t = time.perf_counter()
+            try:
+                gen = pipeline.generate(pipeline.project_from_input(Path(f), robot=robot),
+                                        tempo=args.tempo, robot=robot)
+            except StylemotionError as e:
+                print(f"  {Path(f).name:42s} refused: {e}")
+                continue
+            r = gen.report
+            left = Counter(x["kind"] for x in r["faults"] if not x["fixed"])
+            clean += not left
+            print(f"  {Path(f).name:42s} {r['duration_s']:5.1f} s  angle {r['max_angle_ratio']:.3f}"
+                  f"  speed {r['max_velocity_ratio']:.3f}  ZMP margin {r['zmp_min_margin_m']:+8.3f} m"
+                  f"  legs {r['min_leg_distance_m']:+.3f} m  unfixed "
+                  f"{dict(left) or 'none'}  ({time.perf_counter() - t:.1f} s)")
+        print(f"  {clean} of {len(files)} without an unfixed fault")
+
+
+if __name__ == "__main__":
+    main()

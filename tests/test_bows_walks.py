@@ -1,0 +1,157 @@
+"""Captures beyond the dances: the Bandai bows (feet together) and walks (long strides,
+double support that reads as both feet up). Real captures; skipped without them."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import BANDAI, need_shared
+from stylemotion import balance, pipeline
+from stylemotion.capture import load
+from stylemotion.export import read_csv, write_csv
+from stylemotion.faults import CollisionLimit
+from stylemotion.retarget import retarget_with_details
+from stylemotion.retarget.targets import min_stance_width
+from stylemotion.robot import load_robot
+from stylemotion.robot.limits import AngleLimit, SpeedLimit
+from stylemotion.tasks import detect_steps
+from stylemotion.temporal import lower
+
+WALKS = ("normal", "old", "tired")
+BOWS = ("happy", "proud")   # before the stance width both robots' feet collided
+
+
+def _capture(kind, style):
+    return load(need_shared(BANDAI / f"dataset-1_{kind}_{style}_001.bvh"))
+
+
+@pytest.mark.parametrize("style", WALKS)
+def test_a_walks_double_support_is_not_a_flight(style):
+    cap = _capture("walk", style)
+    lower_body = detect_steps(cap)
+    steps = lower_body.steps
+    assert len(steps) >= 8
+    # a walk alternates its feet, with both down between two steps
+    assert all(a.foot != b.foot for a, b in zip(steps, steps[1:]))
+    assert len(lower_body.stands) >= len(steps) - 1
+    # only the capture's first and last frames (a foot in the air) are left out
+    interior = [u for u in lower_body.unsupported
+                if u.start_s > 0.05 and u.end_s < cap.duration_s - 0.05]
+    assert not interior, [(u.start_s, u.end_s, u.reason) for u in interior]
+
+
+def test_the_dances_hops_stay_flights():
+    cap = load(need_shared(BANDAI / "dataset-1_dance-short_normal_001.bvh"))
+    flights = [u for u in detect_steps(cap).unsupported if "no foot" in u.reason]
+    # the floor routine's hops fall at -5..-14 m/s^2: they are not double supports
+    assert len(flights) >= 10
+
+
+@pytest.fixture(scope="module")
+def robots():
+    return {name: load_robot(name) for name in ("talos", "g1")}
+
+
+@pytest.mark.parametrize("name", ["talos", "g1"])
+@pytest.mark.parametrize("style", BOWS)
+def test_feet_together_are_retargeted_apart(name, style, robots):
+    robot = robots[name]
+    motion, details = retarget_with_details(_capture("bow", style), robot)
+    width = min_stance_width(robot)
+    assert 0.05 < width < 0.25
+    feet = [t for t in details.targets.tasks if t.kind == "foot"]
+    both = feet[0].contact & feet[1].contact
+    assert both.mean() > 0.8
+    # sideways in the feet's mean heading
+    yaw = 0.5 * np.unwrap(np.arctan2(feet[0].rot[:, 1, 0], feet[0].rot[:, 0, 0])) \
+        + 0.5 * np.unwrap(np.arctan2(feet[1].rot[:, 1, 0], feet[1].rot[:, 0, 0]))
+    axis = np.column_stack([-np.sin(yaw), np.cos(yaw)])
+    left = 0 if feet[0].name.startswith("left") else 1
+    sep = np.einsum("fi,fi->f", feet[left].pos[:, :2] - feet[1 - left].pos[:, :2], axis)
+    assert sep[both].min() >= width - 0.01, (sep[both].min(), width)
+    assert AngleLimit().ratio(motion, robot).max() <= 0.8 + 1e-6
+    assert SpeedLimit().ratio(motion, robot).max() <= 0.65 + 1e-6
+
+
+@pytest.mark.parametrize("name", ["talos", "g1"])
+@pytest.mark.parametrize("style", BOWS)
+def test_bows_generate_without_leg_collisions_or_faults(name, style, tmp_path):
+    path = need_shared(BANDAI / f"dataset-1_bow_{style}_001.bvh")
+    gen = pipeline.generate(pipeline.project_from_input(path, robot=name), tempo=1.0,
+                            robot=name)
+    back = read_csv(write_csv(gen.motion, tmp_path / "bow.csv"))
+    assert CollisionLimit().min_distance(back, gen.robot) > 0.0
+    assert AngleLimit().ratio(back, gen.robot).max() <= 0.8 + 1e-6
+    assert SpeedLimit().ratio(back, gen.robot).max() <= 0.65 + 1e-6
+    contact = gen.motion.metadata["contact"]
+    zmp = balance.zmp_from_motion(back, gen.robot)
+    margins = balance.zmp_margins(zmp, balance.support_track(back, gen.robot, contact=contact))
+    assert margins[contact.any(axis=1)].min() >= -0.01
+    assert not [f for f in gen.report["faults"] if not f["fixed"]]
+
+
+@pytest.fixture(scope="module", params=["talos", "g1"])
+def walk(request):
+    path = need_shared(BANDAI / "dataset-1_walk_normal_001.bvh")
+    name = request.param
+    return pipeline.generate(pipeline.project_from_input(path, robot=name), tempo=1.0,
+                             robot=name)
+
+
+def test_a_walk_keeps_its_legs_apart_inside_the_bounds(walk, tmp_path):
+    back = read_csv(write_csv(walk.motion, tmp_path / "walk.csv"))
+    assert CollisionLimit().min_distance(back, walk.robot) > 0.0
+    assert AngleLimit().ratio(back, walk.robot).max() <= 0.8 + 1e-6
+    assert SpeedLimit().ratio(back, walk.robot).max() <= 0.65 + 1e-6
+    shrunk = [m for m in walk.report["modifications"] if m.get("phase") == "3b"]
+    assert shrunk, "the walk is too fast for the robot: its strides shrink"
+
+
+@pytest.mark.xfail(strict=True, reason="issue 5: at the performer's pace (0.5 s steps, "
+                   "1.2 m/s) 9 of the 11 steps are removed on both robots (the robot "
+                   "travels 0.1-0.2 m): the stance leg's speed from the waist's side-to-side "
+                   "ZMP shift does not shrink with the stride; strict, so it is promoted "
+                   "when it passes")
+def test_a_walk_keeps_its_steps(walk):
+    removed = [m for m in walk.report["modifications"] if "step removed" in str(m.get("what"))]
+    assert len(removed) <= 2, [m["task"] for m in removed]
+    travel = np.linalg.norm(walk.motion.base_pos[-1, :2] - walk.motion.base_pos[0, :2])
+    assert travel > 1.0
+
+
+@pytest.mark.xfail(strict=True, reason="issue 5: a human walk's pace (1.2 m/s) is past both "
+                   "robots' leg speeds; its shrunk, re-timed steps still leave the ZMP "
+                   "outside the soles at lift-offs (TALOS 86, G1 ~170 fault runs on "
+                   "walk_normal); strict, so it is promoted when it passes")
+def test_a_walks_zmp_stays_inside_the_support_polygon(walk):
+    contact = walk.motion.metadata["contact"]
+    zmp = balance.zmp_from_motion(walk.motion, walk.robot)
+    margins = balance.zmp_margins(zmp, balance.support_track(walk.motion, walk.robot,
+                                                             contact=contact))
+    assert margins[contact.any(axis=1)].min() >= -0.01
+
+
+def test_a_shrunk_step_is_not_caught_up_by_a_longer_one():
+    """Three steps forward on alternating feet (the performer's strides 0.5, 1.0, 1.0 m);
+    the first two shrink to half: the third lands where the performer's did relative to
+    the standing foot, moved toward its original place only while its stride stays
+    the performer's (1.0 m, where the original place would ask 1.25 m)."""
+    class Src:
+        def __init__(self, foot, r0, rf):
+            self.foot, self.r0, self.rf, self.yawf = foot, np.array(r0), np.array(rf), 0.0
+            self.stylistic, self.height, self.mid_u = False, 0.05, 0.5
+            self.mid_offset = np.zeros(3)
+    start = {"left": (np.array([0.0, 0.1, 0.0]), 0.0), "right": (np.array([0.0, -0.1, 0.0]), 0.0)}
+    src = [Src("left", [0.0, 0.1, 0], [0.5, 0.1, 0]), Src("right", [0.0, -0.1, 0], [1.0, -0.1, 0]),
+           Src("left", [0.5, 0.1, 0], [1.5, 0.1, 0])]
+    times = np.arange(0, 4.0, 1 / 120)
+    plans = [lower.StepPlan(step=s, t0=0.5 + k, tf=1.0 + k) for k, s in enumerate(src)]
+    plans[0].alpha = plans[1].alpha = 0.5
+    lower.feet(plans, start, times)
+    strides = [float(np.linalg.norm((p.rf - p.r0)[:2])) for p in plans]
+    np.testing.assert_allclose(strides, [0.25, 0.5, 1.0], atol=1e-9)
+    assert plans[2].rf[0] == pytest.approx(1.25, abs=1e-9)
+    # unshrunk, every step lands at its original place
+    plans = [lower.StepPlan(step=s, t0=0.5 + k, tf=1.0 + k) for k, s in enumerate(src)]
+    lower.feet(plans, start, times)
+    assert [p.rf[0] for p in plans] == pytest.approx([0.5, 1.0, 1.5])
