@@ -19,25 +19,35 @@ from conftest import ROOT
 SAMPLE = ROOT / "projects" / "folk_dance.smproj"
 
 
+# Per robot: the largest joint tracking error (rad) and the measured-vs-planned ZMP RMS
+# over the whole dance at 1.0 (m). Issue 8 asks for 3 cm RMS while standing (the probes
+# in test_sim_rollout.py); here steps and landings count too. Before the effort bound
+# TALOS's shoulders needed 8x their torque and hung 1.8 rad behind; with TALOS-sized
+# servos G1's arms needed twice theirs (armature x acceleration) and it fell at 5 s.
+LIMITS = {"talos": (0.25, 0.035), "g1": (0.30, 0.045)}
+
+
+@pytest.fixture(scope="module", params=["talos", "g1"])
+def dance(request):
+    """(robot name, {tempo: Generation}, {tempo: RolloutReport}) for the sample."""
+    project = load_project(SAMPLE)
+    gens = {tempo: pipeline.generate(project, tempo=tempo, robot=request.param)
+            for tempo in (1.0, 1.5)}
+    return request.param, gens, {tempo: rollout(g.motion, g.robot) for tempo, g in gens.items()}
+
+
 @pytest.fixture(scope="module")
 def generations():
     project = load_project(SAMPLE)
-    out = {}
-    for tempo in (1.0, 1.5):
-        out[tempo] = pipeline.generate(project, tempo=tempo, robot="talos")
-    return out
-
-
-@pytest.fixture(scope="module")
-def reports(generations):
-    return {tempo: rollout(g.motion, g.robot) for tempo, g in generations.items()}
+    return {tempo: pipeline.generate(project, tempo=tempo, robot="talos") for tempo in (1.0, 1.5)}
 
 
 @pytest.mark.parametrize("tempo", [1.0, 1.5])
-def test_sample_dance_stays_up_on_talos(reports, tempo):
+def test_sample_dance_stays_up(dance, tempo):
+    name, _, reports = dance
     report = reports[tempo]
     assert report.torque_limits and report.feedforward and report.stabilizer
-    assert not report.fell, f"fell at {report.fell_at_s} s: {report.fall_reason}"
+    assert not report.fell, f"{name} fell at {report.fell_at_s} s: {report.fall_reason}"
     assert report.simulated_s == pytest.approx(report.duration_s)
     # The base never sinks far (a deep squat is 10-15 cm), the feet do not skid.
     assert report.min_base_height_m > 0.8 * report.nominal_base_height_m
@@ -45,16 +55,15 @@ def test_sample_dance_stays_up_on_talos(reports, tempo):
 
 
 @pytest.mark.parametrize("tempo", [1.0, 1.5])
-def test_arms_follow_under_the_torque_limits(reports, tempo):
-    # Before the effort bound the shoulders needed 8x their torque: the arms hung up to
-    # 1.8 rad behind their targets. Now every joint stays within 0.25 rad.
-    assert reports[tempo].max_tracking_error_rad < 0.25, reports[tempo].worst_tracked_joint
+def test_arms_follow_under_the_torque_limits(dance, tempo):
+    name, _, reports = dance
+    assert reports[tempo].max_tracking_error_rad < LIMITS[name][0], \
+        reports[tempo].worst_tracked_joint
 
 
-def test_measured_zmp_tracks_the_plan_at_tempo_1(reports):
-    # Issue 8 asks for 3 cm RMS while standing; the figure over the whole dance
-    # (steps and landings included) is measured here.
-    assert reports[1.0].zmp_rms_error_m < 0.035
+def test_measured_zmp_tracks_the_plan_at_tempo_1(dance):
+    name, _, reports = dance
+    assert reports[1.0].zmp_rms_error_m < LIMITS[name][1]
 
 
 @pytest.mark.parametrize("tempo", [1.0, 1.5])
@@ -102,49 +111,15 @@ def test_soft_clip_bends_onto_the_band_without_a_corner():
     assert np.allclose(soft[inside, 0], q[inside, 0])
 
 
-@pytest.fixture(scope="module")
-def g1_generations():
-    project = load_project(SAMPLE)
-    return {tempo: pipeline.generate(project, tempo=tempo, robot="g1") for tempo in (1.0, 1.5)}
-
-
-@pytest.fixture(scope="module")
-def g1_reports(g1_generations):
-    return {tempo: rollout(g.motion, g.robot) for tempo, g in g1_generations.items()}
-
-
-@pytest.mark.parametrize("tempo", [1.0, 1.5])
-def test_sample_dance_stays_up_on_g1(g1_reports, tempo):
-    # Issue 8 on G1: it fell at 5 s while its servos were TALOS-sized (robots/g1/robot.toml
-    # [sim] now models G1's own actuators).
-    report = g1_reports[tempo]
-    assert report.torque_limits and report.feedforward and report.stabilizer
-    assert not report.fell, f"fell at {report.fell_at_s} s: {report.fall_reason}"
-    assert report.simulated_s == pytest.approx(report.duration_s)
-    assert report.min_base_height_m > 0.8 * report.nominal_base_height_m
-    assert report.max_foot_slip_m < 0.02
-
-
-@pytest.mark.parametrize("tempo", [1.0, 1.5])
-def test_g1_arms_follow_under_the_torque_limits(g1_reports, tempo):
-    # With the TALOS-sized armature the arms needed twice their effort (armature x
-    # acceleration) and hung 0.46-0.97 rad behind; now 0.23 / 0.26 rad.
-    assert g1_reports[tempo].max_tracking_error_rad < 0.3, g1_reports[tempo].worst_tracked_joint
-
-
-def test_measured_zmp_tracks_the_plan_on_g1_at_tempo_1(g1_reports):
-    # 3.6 cm RMS over the whole dance (TALOS: 3.1 cm); 14 cm with the stiff servos.
-    assert g1_reports[1.0].zmp_rms_error_m < 0.045
-
-
-def test_talos_sized_servos_topple_g1(g1_generations):
+def test_talos_sized_servos_topple_g1():
     # The finding of issue 8: the same plan, G1 with the scene's default (TALOS-sized)
     # servos: its rigid legs rock the 7.6 cm soles onto their edges and it falls.
     from stylemotion.robot import load_robot
     from stylemotion.sim.scene import _ARMATURE_PER_NM, _FULL_EFFORT_ERROR_RAD
     stiff = load_robot("g1", {"sim": {"servo_full_effort_error_rad": _FULL_EFFORT_ERROR_RAD,
                                       "armature_per_nm": _ARMATURE_PER_NM}})
-    report = rollout(g1_generations[1.0].motion, stiff)
+    motion = pipeline.generate(load_project(SAMPLE), tempo=1.0, robot="g1").motion
+    report = rollout(motion, stiff)
     assert report.fell and report.fell_at_s < 10.0
 
 
