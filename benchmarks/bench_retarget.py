@@ -5,6 +5,9 @@ Prints, per run, the IK-only rate (wall clock and CPU time: on a shared machine 
 figure is the steadier one) and the whole ``retarget`` call (targets, IK, tracking
 figures); with --repeat N > 1 also the medians, and the load average while measuring.
 Goal (issue 3): >= 2,000 IK frames/s on one core.
+--set NAME=VALUE overrides a SolverSettings field for trying a setting's speed, e.g.
+--set warm_start=1 --set iterations=2 (about 1.4x faster on TALOS, but its output
+differs from the default's, and on G1 its worst tracking frames are worse).
 """
 from __future__ import annotations
 
@@ -29,6 +32,8 @@ def main() -> None:
     parser.add_argument("--legacy", action="store_true",
                         help="the solver as before strict contacts and the hybrid box QP")
     parser.add_argument("--ik-only", action="store_true", help="skip the whole-retarget timing")
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                        help="a SolverSettings field, e.g. --set warm_start=1 --set iterations=2")
     args = parser.parse_args()
 
     from stylemotion.capture import load
@@ -43,6 +48,12 @@ def main() -> None:
           f"({capture.duration_s:.1f} s); robot {robot.name} ({robot.n_joints} joints)")
     settings = ik.SolverSettings(strict_contacts=False, qp_solver="pivot") if args.legacy \
         else ik.SolverSettings()
+    for item in args.set:
+        name, _, value = item.partition("=")
+        kind = type(getattr(settings, name))   # AttributeError names a wrong field
+        setattr(settings, name, value.lower() in ("1", "true", "yes") if kind is bool else kind(value))
+    if args.set:
+        print("settings:", ", ".join(args.set))
     walls, cpus, wholes, loads = [], [], [], []
     for _ in range(args.repeat):
         started = time.perf_counter()

@@ -203,8 +203,13 @@ def _free_solution(H, g, x, fi, bi):
     rhs = g.take(fi)
     Hf = H.take(fi, 0)
     if bi.size:
-        rhs = rhs - Hf.take(bi, 1) @ x.take(bi)
+        rhs = rhs - Hf.take(bi, 1).dot(x.take(bi))
     return _solve(Hf.take(fi, 1), rhs)
+
+
+def _gtol(H, g, lo, hi, tol):
+    """solve_box_qp's tolerance on multipliers, relative to the problem's scale."""
+    return tol + 1e-12 * (np.abs(g).max() + np.abs(H).max() * max(np.abs(lo).max(), np.abs(hi).max()))
 
 
 def _primal_active_set(H, g, lo, hi, x, state, max_iter, tol, gtol):
@@ -226,7 +231,7 @@ def _primal_active_set(H, g, lo, hi, x, state, max_iter, tol, gtol):
                 idx = fi[over]
                 s_i, x_i = step[idx], x[idx]
                 room = np.where(s_i < 0, lo[idx] - x_i, hi[idx] - x_i)
-                ratio = np.clip(room / s_i, 0.0, 1.0)
+                ratio = np.minimum(np.maximum(room / s_i, 0.0), 1.0)   # np.clip, in fewer calls
                 j = int(np.argmin(ratio))
                 x = x + ratio[j] * step
                 block = idx[j]
@@ -237,7 +242,7 @@ def _primal_active_set(H, g, lo, hi, x, state, max_iter, tol, gtol):
                 continue
         x = target
         # state * grad > 0: a bound variable's multiplier of the wrong sign (0 if free).
-        wrong = state * (H @ x - g)
+        wrong = state * (H.dot(x) - g)
         j = int(np.argmax(wrong))
         if wrong[j] <= gtol:
             np.clip(x, lo, hi, out=x)
@@ -264,7 +269,10 @@ def solve_box_qp_hybrid(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.nda
     n = g.shape[0]
     state = np.zeros(n, dtype=np.int8) if active is None else active.astype(np.int8)
     x = np.zeros(n)
-    gtol = tol + 1e-12 * (np.abs(g).max() + np.abs(H).max() * max(np.abs(lo).max(), np.abs(hi).max()))
+    # The multipliers' tolerance (as in solve_box_qp), taken only once a multiplier
+    # exceeds tol <= gtol: most calls have none, and its eight reductions are a tenth
+    # of a call's time.
+    gtol = None
     lo_t, hi_t = lo - tol, hi + tol
     solves = 0
     for solves in range(1, pivots + 1):
@@ -276,14 +284,20 @@ def solve_box_qp_hybrid(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.nda
             Hf = H.take(fi, 0)
             bi = state.nonzero()[0]
             if bi.size:
-                rhs = rhs - Hf.take(bi, 1) @ x.take(bi)
+                rhs = rhs - Hf.take(bi, 1).dot(x.take(bi))
             x[fi] = _solve1(Hf.take(fi, 1), rhs, signature="dd->d")
-        grad = H @ x - g
+        grad = H.dot(x) - g
         # A bound variable sits at lo or hi (lo <= hi), so only free ones can be below
         # or above; state * grad > gtol is a multiplier of the wrong sign.
         below = x < lo_t
         above = x > hi_t
-        wrong = state * grad > gtol
+        wrong = state * grad
+        if (wrong > tol).any():
+            if gtol is None:
+                gtol = _gtol(H, g, lo, hi, tol)
+            wrong = wrong > gtol
+        else:
+            wrong = wrong > tol   # all False
         if not (below | above | wrong).any():
             if not np.isfinite(x).all():   # a singular block (H not damped): as before
                 return solve_box_qp(H, g, lo, hi, active, max_iter=pivots, tol=tol)
@@ -293,6 +307,8 @@ def solve_box_qp_hybrid(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.nda
         state[wrong] = 0
     x = np.clip(x, lo, hi)
     state = np.where(x <= lo, -1, np.where(x >= hi, 1, 0)).astype(np.int8)
+    if gtol is None:
+        gtol = _gtol(H, g, lo, hi, tol)
     x, state, more, ok = _primal_active_set(H, g, lo, hi, x, state, max_iter, tol, gtol)
     if ok:
         return x, state, solves + more

@@ -115,6 +115,11 @@ class SolverSettings:
     pelvis_floor: float = 0.3       # strict contacts: lowest pelvis height (m)
     strict_stance_factor: float = 1e4  # a non-root stance foot's weight times this
     strict_floor_weight: float = 1e8
+    # Each frame's first iterate: the previous solution with the upper body (the joints
+    # that do not move a foot) moved on by this fraction of the previous frame's motion;
+    # 0: the previous solution itself. With iterations=2 it is ~1.4x faster on TALOS's
+    # Bandai dance, but not the default: its output differs (see bench_retarget.py).
+    warm_start: float = 0.0
 
 
 @dataclass
@@ -165,7 +170,7 @@ def _held(oMf, tasks, stance, root, gp, feet, corners, settings) -> bool:
             return False
     for fid in feet:
         M = oMf[fid]
-        if float((corners @ M.rotation[2]).min()) + M.translation[2] < -settings.floor_tolerance:
+        if float(corners.dot(M.rotation[2]).min()) + M.translation[2] < -settings.floor_tolerance:
             return False
     return True
 
@@ -231,6 +236,7 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
                          else settings.floor_weight)
     corr = np.array([settings.root_slide] * 2 + [settings.root_correction]
                     + [settings.root_turn] * 3)
+    neg_corr = -corr
 
     half_band = 0.5 * (robot.safe_upper - robot.safe_lower)
     mid_band = 0.5 * (robot.safe_upper + robot.safe_lower)
@@ -327,10 +333,21 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
     pelvis_slot = slot_of.get(pelvis_fid, -1)
     reg_j = reg[6:].copy()
 
+    q_before = None   # the solution two frames back (for the warm start)
+    # robot.data holds the Jacobians and placements at q: a frame that ends on its check
+    # (strict contacts) leaves them for the next frame's first step.
+    lin_q = False
+    if settings.warm_start:
+        # Joints that move a foot (the legs): their columns of the feet's Jacobians.
+        pin.computeJointJacobians(model, data, q)
+        leg_cols = np.zeros(n, dtype=bool)
+        for fid in feet:
+            leg_cols |= np.abs(getJ(model, data, fid, LWA)[:, 6:]).max(axis=0) > 0
     for k in range(F):
         first = k == 0
         q_ref = q_default if post_ref is None else post_ref[k]
         qj_prev = q[7:].copy()
+        q_last = q.copy() if settings.warm_start else None
         if first:
             jlo, jhi = band_lo, band_hi
         else:
@@ -342,7 +359,8 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
             # until then the pin follows the foot's x, y and yaw (no sideways jump) and
             # the foot is pulled down onto it as a swing foot. The capture's contact is
             # shortened to the robot's (the report notes the late landing).
-            pin.framesForwardKinematics(model, data, q)
+            if not lin_q:
+                pin.framesForwardKinematics(model, data, q)
             for i in foot_tasks:
                 tt = targets.tasks[i]
                 if not tt.contact[k]:
@@ -398,6 +416,17 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
                 if abs(dyaw) > settings.hold_turn:
                     gr[i] = rot_z(np.clip(dyaw, -settings.hold_turn, settings.hold_turn)
                                   - dyaw) @ gr[i]
+        if settings.warm_start and q_before is not None:
+            # Motion is smooth: the previous frame's velocity carries the upper body's
+            # iterate most of the way (inside the speed box: the previous frame was), so
+            # fewer steps converge. The base and legs stay: moving them would move the feet.
+            v = (q[7:] - q_before[7:]) * settings.warm_start
+            v[leg_cols] = 0.0
+            q[7:] += v
+            qj = q[7:]
+            np.minimum(np.maximum(qj, jlo, out=qj), jhi, out=qj)
+            lin_q = False
+        q_before = None if first else q_last
         it = 0
         last_step = np.inf
         # Task weights of this frame (the feet's depend on contact and root), the same
@@ -415,8 +444,10 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
         wcol = wvec[:, None]
         root_slot = slot_of[tasks[current_root].fid] if current_root >= 0 and not first else -1
         while True:
-            computeJ(model, data, q)
-            update(model, data)
+            if not lin_q:
+                computeJ(model, data, q)
+                update(model, data)
+                lin_q = True
             if strict and not first and it >= 1 and (it >= iterations
                                                       or last_step < settings.step_tolerance):
                 # Judge the frame on its result, not on the last linearisation.
@@ -431,7 +462,9 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
             tr_k = tr if not strict or it <= iterations else tr * 0.6 ** (it - iterations)
             # Every frame Jacobian and placement of this linearisation, each fetched once;
             # the task rows are then gathered from them in a few array operations with
-            # the same arithmetic per entry as a task-by-task assembly.
+            # the same arithmetic per entry as a task-by-task assembly. (a.dot(b) below is
+            # a @ b, the same BLAS call, in a third of its call overhead on these small
+            # arrays; np.minimum(np.maximum()) is np.clip without its Python wrappers.)
             Ms = [oMf[fid] for fid in slot_fids]
             Jall = [getJ(model, data, fid, LWA) for fid in slot_fids]
             Jflat = np.concatenate(Jall + [zero_jac])
@@ -440,7 +473,7 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
             if pos_tasks:
                 ebuf[pos_rows] = GP - (Tall[pos_slot] - Tall[pos_rel])
             for ti, rr, s_ in rot_tasks:
-                ebuf[rr:rr + 3] = log3(gr[ti] @ Ms[s_].rotation.T)
+                ebuf[rr:rr + 3] = log3(gr[ti].dot(Ms[s_].rotation.T))
             np.multiply(ebuf, wvec, out=b[:r_tasks])
             r = r_tasks
             # The floor is a hard constraint on every sole corner of a foot that is not
@@ -452,7 +485,7 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
                 if s_ == root_slot:
                     continue
                 M = Ms[s_]
-                world = corners @ M.rotation.T
+                world = corners.dot(M.rotation.T)
                 z = world[:, 2] + M.translation[2]
                 near = (z < watch).nonzero()[0]
                 c = near.size
@@ -480,13 +513,13 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
             if rt >= 0:
                 M = Ms[root_slot]
                 Jc = Jall[root_slot]
-                ec = np.concatenate([gp[rt] - M.translation, log3(gr[rt] @ M.rotation.T)])
+                ec = np.concatenate([gp[rt] - M.translation, log3(gr[rt].dot(M.rotation.T))])
                 root_off = float(np.abs(ec[:3]).max())
-                np.clip(ec, -corr, corr, out=ec)
+                np.minimum(np.maximum(ec, neg_corr, out=ec), corr, out=ec)   # np.clip, fewer calls
                 # dq_base = t0 + T dq_joints keeps the root foot on its pin (to first order).
                 P = _inv(Jc[:, :6])
-                T = -P @ Jc[:, 6:]
-                t0 = P @ ec
+                T = (-P).dot(Jc[:, 6:])
+                t0 = P.dot(ec)
             else:
                 if first:
                     lo[:6], hi[:6] = -0.2, 0.2
@@ -505,32 +538,34 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
                 br = b[:r + na]
                 if rt >= 0:
                     Ab = Ar[:, :6]
-                    Aj = Ar[:, 6:] + Ab @ T
-                    bj = br - Ab @ t0
-                    H = Aj.T @ Aj
+                    Aj = Ar[:, 6:] + Ab.dot(T)
+                    bj = br - Ab.dot(t0)
+                    H = Aj.T.dot(Aj)
                     H.ravel()[::n + 1] += reg_j
-                    g = Aj.T @ bj + post
+                    g = Aj.T.dot(bj) + post
                     dqj, active_j, solves = qp(H, g, lo_j, hi_j, active[6:], **qp_args)
                     active[6:] = active_j
                     active[:6] = 0
-                    dq = np.concatenate([t0 + T @ dqj, dqj])
+                    dq = np.concatenate([t0 + T.dot(dqj), dqj])
                 else:
-                    H = Ar.T @ Ar
+                    H = Ar.T.dot(Ar)
                     H.ravel()[::nv + 1] += reg
-                    g = Ar.T @ br
+                    g = Ar.T.dot(br)
                     g[6:] += post
                     dq, active, solves = qp(H, g, lo, hi, active, **qp_args)
                 total_solves += solves
                 if m == 0:
                     break
-                new = (floor_z[:m] + floor_a[:m] @ dq < -1e-5) & ~on
+                new = (floor_z[:m] + floor_a[:m].dot(dq) < -1e-5) & ~on
                 if not new.any():
                     break
                 on |= new
             q = integrate(model, q, dq)
+            lin_q = False
             base_moved += dq[:6]
             # The joints are additive (1-dof revolute): clip away float drift exactly.
-            np.clip(q[7:], jlo, jhi, out=q[7:])
+            qj = q[7:]
+            np.minimum(np.maximum(qj, jlo, out=qj), jhi, out=qj)
             last_step = float(np.abs(dq).max())
             if strict and not first:
                 continue
@@ -547,6 +582,7 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
         floor_active[k] = floor_hit
         root_of[k] = current_root
         if progress is not None and (k % step_limit == 0 or k == F - 1):
+            lin_q = False   # the callback may use robot.data
             if progress(k + 1, F) is False:
                 raise Cancelled("retargeting cancelled")
     return IKResult(qfull=qfull, band_active=band_active, speed_active=speed_active,
