@@ -281,22 +281,25 @@ def initial_waist(times: np.ndarray, left_xy: np.ndarray, right_xy: np.ndarray,
     it was at the STEP's start) at each STEP's mid time, and the midpoint at the end."""
     t_last = float(times[-1])
     knots_t = [float(times[0])]
-    knots_p = [0.5 * (left_xy[0] + right_xy[0])]
-
-    def at(track, t):
-        return np.array([np.interp(t, times, track[:, k]) for k in range(2)])
-
-    for start_s, mid_s, foot in steps:
+    kept = []
+    for k, (start_s, mid_s, foot) in enumerate(steps):
         if not (knots_t[-1] + 1e-6 < mid_s < t_last - 1e-6):
             continue
-        support, other = (right_xy, left_xy) if foot == "left" else (left_xy, right_xy)
         knots_t.append(float(mid_s))
-        knots_p.append(at(support, start_s) * weight + at(other, start_s) * (1 - weight))
+        kept.append(k)
     knots_t.append(t_last)
-    knots_p.append(0.5 * (left_xy[-1] + right_xy[-1]))
+    first = 0.5 * (left_xy[0] + right_xy[0])
     if len(knots_t) < 2 or knots_t[-1] <= knots_t[0]:
-        return np.repeat(knots_p[:1], len(times), axis=0)
-    kp = np.array(knots_p)
+        return np.repeat(first[None], len(times), axis=0)
+    # the feet at every kept STEP's start, one interpolation per coordinate
+    start = np.array([steps[k][0] for k in kept], float)
+    lefty = np.array([steps[k][2] == "left" for k in kept], bool)[:, None]
+    at = {name: np.column_stack([np.interp(start, times, track[:, c]) for c in range(2)])
+          for name, track in (("left", left_xy), ("right", right_xy))}
+    support = np.where(lefty, at["right"], at["left"])
+    other = np.where(lefty, at["left"], at["right"])
+    kp = np.concatenate([first[None], support * weight + other * (1 - weight),
+                         (0.5 * (left_xy[-1] + right_xy[-1]))[None]])
     out = CubicSpline(knots_t, kp, bc_type="clamped")(times)
     # A clamped cubic through unevenly spaced knots (a long STAND next to quick steps)
     # can swing far past them (metres on the Bandai dance), leaving the waist off the

@@ -114,8 +114,11 @@ def lowering_weights(robot, base_rot: np.ndarray, q: np.ndarray, rate_hz: float,
                 raised = np.minimum(weight[:, c] + 0.5 * need + 0.02, 1.0)
                 demand[:, c] = np.where(over[:, j], np.maximum(demand[:, c], raised),
                                         demand[:, c])
-        weight = np.clip(gaussian_filter1d(
-            maximum_filter1d(demand, size=2 * reach + 1, axis=0, mode="nearest"),
+        # only the columns with a demand are filtered (the others stay exactly 0)
+        live = np.flatnonzero(demand.any(axis=0))
+        weight = np.zeros_like(demand)
+        weight[:, live] = np.clip(gaussian_filter1d(
+            maximum_filter1d(demand[:, live], size=2 * reach + 1, axis=0, mode="nearest"),
             sigma, axis=0, mode="nearest"), 0.0, 1.0)
         # Only frames whose blend changed need their torques again.
         changed = np.flatnonzero((np.abs(weight - previous) > 1e-9).any(axis=1))

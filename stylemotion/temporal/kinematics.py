@@ -25,6 +25,11 @@ from stylemotion.retarget.boxqp import solve_box_qp_batch
 from stylemotion.robot.capsules import LEG_COLLISION_PAIRS
 
 _AXES = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2}
+# The leg IK's box QP starts from the bounds the frame's previous QP ended on (fewer
+# linear solves). The minimiser is the same; only where it is degenerate (a joint
+# exactly at its bound with a zero multiplier) may the last bits differ from a cold
+# start (6.7e-16 rad on the Bandai dance, the report unchanged). False: cold starts.
+QP_WARM_START = True
 
 
 def axis_rotation(axis: int, angle: np.ndarray) -> np.ndarray:
@@ -93,13 +98,24 @@ def _to_cl(rot: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.moveaxis(rot, 0, -1))
 
 
-def _rotate_cols(A: np.ndarray, axis: int, c: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """A @ axis_rotation(axis, angle) for A (3, 3, F): only two columns change."""
+def _rotate_cols(A: np.ndarray, axis: int, c: np.ndarray, s: np.ndarray,
+                 out: np.ndarray | None = None) -> np.ndarray:
+    """A @ axis_rotation(axis, angle) for A (3, 3, F): only two columns change
+    (written into ``out`` if given; the products land in place, the same floats)."""
     i, j = _PLANES[axis]
-    out = np.empty_like(A)
+    if out is None:     # few frames (the leg IK): fewer numpy calls
+        out = np.empty_like(A)
+        out[:, axis] = A[:, axis]
+        out[:, i] = A[:, i] * c + A[:, j] * s
+        out[:, j] = A[:, j] * c - A[:, i] * s
+        return out
     out[:, axis] = A[:, axis]
-    out[:, i] = A[:, i] * c + A[:, j] * s
-    out[:, j] = A[:, j] * c - A[:, i] * s
+    tmp = A[:, j] * s
+    np.multiply(A[:, i], c, out=out[:, i])
+    out[:, i] += tmp
+    np.multiply(A[:, i], s, out=tmp)
+    np.multiply(A[:, j], c, out=out[:, j])
+    out[:, j] -= tmp
     return out
 
 
@@ -177,7 +193,7 @@ class BatchKinematics:
         for j in needed:
             par, col = self.parents[j], self.col[j]
             A, p[j] = _place(R[par], p[par], self.pl_rot_cl[j], self.pl_pos[j])
-            R[j] = _rotate_cols(A, self.axis[j], cos[col], sin[col])
+            _rotate_cols(A, self.axis[j], cos[col], sin[col], out=R[j])
         return R, p, needed
 
     def frame_poses(self, R, p, name: str):
@@ -278,6 +294,72 @@ class BatchKinematics:
         return (self.mass[links, None] * c).sum(axis=1) / self.mass[links].sum()
 
 
+def box_qp_warm(H, g, lo, hi, state, max_iter: int = 8, tol: float = 1e-12):
+    """stylemotion.retarget.boxqp.solve_box_qp_batch (block principal pivoting, Judice
+    and Pires' safeguard) started from a guess of the binding bounds, ``state`` (B, n)
+    int8 (-1 lo, +1 hi, 0 free): in the leg IK a frame held by a bound keeps the same
+    bounds from one Gauss-Newton step to the next, so one or two linear solves settle
+    it instead of four or five. The box QP's minimiser is unique (H is damped) and x
+    is the solve of the final active set, so the answer is the cold start's bit for
+    bit, except where the problem is degenerate (a variable at its bound with a zero
+    multiplier: either active set is optimal, the two x differ in the last bits).
+    Problems not settled after ``max_iter`` solves are finished by solve_box_qp_batch.
+    (The same loop as that function's, with a starting state: if boxqp grows one,
+    this can go.) Returns (x (B, n), final state (B, n))."""
+    B, n = g.shape
+    state = np.array(state, np.int8, copy=True)
+    x_out = np.empty((B, n))
+    best, grace = np.full(B, n + 1), np.full(B, 3)
+    gtol = tol + 1e-12 * (np.abs(g).max(axis=1) + np.abs(H).max(axis=(1, 2))
+                          * np.maximum(np.abs(lo).max(axis=1), np.abs(hi).max(axis=1)))
+    diag = np.arange(n)
+    todo = np.arange(B)
+    for _ in range(max_iter):
+        full = len(todo) == B
+        st = state if full else state[todo]
+        Ht, gt, lt, ht = (H, g, lo, hi) if full else (H[todo], g[todo], lo[todo], hi[todo])
+        at_lo, at_hi = st < 0, st > 0
+        free = ~(at_lo | at_hi)
+        xb = np.where(at_lo, lt, np.where(at_hi, ht, 0.0))
+        rhs = np.where(free, gt - np.einsum("bij,bj->bi", Ht, xb), xb)
+        M = Ht * (free[:, :, None] & free[:, None, :])
+        M[:, diag, diag] += ~free
+        x = np.linalg.solve(M, rhs[:, :, None])[:, :, 0]
+        grad = np.einsum("bij,bj->bi", Ht, x) - gt
+        below = free & (x < lt - tol)
+        above = free & (x > ht + tol)
+        gt_ = gtol[todo][:, None]
+        wrong = (at_lo & (grad < -gt_)) | (at_hi & (grad > gt_))
+        bad = below | above | wrong
+        count = bad.sum(axis=1)
+        ok = count == 0
+        x_out[todo[ok]] = x[ok]
+        b_t, g_t = best[todo], grace[todo]
+        better = count < b_t
+        spend = ~better & (g_t > 0)
+        murty = ~better & ~spend & ~ok
+        best[todo[better]] = count[better]
+        grace[todo[better]] = 3
+        grace[todo[spend]] -= 1
+        if murty.any():
+            last = n - 1 - np.argmax(bad[:, ::-1], axis=1)
+            only = np.zeros_like(bad)
+            only[np.arange(len(todo)), last] = True
+            only |= ~murty[:, None]
+            below, above, wrong = below & only, above & only, wrong & only
+        st = st.copy()
+        st[below] = -1
+        st[above] = 1
+        st[wrong] = 0
+        state[todo] = st
+        todo = todo[~ok]
+        if not len(todo):
+            return x_out, state
+    x, st, _ = solve_box_qp_batch(H[todo], g[todo], lo[todo], hi[todo])
+    x_out[todo], state[todo] = x, st
+    return x_out, state
+
+
 class LegIK:
     """Both legs' joints from base and foot poses, all frames at once."""
 
@@ -352,6 +434,34 @@ class LegIK:
             R = _rotate_cols(Rj, kin.axis[j], cos[k], sin[k])
         return np.matmul(fr.T, R), p + fp @ R, axes_w, pos_w
 
+    def _fk_both(self, Rb, pb, qleg, act, F, fancy=False):
+        """_fk of the stacked frames ``act`` (indices into both legs' frames, the left
+        leg's 0..F-1 first, then the right leg's F..2F-1) from the base poses Rb
+        (3, 3, F), pb (3, F): each leg's frames go through _fk exactly as a one-leg
+        solve sends them (its whole base arrays when all its frames are active, else
+        the active ones gathered; ``fancy`` always gathers): numpy's vector-matrix
+        product gives last bits that depend on the memory layout, and the refinement
+        loop downstream is sensitive to them. Returns (Rf, pf, axes (n, 3, M),
+        origins (n, 3, M))."""
+        nl = int(np.searchsorted(act, F))
+        parts = []
+        for side, idx in (("left", act[:nl]), ("right", act[nl:] - F)):
+            if not len(idx):
+                continue
+            q = qleg[idx + (0 if side == "left" else F)]
+            if len(idx) == F and not fancy:
+                parts.append(self._fk(side, Rb, pb, q))
+            else:
+                parts.append(self._fk(side, Rb[..., idx], pb[:, idx], q))
+        if len(parts) == 1:
+            Rf, pf, axes, origins = parts[0]
+            return Rf, pf, np.stack(axes), np.stack(origins)
+        (Rl, pl, al, ol), (Rr, pr, ar, orr) = parts
+        cat = np.concatenate
+        return (cat([Rl, Rr], axis=-1), cat([pl, pr], axis=-1),
+                cat([np.stack(al), np.stack(ar)], axis=-1),
+                cat([np.stack(ol), np.stack(orr)], axis=-1))
+
     def solve(self, base_pos, base_rot, foot_pos, foot_rot, q0, iterations: int = 8,
               tol: float = 1e-7, rot_weight=None):
         """q (F, N) with both legs' columns solved (others copied from q0); returns
@@ -359,7 +469,121 @@ class LegIK:
         is then +1 where a missed foot is beyond the leg's reach, -1 where it is too
         close (the leg cannot fold enough), 0 where it is reached. ``rot_weight``
         (F, 2), default 1: the weight of each foot's orientation against its position
-        (radians count as metres at 1)."""
+        (radians count as metres at 1).
+
+        Both legs iterate together, their frames stacked (each frame of each leg is
+        its own damped Gauss-Newton problem: one pass of numpy calls serves both)."""
+        chain_l, chain_r = self.legs["left"][0], self.legs["right"][0]
+        if len(chain_l) != len(chain_r):
+            return self._solve_each(base_pos, base_rot, foot_pos, foot_rot, q0, iterations,
+                                    tol, rot_weight)
+        q = np.array(q0, float, copy=True)
+        F = len(q)
+        resid = np.zeros((F, 2))
+        self.too_far = np.zeros((F, 2))
+        colsL, colsR = self.legs["left"][1], self.legs["right"][1]
+        n = len(colsL)
+        M = 2 * F
+        Rb, pb = _to_cl(base_rot), np.ascontiguousarray(np.asarray(base_pos).T)
+        lo = np.concatenate([np.broadcast_to(self.lo[colsL], (F, n)),
+                             np.broadcast_to(self.lo[colsR], (F, n))])
+        hi = np.concatenate([np.broadcast_to(self.hi[colsL], (F, n)),
+                             np.broadcast_to(self.hi[colsR], (F, n))])
+        qleg = np.clip(np.concatenate([q[:, colsL], q[:, colsR]]), lo, hi)
+        w_all = (None if rot_weight is None else
+                 np.concatenate([np.asarray(rot_weight, float)[:, 0],
+                                 np.asarray(rot_weight, float)[:, 1]]))
+        Pt = np.concatenate([np.asarray(foot_pos["left"]).T, np.asarray(foot_pos["right"]).T],
+                            axis=-1)
+        Rt = np.concatenate([_to_cl(foot_rot["left"]), _to_cl(foot_rot["right"])], axis=-1)
+        damping = 1e-6 * np.eye(n)
+        # Only the frames not yet converged are iterated (an active set): warm
+        # started, most frames are done after one or two steps.
+        act = np.arange(M)
+        stuck = np.zeros(M, int)
+        # foot and hip positions of the frames whose last FK was at their final q
+        # (converged), so that the closing FK below runs only on the others
+        pf_all, hip_all = np.empty((3, M)), np.empty((3, M))
+        stale = np.ones(M, bool)
+        qp_state, seen = np.zeros((M, n), np.int8), np.zeros(M, bool)
+        for it in range(iterations):
+            qa = qleg[act]
+            full = len(act) == M
+            Rf, pf, U, P = self._fk_both(Rb, pb, qleg, act, F)
+            Pa = Pt if full else Pt[:, act]
+            Ra = Rt if full else Rt[..., act]
+
+            def m(a, c):    # (Rt Rf^T)[a, c]
+                return (Ra[a] * Rf[c]).sum(axis=0)
+            e = np.concatenate([Pa - pf, 0.5 * np.stack([m(2, 1) - m(1, 2), m(0, 2) - m(2, 0),
+                                                          m(1, 0) - m(0, 1)])])
+            wa = None if w_all is None else (w_all if full else w_all[act])
+            if wa is not None:
+                e[3:] *= wa
+            err = np.abs(e).max(axis=0)
+            keep = err >= tol
+            if not keep.all():
+                done = act[~keep]
+                pf_all[:, done], hip_all[:, done] = pf[:, ~keep], P[0][:, ~keep]
+                stale[done] = False
+                if not keep.any():
+                    break
+                act, qa, pf, e = act[keep], qa[keep], pf[:, keep], e[:, keep]
+                wa = None if wa is None else wa[keep]
+                U, P = U[..., keep], P[..., keep]
+            # J (6, n, frames): the joint axes' cross products with the lever arms to
+            # the foot, all joints at once (the same products as one joint at a time)
+            J = np.empty((6, n, len(act)))
+            V = pf[None] - P
+            J[0] = U[:, 1] * V[:, 2] - U[:, 2] * V[:, 1]
+            J[1] = U[:, 2] * V[:, 0] - U[:, 0] * V[:, 2]
+            J[2] = U[:, 0] * V[:, 1] - U[:, 1] * V[:, 0]
+            J[3:] = np.swapaxes(U, 0, 1) if wa is None else np.swapaxes(U, 0, 1) * wa
+            H = np.einsum("ikf,ilf->fkl", J, J) + damping
+            g = np.einsum("ikf,if->fk", J, e)
+            dq = np.linalg.solve(H, g[:, :, None])[:, :, 0]
+            new = qa + dq
+            la, ha = (lo, hi) if len(act) == M else (lo[act], hi[act])
+            below, above = new < la, new > ha
+            out = np.flatnonzero((below | above).any(axis=1))
+            if len(out) and not QP_WARM_START:
+                x, _, _ = solve_box_qp_batch(H[out], g[out], la[out] - qa[out],
+                                             ha[out] - qa[out])
+                new[out] = qa[out] + x
+            elif len(out):    # a bound binds: the box QP (all such frames at once)
+                fo = act[out]
+                # started from the bounds this frame's last QP ended on, else from
+                # those the free step crosses
+                guess = np.where(seen[fo, None], qp_state[fo],
+                                 below[out].astype(np.int8) * -1 + above[out])
+                x, qp_state[fo] = box_qp_warm(H[out], g[out], la[out] - qa[out],
+                                              ha[out] - qa[out], guess)
+                seen[fo] = True
+                new[out] = qa[out] + x
+            new = np.clip(new, la, ha)
+            # a frame held by a bound that no longer moves is as good as it gets
+            moved = np.abs(new - qa).max(axis=1)
+            stuck[act] = np.where(moved < 1e-9, stuck[act] + 1, 0)
+            qleg[act] = new
+            stale[act] = True
+            act = act[stuck[act] < 2]
+            if not len(act):
+                break
+        redo = np.flatnonzero(stale)
+        if len(redo):
+            _, pf_r, _, P_r = self._fk_both(Rb, pb, qleg, redo, F, fancy=True)
+            pf_all[:, redo], hip_all[:, redo] = pf_r, P_r[0]
+        r = np.linalg.norm(Pt - pf_all, axis=0)
+        gap = np.linalg.norm(Pt - hip_all, axis=0) - np.linalg.norm(pf_all - hip_all, axis=0)
+        tf = np.where(r > 1e-4, np.sign(gap), 0.0)
+        resid[:, 0], resid[:, 1] = r[:F], r[F:]
+        self.too_far[:, 0], self.too_far[:, 1] = tf[:F], tf[F:]
+        q[:, colsL], q[:, colsR] = qleg[:F], qleg[F:]
+        return q, resid
+
+    def _solve_each(self, base_pos, base_rot, foot_pos, foot_rot, q0, iterations: int = 8,
+                    tol: float = 1e-7, rot_weight=None):
+        """solve for legs of different structure: one leg after the other."""
         q = np.array(q0, float, copy=True)
         resid = np.zeros((len(q), 2))
         self.too_far = np.zeros((len(q), 2))

@@ -73,7 +73,12 @@ class Feet:
     swing: np.ndarray    # (F,) 0 both down, 1 left swings, 2 right swings
 
     def rot(self, side):
-        return rot_z(self.yaw[side])
+        """(F, 3, 3) sole rotations (computed once per Feet: read-only)."""
+        cache = self.__dict__.setdefault("_rot", {})
+        if side not in cache:
+            cache[side] = rot_z(self.yaw[side])
+            cache[side].flags.writeable = False
+        return cache[side]
 
 
 def feet(plans: list[StepPlan], start_feet: dict, times: np.ndarray) -> Feet:
@@ -90,13 +95,18 @@ def feet(plans: list[StepPlan], start_feet: dict, times: np.ndarray) -> Feet:
     last = {"left": 0, "right": 0}
     ordered = sorted(plans, key=lambda p: p.t0)
     source = {side: (np.array(p, float), float(y)) for side, (p, y) in start_feet.items()}
+    # the other foot stands through a STEP's landing: no STEP of it spans that instant
+    is_left = np.array([o.foot == "left" for o in ordered], bool)
+    t0s = np.array([o.t0 for o in ordered], float)
+    tfs = np.array([o.tf for o in ordered], float)
+    spans = ((is_left[None, :] != is_left[:, None]) & (t0s[None, :] < tfs[:, None])
+             & (tfs[None, :] > tfs[:, None]))
+    others_down = ~spans.any(axis=1)
     for n_done, plan in enumerate(ordered):
         side = plan.foot
         other = "right" if side == "left" else "left"
         r0, y0 = cur[side]
-        # the other foot stands through this landing (no overlapping swing of it)
-        other_down = not any(o.foot == other and o.t0 < plan.tf and o.tf > plan.tf
-                             for o in ordered)
+        other_down = bool(others_down[n_done])
         target, target_yaw = _reachable_target(plan, r0, cur[other], source[other],
                                                other_down)
         source[side] = (np.asarray(plan.step.rf, float), float(plan.step.yawf))
@@ -108,8 +118,8 @@ def feet(plans: list[StepPlan], start_feet: dict, times: np.ndarray) -> Feet:
             yf0 = y0 + float(np.angle(np.exp(1j * (target_yaw - y0))))
             yf = y0 + plan.alpha * (yf0 - y0)
         plan.r0, plan.rf, plan.yaw0, plan.yawf = r0, rf, y0, yf
-        i0 = int(np.clip(np.ceil(plan.t0 / dt - 1e-9), 0, n))
-        i1 = int(np.clip(np.floor(plan.tf / dt + 1e-9), 0, n - 1))
+        i0 = int(min(max(np.ceil(plan.t0 / dt - 1e-9), 0), n))
+        i1 = int(min(max(np.floor(plan.tf / dt + 1e-9), 0), n - 1))
         pos[side][last[side]:i0] = r0
         yaw[side][last[side]:i0] = y0
         if i1 >= i0 and not plan.removed:
@@ -121,17 +131,17 @@ def feet(plans: list[StepPlan], start_feet: dict, times: np.ndarray) -> Feet:
                    rf.tobytes())
             cached = getattr(plan, "_swing", None)
             if cached is not None and cached[0] is times and cached[1] == key:
-                traj, yaw_seg = cached[2], cached[3]
+                traj, yaw_seg, inside = cached[2], cached[3], cached[4]
             else:
                 traj = swing_trajectory(plan.t0, r0, t1, r1, plan.tf, rf, t)
                 traj[:, 2] = np.maximum(traj[:, 2], 0.0)
                 u = (t - plan.t0) / max(plan.tf - plan.t0, 1e-9)
                 yaw_seg = y0 + (yf - y0) * _minjerk(u)
-                plan._swing = (times, key, traj, yaw_seg)
+                # in the air strictly between lift-off and landing
+                inside = (t > plan.t0 + 1e-9) & (t < plan.tf - 1e-9)
+                plan._swing = (times, key, traj, yaw_seg, inside)
             pos[side][i0:i1 + 1] = traj
             yaw[side][i0:i1 + 1] = yaw_seg
-            # in the air strictly between lift-off and landing
-            inside = (t > plan.t0 + 1e-9) & (t < plan.tf - 1e-9)
             k = 0 if side == "left" else 1
             contact[i0:i1 + 1, k] &= ~inside
             swing[i0:i1 + 1][inside] = 1 + k
@@ -153,7 +163,10 @@ def _reachable_target(plan: StepPlan, r0, other_now, other_source, other_down: b
     original target while the stride stays within the performer's."""
     target = np.asarray(plan.target, float)
     yaw = float(plan.step.yawf)
-    stride = float(np.linalg.norm((np.asarray(plan.step.rf) - plan.step.r0)[:2]))
+    stride = plan.__dict__.get("_stride")
+    if stride is None:      # the source STEP never changes
+        stride = plan._stride = float(np.linalg.norm((np.asarray(plan.step.rf)
+                                                      - plan.step.r0)[:2]))
     if not other_down or np.linalg.norm((target - r0)[:2]) <= stride + 1e-6:
         return target, yaw
     (p_now, y_now), (p_src, y_src) = other_now, other_source

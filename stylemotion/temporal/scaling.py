@@ -270,14 +270,38 @@ class _Plan:
     def feet(self):
         for plan, t in zip(self.steps, self.timeline.times):
             plan.t0, plan.tf = t
-        return lower.feet(self.steps, self.chor.start_feet, self.times)
+        feet = lower.feet(self.steps, self.chor.start_feet, self.times)
+        # what is derived from the feet (and the STEP plans feet() just filled) is
+        # computed once per rebuild: see _of_feet
+        self._latest_feet, self._feet_cache = feet, {}
+        return feet
+
+    def _of_feet(self, feet, name, make):
+        """make(), kept while ``feet`` is the latest rebuild (the STEP plans only
+        change through the refinement, which rebuilds the feet before they are used
+        again); for an older Feet it is computed afresh, as before."""
+        if feet is not getattr(self, "_latest_feet", None):
+            return make()
+        cache = self._feet_cache
+        if name not in cache:
+            value = make()
+            value.flags.writeable = False    # shared: nobody may change it in place
+            cache[name] = value
+        return cache[name]
+
+    def _squat_depth(self):
+        """middle.depth of the SQUAT plans, recomputed only when one of them changed."""
+        key = tuple((p.time_s, p.start_s, p.end_s, p.depth_m, p.removed) for p in self.squats)
+        cached = getattr(self, "_depth", None)
+        if cached is None or cached[0] != key:
+            cached = self._depth = (key, middle.depth(self.squats, self.times))
+        return cached[1]
 
     def base_height(self, feet=None):
         """The waist height: standing level, less the SQUATs' depth and the dips the
         loop dug; with ``feet``, also kept under the legs' reach over Algorithm 3.1's
         waist (a long stride needs a lower waist: a walk's double support), smoothly."""
-        z = target_z = (self.chor.standing_height_m - middle.depth(self.squats, self.times)
-                        - self.dip)
+        z = target_z = (self.chor.standing_height_m - self._squat_depth() - self.dip)
         if feet is None or not REACH_CEILING:
             return z
         cached = getattr(self, "_ceiling", None)
@@ -331,6 +355,9 @@ class _Plan:
                               "by": round(amount, 4)})
 
     def base_rotation(self, feet):
+        return self._of_feet(feet, "base_rotation", lambda: self._base_rotation(feet))
+
+    def _base_rotation(self, feet):
         yl, yr = feet.yaw["left"], feet.yaw["right"]
         d = yr - yl
         # the feet's mean heading; a circular mean where the yaws sit on branches
@@ -382,6 +409,9 @@ class _Plan:
         return lo, hi
 
     def initial_waist(self, feet):
+        return self._of_feet(feet, "initial_waist", lambda: self._initial_waist(feet))
+
+    def _initial_waist(self, feet):
         c = middle.sole_centres(feet, self.robot)
         steps = []
         for p in self.steps:
@@ -409,17 +439,19 @@ class _Plan:
         the next solve is left as it was."""
         base_pos = np.column_stack([waist_xy, self.base_height(feet)])
         base_rot = self.base_rotation(feet)
-        q0 = np.empty((len(self.times), self.robot.n_joints))
-        q0[:, self.upper_cols] = self.q_upper
-        q0[:, self.other_cols] = self.q_src[:, self.other_cols]
-        q0[:, self.leg_cols] = (self.q_prev[:, self.leg_cols] if self.q_prev is not None
-                                else self.q_src[:, self.leg_cols])
+        rows = slice(None) if window is None else window
+        n = len(self.times[rows])
+        q0 = np.empty((n, self.robot.n_joints))
+        q0[:, self.upper_cols] = self.q_upper[rows]
+        q0[:, self.other_cols] = self.q_src[rows][:, self.other_cols]
+        q0[:, self.leg_cols] = (self.q_prev[rows][:, self.leg_cols] if self.q_prev is not None
+                                else self.q_src[rows][:, self.leg_cols])
         foot_pos = feet.pos
         foot_rot = {s: feet.rot(s) for s in ("left", "right")}
         iterations = 8 if self.q_prev is not None else 20
         contact = feet.contact
         if window is not None:
-            base_pos, base_rot, q0 = base_pos[window], base_rot[window], q0[window]
+            base_pos, base_rot = base_pos[window], base_rot[window]
             foot_pos = {s: v[window] for s, v in foot_pos.items()}
             foot_rot = {s: v[window] for s, v in foot_rot.items()}
             contact = contact[window]
@@ -444,10 +476,13 @@ class _Plan:
         frames = np.flatnonzero(miss.any(axis=1))
         weight = np.ones((len(frames), 2))
         for s, side in enumerate(("left", "right")):
-            down = feet.contact[:, s]
-            if not down.any():
+            stance = feet.__dict__.setdefault("_stance_z", {})   # once per Feet
+            if side not in stance:
+                down = feet.contact[:, s]
+                stance[side] = float(np.median(feet.pos[side][down, 2])) if down.any() else None
+            stance_z = stance[side]
+            if stance_z is None:
                 continue
-            stance_z = float(np.median(feet.pos[side][down, 2]))
             clearance = foot_pos[side][frames, 2] - stance_z
             relaxed = np.clip(0.5 * (1.0 - clearance / SWING_TILT_CLEARANCE_M),
                               SWING_TILT_WEIGHT, 0.5)
@@ -468,11 +503,19 @@ class _Plan:
         # The filter moves only the waist horizontally and re-solves the legs: the
         # other links' share of the ZMP is computed once (BatchKinematics.zmp_split).
         legs = self.ik.legs["left"][0] + self.ik.legs["right"][0]
-        q0 = np.zeros((len(self.times), self.robot.n_joints))
-        q0[:, self.upper_cols] = self.q_upper
-        q0[:, self.other_cols] = self.q_src[:, self.other_cols]
-        split = self.kin.zmp_split(self.base_rotation(feet), self.base_height(feet), q0, legs,
-                                   1.0 / self.rate)
+        rot, height = self.base_rotation(feet), self.base_height(feet)
+        cached = getattr(self, "_split", None)
+        # the other links' share depends on the base rotation and height only (the
+        # upper body and the other joints are the plan's): kept while they are equal
+        if (cached is not None and np.array_equal(cached[0], rot)
+                and np.array_equal(cached[1], height)):
+            split = cached[2]
+        else:
+            q0 = np.zeros((len(self.times), self.robot.n_joints))
+            q0[:, self.upper_cols] = self.q_upper
+            q0[:, self.other_cols] = self.q_src[:, self.other_cols]
+            split = self.kin.zmp_split(rot, height, q0, legs, 1.0 / self.rate)
+            self._split = (rot.copy(), height.copy(), split)
         ends = [self.ik.legs[s][0][-1] for s in ("left", "right")]
 
         def zmp_of(waist_xy):
