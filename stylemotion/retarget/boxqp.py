@@ -113,13 +113,17 @@ def solve_box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
 
 
 def solve_box_qp_batch(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                       max_iter: int = 25, tol: float = 1e-12
-                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                       max_iter: int = 25, tol: float = 1e-12, state: np.ndarray | None = None,
+                       finish: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """solve_box_qp for B independent problems at once (H (B, n, n); g, lo, hi (B, n)),
-    started from no active bound. Each problem takes exactly the pivoting steps
+    started from no active bound, or from ``state`` (B, n) (-1 lo, +1 hi, 0 free: a
+    guess of the binding bounds, e.g. the last Gauss-Newton step's, which settles most
+    problems in one or two solves). Each problem takes exactly the pivoting steps
     solve_box_qp takes on it; one batched linear solve per step serves all of them
     (the batched leg IK has a few hundred such frames per pass; one Python call each
     cost more than the rest of the pass). Returns (x (B, n), active (B, n), solves (B,)).
+    Problems not settled in ``max_iter`` steps are finished one by one (bounded least
+    squares) or, with ``finish=False``, left with solves = max_iter + 1 (x undefined).
 
     The reduced system H_FF x_F = g_F - H_FB x_B of each problem is solved embedded in
     a full-size one whose bound rows are identity rows, so that problems with
@@ -127,9 +131,10 @@ def solve_box_qp_batch(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndar
     H, g = np.asarray(H, float), np.asarray(g, float)
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     B, n = g.shape
-    state = np.zeros((B, n), dtype=np.int8)
+    state = (np.zeros((B, n), dtype=np.int8) if state is None
+             else np.array(state, dtype=np.int8, copy=True))
     x_out = np.empty((B, n))
-    solves = np.full(B, max_iter)
+    solves = np.full(B, max_iter + 1)
     best, grace = np.full(B, n + 1), np.full(B, 3)
     gtol = tol + 1e-12 * (np.abs(g).max(axis=1) + np.abs(H).max(axis=(1, 2))
                           * np.maximum(np.abs(lo).max(axis=1), np.abs(hi).max(axis=1)))
@@ -175,6 +180,8 @@ def solve_box_qp_batch(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndar
         todo = todo[~ok]
         if not len(todo):
             return x_out, state, solves
+    if not finish:
+        return x_out, state, solves
     # Not settled (degenerate pivoting): the single-problem fallback, one by one.
     from scipy.optimize import lsq_linear
     for b in todo:

@@ -295,69 +295,20 @@ class BatchKinematics:
 
 
 def box_qp_warm(H, g, lo, hi, state, max_iter: int = 8, tol: float = 1e-12):
-    """stylemotion.retarget.boxqp.solve_box_qp_batch (block principal pivoting, Judice
-    and Pires' safeguard) started from a guess of the binding bounds, ``state`` (B, n)
-    int8 (-1 lo, +1 hi, 0 free): in the leg IK a frame held by a bound keeps the same
-    bounds from one Gauss-Newton step to the next, so one or two linear solves settle
-    it instead of four or five. The box QP's minimiser is unique (H is damped) and x
-    is the solve of the final active set, so the answer is the cold start's bit for
-    bit, except where the problem is degenerate (a variable at its bound with a zero
-    multiplier: either active set is optimal, the two x differ in the last bits).
-    Problems not settled after ``max_iter`` solves are finished by solve_box_qp_batch.
-    (The same loop as that function's, with a starting state: if boxqp grows one,
-    this can go.) Returns (x (B, n), final state (B, n))."""
-    B, n = g.shape
-    state = np.array(state, np.int8, copy=True)
-    x_out = np.empty((B, n))
-    best, grace = np.full(B, n + 1), np.full(B, 3)
-    gtol = tol + 1e-12 * (np.abs(g).max(axis=1) + np.abs(H).max(axis=(1, 2))
-                          * np.maximum(np.abs(lo).max(axis=1), np.abs(hi).max(axis=1)))
-    diag = np.arange(n)
-    todo = np.arange(B)
-    for _ in range(max_iter):
-        full = len(todo) == B
-        st = state if full else state[todo]
-        Ht, gt, lt, ht = (H, g, lo, hi) if full else (H[todo], g[todo], lo[todo], hi[todo])
-        at_lo, at_hi = st < 0, st > 0
-        free = ~(at_lo | at_hi)
-        xb = np.where(at_lo, lt, np.where(at_hi, ht, 0.0))
-        rhs = np.where(free, gt - np.einsum("bij,bj->bi", Ht, xb), xb)
-        M = Ht * (free[:, :, None] & free[:, None, :])
-        M[:, diag, diag] += ~free
-        x = np.linalg.solve(M, rhs[:, :, None])[:, :, 0]
-        grad = np.einsum("bij,bj->bi", Ht, x) - gt
-        below = free & (x < lt - tol)
-        above = free & (x > ht + tol)
-        gt_ = gtol[todo][:, None]
-        wrong = (at_lo & (grad < -gt_)) | (at_hi & (grad > gt_))
-        bad = below | above | wrong
-        count = bad.sum(axis=1)
-        ok = count == 0
-        x_out[todo[ok]] = x[ok]
-        b_t, g_t = best[todo], grace[todo]
-        better = count < b_t
-        spend = ~better & (g_t > 0)
-        murty = ~better & ~spend & ~ok
-        best[todo[better]] = count[better]
-        grace[todo[better]] = 3
-        grace[todo[spend]] -= 1
-        if murty.any():
-            last = n - 1 - np.argmax(bad[:, ::-1], axis=1)
-            only = np.zeros_like(bad)
-            only[np.arange(len(todo)), last] = True
-            only |= ~murty[:, None]
-            below, above, wrong = below & only, above & only, wrong & only
-        st = st.copy()
-        st[below] = -1
-        st[above] = 1
-        st[wrong] = 0
-        state[todo] = st
-        todo = todo[~ok]
-        if not len(todo):
-            return x_out, state
-    x, st, _ = solve_box_qp_batch(H[todo], g[todo], lo[todo], hi[todo])
-    x_out[todo], state[todo] = x, st
-    return x_out, state
+    """The batched box QP started from a guess of the binding bounds, ``state`` (B, n)
+    int8: in the leg IK a frame held by a bound keeps the same bounds from one
+    Gauss-Newton step to the next, so one or two linear solves settle it instead of
+    four or five. The minimiser is unique (H is damped) and x is the solve of the final
+    active set, so the answer is the cold start's bit for bit except where the problem
+    is degenerate (a variable at its bound with a zero multiplier). Problems not settled
+    after ``max_iter`` solves are solved again from a cold start.
+    Returns (x (B, n), final state (B, n))."""
+    x, state, solves = solve_box_qp_batch(H, g, lo, hi, max_iter=max_iter, tol=tol,
+                                          state=state, finish=False)
+    left = np.flatnonzero(solves > max_iter)
+    if len(left):
+        x[left], state[left], _ = solve_box_qp_batch(H[left], g[left], lo[left], hi[left])
+    return x, state
 
 
 class LegIK:
