@@ -155,3 +155,17 @@ def test_a_shrunk_step_is_not_caught_up_by_a_longer_one():
     plans = [lower.StepPlan(step=s, t0=0.5 + k, tf=1.0 + k) for k, s in enumerate(src)]
     lower.feet(plans, start, times)
     assert [p.rf[0] for p in plans] == pytest.approx([0.5, 1.0, 1.5])
+
+
+def test_the_zmp_filter_runs_when_a_fault_is_left_that_nothing_refines():
+    # bow_active on TALOS: the first pass leaves faults no refinement addresses (the
+    # upper body's time-local speed attenuation); the loop used to stop there without
+    # the ZMP filter, 46 cm outside the soles. Now the filter runs and the worst frame
+    # is 1.1 cm out (listed as an unfixed fault: the bound is 1 cm).
+    path = need_shared(BANDAI / "dataset-1_bow_active_001.bvh")
+    gen = pipeline.generate(pipeline.project_from_input(path, robot="talos"), tempo=1.0,
+                            robot="talos")
+    assert gen.report["zmp_filter_rms_m"], "the ZMP filter did not run"
+    assert gen.report["zmp_min_margin_m"] > -0.02
+    left = [f for f in gen.report["faults"] if not f["fixed"]]
+    assert all(f["kind"] == "zmp" for f in left)

@@ -795,8 +795,12 @@ def scale(choreography, robot, tempo, method: str = "styles", progress=None,
             zmp_on = True          # faults gone: now the ZMP filter, then inspect again
             continue
         if not _refine(plan, ins, feet, iteration):
-            stopped = f"nothing left to refine after {iterations} iterations"
-            break
+            if zmp_on:
+                stopped = f"nothing left to refine after {iterations} iterations"
+                break
+            # faults left that nothing refines (an arm too fast, a held STAND): the
+            # balance still applies, and what it moves is inspected and refined again
+            zmp_on = True
     else:
         if not (ins.clean and zmp_on):
             stopped = f"iteration cap {cap} reached with faults left"
