@@ -154,6 +154,9 @@ def sole_centres(feet, robot) -> dict:
     return out
 
 
+ZMP_ERROR_CAP_M = 0.5   # the largest ZMP error per frame the waist filter corrects
+
+
 def compensate(waist_xy, zmp_of, desired, com_height, dt, iterations: int = 4,
                tol_m: float = 0.002, warm=None):
     """balance.compensate_waist's passes (Nishiwaki: measure the whole-body ZMP, remove
@@ -165,8 +168,16 @@ def compensate(waist_xy, zmp_of, desired, com_height, dt, iterations: int = 4,
     then starts at the warm start's error. Returns (waist_xy, RMS error history)."""
     from stylemotion.balance import cart_table_correction
 
+    def error(z):
+        # a frame whose floor force nearly vanishes (the waist falling about as fast
+        # as gravity) has a ZMP metres or kilometres away: its error is bounded, so it
+        # neither swamps the RMS nor throws the cart-table correction off everywhere
+        e = np.where(np.isfinite(z), desired - z, 0.0)
+        norm = np.linalg.norm(e, axis=1, keepdims=True)
+        return e * np.minimum(1.0, ZMP_ERROR_CAP_M / np.maximum(norm, 1e-12))
+
     def err(z):
-        return float(np.sqrt(np.mean(np.sum((z - desired) ** 2, axis=1))))
+        return float(np.sqrt(np.mean(np.sum(error(z) ** 2, axis=1))))
 
     waist = np.asarray(waist_xy if warm is None else warm, float).copy()
     zmp = zmp_of(waist)
@@ -176,7 +187,7 @@ def compensate(waist_xy, zmp_of, desired, com_height, dt, iterations: int = 4,
     for _ in range(iterations):
         if best_rms < tol_m:
             break
-        trial = best + cart_table_correction(desired - zmp, com_height, dt)
+        trial = best + cart_table_correction(error(zmp), com_height, dt)
         z = zmp_of(trial)
         r = err(z)
         history.append(r)
