@@ -121,8 +121,9 @@ def test_a_walk_keeps_its_steps(walk):
 
 @pytest.mark.xfail(strict=True, reason="issue 5: a human walk's pace (1.2 m/s) is past both "
                    "robots' leg speeds; its shrunk, re-timed steps still leave the ZMP "
-                   "outside the soles at lift-offs (TALOS 86, G1 ~170 fault runs on "
-                   "walk_normal); strict, so it is promoted when it passes")
+                   "outside the soles (TALOS 57, G1 55 fault runs on walk_normal, at "
+                   "frames where the waist falls about as fast as gravity metres out); "
+                   "strict, so it is promoted when it passes")
 def test_a_walks_zmp_stays_inside_the_support_polygon(walk):
     contact = walk.motion.metadata["contact"]
     zmp = balance.zmp_from_motion(walk.motion, walk.robot)
