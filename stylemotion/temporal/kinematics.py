@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from stylemotion.defaults import GRAVITY
+from stylemotion.errors import StylemotionError
 from stylemotion.retarget.boxqp import solve_box_qp_batch
 from stylemotion.robot.capsules import LEG_COLLISION_PAIRS
 
@@ -323,6 +324,14 @@ class LegIK:
             chain = self.kin.chain(fj)
             cols = [self.kin.col[j] for j in chain]
             self.legs[side] = (chain, cols, fr, fp)
+        # both legs iterate together in solve(), frame stacked on frame
+        counts = {side: len(leg[0]) for side, leg in self.legs.items()}
+        if counts["left"] != counts["right"]:
+            raise StylemotionError(
+                f"robot {robot.name}: the legs' joint chains differ (left {counts['left']}, "
+                f"right {counts['right']} joints from the base to the foot frame); temporal "
+                "scaling needs mirrored legs: check the foot frames in robot.toml",
+                path=getattr(robot, "source", None))
         self.lo = robot.safe_lower.copy()
         self.hi = robot.safe_upper.copy()
         # a hair inside the band so CSV rounding can never cross it
@@ -424,10 +433,6 @@ class LegIK:
 
         Both legs iterate together, their frames stacked (each frame of each leg is
         its own damped Gauss-Newton problem: one pass of numpy calls serves both)."""
-        chain_l, chain_r = self.legs["left"][0], self.legs["right"][0]
-        if len(chain_l) != len(chain_r):
-            return self._solve_each(base_pos, base_rot, foot_pos, foot_rot, q0, iterations,
-                                    tol, rot_weight)
         q = np.array(q0, float, copy=True)
         F = len(q)
         resid = np.zeros((F, 2))
@@ -530,89 +535,6 @@ class LegIK:
         resid[:, 0], resid[:, 1] = r[:F], r[F:]
         self.too_far[:, 0], self.too_far[:, 1] = tf[:F], tf[F:]
         q[:, colsL], q[:, colsR] = qleg[:F], qleg[F:]
-        return q, resid
-
-    def _solve_each(self, base_pos, base_rot, foot_pos, foot_rot, q0, iterations: int = 8,
-                    tol: float = 1e-7, rot_weight=None):
-        """solve for legs of different structure: one leg after the other."""
-        q = np.array(q0, float, copy=True)
-        resid = np.zeros((len(q), 2))
-        self.too_far = np.zeros((len(q), 2))
-        Rb, pb = _to_cl(base_rot), np.ascontiguousarray(np.asarray(base_pos).T)
-        n = len(self.legs["left"][0])
-        damping = 1e-6 * np.eye(n)
-        for s, side in enumerate(("left", "right")):
-            chain, cols, fr, fp = self.legs[side]
-            lo, hi = self.lo[cols], self.hi[cols]
-            qleg = np.clip(q[:, cols], lo, hi)
-            w_all = None if rot_weight is None else np.asarray(rot_weight, float)[:, s]
-            Pt = np.ascontiguousarray(np.asarray(foot_pos[side]).T)
-            Rt = _to_cl(foot_rot[side])
-            # Only the frames not yet converged are iterated (an active set): warm
-            # started, most frames are done after one or two steps.
-            act = np.arange(len(q))
-            stuck = np.zeros(len(q), int)
-            # foot and hip positions of the frames whose last FK was at their final q
-            # (converged), so that the closing FK below runs only on the others
-            pf_all, hip_all = np.empty((3, len(q))), np.empty((3, len(q)))
-            stale = np.ones(len(q), bool)
-            for it in range(iterations):
-                qa = qleg[act]
-                full = len(act) == len(q)
-                Rf, pf, axes_w, pos_w = self._fk(side, Rb if full else Rb[..., act],
-                                                 pb if full else pb[:, act], qa)
-                Pa = Pt if full else Pt[:, act]
-                Ra = Rt if full else Rt[..., act]
-
-                def m(a, c):    # (Rt Rf^T)[a, c]
-                    return (Ra[a] * Rf[c]).sum(axis=0)
-                e = np.concatenate([Pa - pf, 0.5 * np.stack([m(2, 1) - m(1, 2), m(0, 2) - m(2, 0),
-                                                              m(1, 0) - m(0, 1)])])
-                wa = None if w_all is None else (w_all if full else w_all[act])
-                if wa is not None:
-                    e[3:] *= wa
-                err = np.abs(e).max(axis=0)
-                keep = err >= tol
-                done = act[~keep]
-                pf_all[:, done], hip_all[:, done] = pf[:, ~keep], pos_w[0][:, ~keep]
-                stale[done] = False
-                if not keep.any():
-                    break
-                if not keep.all():
-                    act, qa, pf, e = act[keep], qa[keep], pf[:, keep], e[:, keep]
-                    wa = None if wa is None else wa[keep]
-                    axes_w = [a[:, keep] for a in axes_w]
-                    pos_w = [p_[:, keep] for p_ in pos_w]
-                J = np.empty((6, n, len(act)))
-                for k in range(n):
-                    J[:3, k] = _cross_cl(axes_w[k], pf - pos_w[k])
-                    J[3:, k] = axes_w[k] if wa is None else axes_w[k] * wa
-                H = np.einsum("ikf,ilf->fkl", J, J) + damping
-                g = np.einsum("ikf,if->fk", J, e)
-                dq = np.linalg.solve(H, g[:, :, None])[:, :, 0]
-                new = qa + dq
-                out = np.flatnonzero(((new < lo) | (new > hi)).any(axis=1))
-                if len(out):    # a bound binds: the box QP (all such frames at once)
-                    x, _, _ = solve_box_qp_batch(H[out], g[out], lo - qa[out], hi - qa[out])
-                    new[out] = qa[out] + x
-                new = np.clip(new, lo, hi)
-                # a frame held by a bound that no longer moves is as good as it gets
-                moved = np.abs(new - qa).max(axis=1)
-                stuck[act] = np.where(moved < 1e-9, stuck[act] + 1, 0)
-                qleg[act] = new
-                stale[act] = True
-                act = act[stuck[act] < 2]
-                if not len(act):
-                    break
-            redo = np.flatnonzero(stale)
-            if len(redo):
-                _, pf_r, _, pos_r = self._fk(side, Rb[..., redo], pb[:, redo], qleg[redo])
-                pf_all[:, redo], hip_all[:, redo] = pf_r, pos_r[0]
-            pf, hip = pf_all, hip_all
-            resid[:, s] = np.linalg.norm(Pt - pf, axis=0)
-            gap = np.linalg.norm(Pt - hip, axis=0) - np.linalg.norm(pf - hip, axis=0)
-            self.too_far[:, s] = np.where(resid[:, s] > 1e-4, np.sign(gap), 0.0)
-            q[:, cols] = qleg
         return q, resid
 
 
