@@ -59,11 +59,6 @@ def resolve(plan, ins, feet) -> bool:
     changed = False
     done = set()
     n = len(plan.times)
-    # The last run whose Jacobian was not needed (no pair near the clearance): its
-    # rebuilds are skipped, but a rebuild leaves state behind (the STEP plans' rebuilt
-    # poses, the IK's too_far, the waist's reach lowering the report quotes), so if no
-    # later run rebuilds, its last rebuild is made after all (below).
-    pending = None
     for a, b in _runs(ins.collision_frames):
         f = a + int(np.argmin(ins.distances[a:b].min(axis=1)))
         j, which = _responsible(plan, f)
@@ -74,33 +69,22 @@ def resolve(plan, ins, feet) -> bool:
         frames = np.arange(a, b)
         window = (max(a - 2, 0), min(b + 2, n))
         d0 = _distances_at(plan, frames, window)
-        pending = None
         active = d0 < 4 * target
-        # skipped only once the one-time log of the pelvis turn is written (a rebuild
-        # could otherwise be the one to write it)
-        skip = not active.any() and getattr(plan, "_twist_logged", False)
-        name = "target" if which == "target" else "mid_shift"
+        if not active.any():
+            continue        # no pair near the clearance: no Jacobian needed
         J = np.zeros((len(d0), 2))
         for axis in range(2):
             delta = np.zeros(3)
             delta[axis] = EPS_M
-            # the parameter moved there and back as always (the same rounding)
             if which == "target":
                 sp.target = sp.target + delta
             else:
                 sp.mid_shift = sp.mid_shift + delta / max(sp.alpha, 1e-6)
-            if skip:
-                moved = getattr(sp, name)
-            else:
-                J[:, axis] = (_distances_at(plan, frames, window) - d0) / EPS_M
+            J[:, axis] = (_distances_at(plan, frames, window) - d0) / EPS_M
             if which == "target":
                 sp.target = sp.target - delta
             else:
                 sp.mid_shift = sp.mid_shift - delta / max(sp.alpha, 1e-6)
-        if skip:
-            pending = (sp, name, moved, getattr(sp, name), frames, window)
-        if not active.any():
-            continue
         Ja, da = J[active], d0[active]
         cons = {"type": "ineq", "fun": lambda x: da + Ja @ x - target, "jac": lambda x: Ja}
         res = minimize(lambda x: x @ x, np.zeros(2), jac=lambda x: 2 * x, constraints=[cons],
@@ -119,9 +103,4 @@ def resolve(plan, ins, feet) -> bool:
                           "by": [round(float(dr[0]), 4), round(float(dr[1]), 4)],
                           "min_distance_m": round(float(d0.min()), 4)})
         changed = True
-    if pending is not None:
-        sp, name, moved, final, frames, window = pending
-        setattr(sp, name, moved)
-        _distances_at(plan, frames, window)
-        setattr(sp, name, final)
     return changed
