@@ -304,8 +304,8 @@ class _Plan:
         z = target_z = (self.chor.standing_height_m - self._squat_depth() - self.dip)
         if feet is None or not REACH_CEILING:
             return z
-        cached = getattr(self, "_ceiling", None)
-        if cached is not None and cached[0] is feet and np.array_equal(cached[1], self.dip):
+        cached = getattr(self, "_ceiling", None)   # same feet, same squats and dips
+        if cached is not None and cached[0] is feet and np.array_equal(cached[1], target_z):
             return cached[2]
         ceiling = self.ik.reach_ceiling(self.initial_waist(feet), self.base_rotation(feet),
                                         feet.pos, {s: feet.rot(s) for s in ("left", "right")})
@@ -325,7 +325,7 @@ class _Plan:
                                       mode="nearest")
             z = np.minimum(z, eased)
             self.reach_lowering_m = float((target_z - z).max())
-        self._ceiling = (feet, self.dip.copy(), z)
+        self._ceiling = (feet, target_z.copy(), z)
         return z
 
     def lower_waist(self, frames, resid, too_far):
