@@ -71,14 +71,17 @@ class Feet:
     yaw: dict          # side -> (F,)
     contact: np.ndarray  # (F, 2) bool (left, right)
     swing: np.ndarray    # (F,) 0 both down, 1 left swings, 2 right swings
+    # values derived from these feet, computed once (sole rotations, stance heights)
+    derived: dict = field(default_factory=dict, repr=False, compare=False)
 
     def rot(self, side):
         """(F, 3, 3) sole rotations (computed once per Feet: read-only)."""
-        cache = self.__dict__.setdefault("_rot", {})
-        if side not in cache:
-            cache[side] = rot_z(self.yaw[side])
-            cache[side].flags.writeable = False
-        return cache[side]
+        key = ("rot", side)
+        if key not in self.derived:
+            rot = rot_z(self.yaw[side])
+            rot.flags.writeable = False
+            self.derived[key] = rot
+        return self.derived[key]
 
 
 def feet(plans: list[StepPlan], start_feet: dict, times: np.ndarray) -> Feet:
@@ -163,10 +166,7 @@ def _reachable_target(plan: StepPlan, r0, other_now, other_source, other_down: b
     original target while the stride stays within the performer's."""
     target = np.asarray(plan.target, float)
     yaw = float(plan.step.yawf)
-    stride = plan.__dict__.get("_stride")
-    if stride is None:      # the source STEP never changes
-        stride = plan._stride = float(np.linalg.norm((np.asarray(plan.step.rf)
-                                                      - plan.step.r0)[:2]))
+    stride = float(np.linalg.norm((np.asarray(plan.step.rf) - plan.step.r0)[:2]))
     if not other_down or np.linalg.norm((target - r0)[:2]) <= stride + 1e-6:
         return target, yaw
     (p_now, y_now), (p_src, y_src) = other_now, other_source

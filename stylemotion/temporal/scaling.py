@@ -476,11 +476,12 @@ class _Plan:
         frames = np.flatnonzero(miss.any(axis=1))
         weight = np.ones((len(frames), 2))
         for s, side in enumerate(("left", "right")):
-            stance = feet.__dict__.setdefault("_stance_z", {})   # once per Feet
-            if side not in stance:
+            key = ("stance_z", side)
+            if key not in feet.derived:
                 down = feet.contact[:, s]
-                stance[side] = float(np.median(feet.pos[side][down, 2])) if down.any() else None
-            stance_z = stance[side]
+                feet.derived[key] = (float(np.median(feet.pos[side][down, 2]))
+                                     if down.any() else None)
+            stance_z = feet.derived[key]
             if stance_z is None:
                 continue
             clearance = foot_pos[side][frames, 2] - stance_z
