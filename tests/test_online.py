@@ -238,3 +238,23 @@ def test_tempo_maps_reproduce_the_segment_tempi():
     tempi = [0.85, 0.85, 0.85, 0.85, 1.0, 1.0, 1.0, 1.2, 1.2, 1.2]
     assert list(segment_tempi(9, tempo_map_for(tempi))) == tempi
     assert [schedule_tempo(SCHEDULE, j) for j in range(10)] == tempi
+
+
+def test_a_window_lowers_the_arms_as_the_whole_dance_does(chor):
+    # The effort lowering of the source postures is the whole dance's, sliced to the
+    # window: a window plan neither searches for it again nor finds a different one
+    # at its edges (the lowering is smoothed over 0.4 s, which a cut would change).
+    from stylemotion.temporal.scaling import source_effort_weights
+    choreography, robot = chor
+    whole = source_effort_weights(choreography, robot)
+    assert whole is not None and whole[1].max() > 0.1      # TALOS's shoulders are lowered
+    gen = OnlineGenerator(choreography=choreography, robot=robot, window=True)
+    gen.next_segment(0.85)
+    sub, _, _, _ = gen._window_choreography(1, 1.0)
+    fraction, weights = sub.effort_weights
+    # the window's source frames are a slice of the dance's: find where it starts
+    src = choreography.source_motion.q
+    i0 = int(np.flatnonzero(np.all(src == sub.source_motion.q[0], axis=1))[0])
+    assert fraction == whole[0]
+    np.testing.assert_array_equal(weights, whole[1][i0:i0 + len(weights)])
+    assert len(weights) == sub.n_frames < choreography.n_frames

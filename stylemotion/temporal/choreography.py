@@ -87,6 +87,10 @@ class Choreography:
     source_motion: object          # the retargeted RobotMotion (baseline, other joints)
     modifications: list = field(default_factory=list)
     beats_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    # (effort fraction, (F, N) blend weights towards the default posture) of the source
+    # postures (temporal.effort), found once per choreography and reused at every tempo
+    # and by every on-line window (a window carries its slice); None until first needed
+    effort_weights: tuple | None = field(default=None, repr=False, compare=False)
 
     @property
     def n_frames(self) -> int:

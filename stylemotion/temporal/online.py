@@ -419,6 +419,7 @@ class OnlineGenerator:
         the grafted motion had them there (the last STAND state, §E). None when the
         window would be the whole dance (the full plan is used)."""
         from stylemotion.temporal.kinematics import BatchKinematics, quat_to_matrix, yaw_of
+        from stylemotion.temporal.scaling import source_effort_weights
 
         chor, rate = self.chor, self.rate
         tol = 2.0 / rate
@@ -468,7 +469,12 @@ class OnlineGenerator:
         src = RobotMotion(rate_hz=rate, base_pos=m.base_pos[i0:i1 + 1],
                           base_quat=m.base_quat[i0:i1 + 1], joint_names=m.joint_names,
                           q=m.q[i0:i1 + 1])
+        # the whole dance's effort lowering, sliced: a window lowers an arm exactly as
+        # the full plan does (and does not search for it again)
+        effort = source_effort_weights(chor, self.robot)
         sub = replace(chor, duration_s=span, steps=steps, stands=stands,
+                      effort_weights=None if effort is None
+                      else (effort[0], effort[1][i0:i1 + 1]),
                       squats=squats, keyposes_s=np.asarray(kp, float),
                       upper=_ShiftedSpline(chor.upper, lo, hi),
                       base_rot=chor.base_rot[i0:i1 + 1], heading=chor.heading[i0:i1 + 1],

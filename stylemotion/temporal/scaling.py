@@ -80,6 +80,24 @@ def tools(robot):
     return _TOOLS[key]
 
 
+def source_effort_weights(chor, robot) -> tuple | None:
+    """(fraction, (F, N) weights) lowering the source postures' upper body within
+    ``fraction`` of the effort limits (effort.lowering_weights; [temporal]
+    effort_fraction in robot.toml, 0 turns it off: None), cached on the choreography."""
+    fraction = float(robot.config.get("temporal", {}).get("effort_fraction",
+                                                          effort.EFFORT_FRACTION))
+    if fraction <= 0:
+        return None
+    cache = chor.effort_weights
+    if cache is None or cache[0] != fraction:
+        m = chor.source_motion
+        cols = [list(robot.joint_names).index(j) for j in chor.upper.joint_names]
+        cache = (fraction, effort.lowering_weights(robot, chor.base_rot, m.q, m.rate_hz,
+                                                   cols, fraction))
+        chor.effort_weights = cache
+    return cache
+
+
 # ------------------------------------------------------------------ the state
 
 
@@ -186,17 +204,11 @@ class _Plan:
         it off). The lowering is found on the source postures, once per choreography,
         and follows the warp: the same at every tempo (keypose postures kept); a
         second pass catches what the layer attenuation moved at this tempo."""
-        fraction = float(self.robot.config.get("temporal", {}).get(
-            "effort_fraction", effort.EFFORT_FRACTION))
-        if fraction <= 0:
+        cache = source_effort_weights(self.chor, self.robot)
+        if cache is None:
             return
+        fraction, w_src = cache
         robot, cols, m = self.robot, self.upper_cols, self.chor.source_motion
-        cache = getattr(self.chor, "effort_weights", None)
-        if cache is None or cache[0] != fraction:
-            cache = (fraction, effort.lowering_weights(robot, self.chor.base_rot, m.q,
-                                                       m.rate_hz, cols, fraction))
-            self.chor.effort_weights = cache
-        w_src = cache[1]
         if not w_src.any():
             return
         q = self.q_src.copy()
