@@ -112,8 +112,11 @@ def _hand_errors(details, hand):
     pytest.param("talos", marks=pytest.mark.xfail(
         strict=True, reason="issue 3 open: after fast hand moves TALOS's arms jam with 3-4 "
         "joints at their band edges in the wrong humeral rotation (hand p90 35/30 cm off "
-        "where reachable; 26/21 cm even with 10x arm speed and the full URDF range, so not "
-        "the bounds alone); strict, so it is promoted the day it passes")),
+        "where reachable). Each target is reachable inside the band frame by frame, but "
+        "not in time under TALOS's arm speed bound: a whole-trajectory arm plan (SQP, the "
+        "speed bound a hard constraint, hand only) still leaves 20/6.7 cm, and pulled "
+        "towards it the IK gets 19/5.7 cm while the Bandai dance gets worse; strict, so it "
+        "is promoted the day it passes")),
     "g1"])
 def test_folk_dance_hands_within_5cm_where_reachable(name, folk_runs, robots):
     motion, details, _ = folk_runs[name]
