@@ -158,9 +158,11 @@ def _repin(target, start: int, end: int, placement, runs) -> None:
         target.rot[end + 1:stop] = rot_z((1 - u) * d_yaw) @ target.rot[end + 1:stop]
 
 
-def _held(oMf, tasks, stance, root, gp, feet, corners, settings) -> bool:
+def _held(oMf, tasks, stance, root, gp, feet, corners, settings, pelvis_fid=-1,
+          body_floor=None) -> bool:
     """Strict contacts: the root foot on its goal, the other stance feet within
-    hold_tolerance of theirs (horizontally), no sole corner below the floor."""
+    hold_tolerance of theirs (horizontally), no sole corner below the floor and the
+    pelvis not below ``body_floor`` (each by more than floor_tolerance)."""
     for i in stance:
         e = gp[i] - oMf[tasks[i].fid].translation
         if i == root:
@@ -172,8 +174,15 @@ def _held(oMf, tasks, stance, root, gp, feet, corners, settings) -> bool:
         M = oMf[fid]
         if float(corners.dot(M.rotation[2]).min()) + M.translation[2] < -settings.floor_tolerance:
             return False
+    if body_floor is not None and pelvis_fid >= 0 and \
+            oMf[pelvis_fid].translation[2] < body_floor - settings.floor_tolerance:
+        return False
     return True
 
+
+
+# A pelvis this close to its floor has each step checked on the real placements.
+PELVIS_PROBE_M = 0.1
 
 
 class _Task:
@@ -331,6 +340,7 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
     ebuf = np.empty(r_tasks)
     feet_slots = [slot_of[fid] for fid in feet]
     pelvis_slot = slot_of.get(pelvis_fid, -1)
+    probe = model.createData()      # placements of a trial step (the pelvis floor)
     reg_j = reg[6:].copy()
 
     q_before = None   # the solution two frames back (for the warm start)
@@ -451,7 +461,8 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
             if strict and not first and it >= 1 and (it >= iterations
                                                       or last_step < settings.step_tolerance):
                 # Judge the frame on its result, not on the last linearisation.
-                if _held(oMf, tasks, stance, current_root, gp, feet, corners, settings):
+                if _held(oMf, tasks, stance, current_root, gp, feet, corners, settings,
+                         pelvis_fid, body_floor):
                     break
                 if it >= iterations + settings.strict_iterations:
                     unsettled[k] = True
@@ -560,6 +571,18 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
                 if not new.any():
                     break
                 on |= new
+            if body_floor is not None and pelvis_slot >= 0 and \
+                    Tall[pelvis_slot, 2] - body_floor < PELVIS_PROBE_M:
+                # The pelvis row is linearised: a step that turns the body a lot can fold
+                # it through the floor all the same (1.5 cm on the Bandai dance, beyond
+                # what the shrinking strict steps recover); such a step is halved.
+                z_now = Tall[pelvis_slot, 2]
+                for _half in range(4):
+                    pin.framesForwardKinematics(model, probe, integrate(model, q, dq))
+                    z_new = probe.oMf[pelvis_fid].translation[2]
+                    if z_new >= min(z_now, body_floor) - settings.floor_tolerance:
+                        break
+                    dq = 0.5 * dq
             q = integrate(model, q, dq)
             lin_q = False
             base_moved += dq[:6]
