@@ -198,6 +198,15 @@ class StyleProblem:
                             LIMIT_SLOTS // 2))
         return x0
 
+    def variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) of x: the key postures inside the chain's band, the timing
+        variables free."""
+        n = self.n_keys * self.nj
+        size = n + 2 * self.n_tasks
+        lb, ub = np.full(size, -np.inf), np.full(size, np.inf)
+        lb[:n], ub[:n] = np.tile(self.chain.lo, self.n_keys), np.tile(self.chain.hi, self.n_keys)
+        return lb, ub
+
     def unpack(self, x):
         key_q = x[:self.n_keys * self.nj].reshape(self.n_keys, self.nj)
         timing = x[self.n_keys * self.nj:].reshape(self.n_tasks, 2)
@@ -591,7 +600,21 @@ def _imitate(style, robot, goal_m, lambda_ring, lambda_limits, hard, drag, rate_
                             x_scale="jac", max_nfev=max_nfev or CONTINUATION[-1][1],
                             xtol=1e-6, ftol=1e-6)
         x, nfev = sol.x, nfev + int(sol.nfev)
-    info = {"method": "least_squares lm", "nfev": nfev, "status": int(sol.status),
+    method = "least_squares lm"
+    ev = problem.evaluate(x)
+    if (ev.angle_ratio > problem.band).any() or (ev.speed_ratio > problem.speed_bound).any():
+        # LM can also stall with the penalty still paying for a key posture beyond the
+        # band (a style asking for more than the robot has: player C's deep bend on
+        # TALOS's torso, LM's step collapsing though the gradient points inside): the
+        # key postures are boxed into the band and a bounded trust-region run (scipy's
+        # trf) goes on from there.
+        lb, ub = problem.variable_bounds()
+        sol = least_squares(problem.residuals, np.clip(x, lb, ub), jac=problem.jacobian,
+                            method="trf", bounds=(lb, ub), x_scale="jac",
+                            max_nfev=max_nfev or CONTINUATION[-1][1], xtol=1e-6, ftol=1e-6)
+        x, nfev = sol.x, nfev + int(sol.nfev)
+        method += ", then trf inside the band"
+    info = {"method": method, "nfev": nfev, "status": int(sol.status),
             "message": sol.message, "restarts": restarts}
     if hard:
         # Hard constraints (the thesis' future work): SLSQP on E_style alone with the
