@@ -107,12 +107,20 @@ def test_a_walk_keeps_its_legs_apart_inside_the_bounds(walk, tmp_path):
     assert shrunk, "the walk is too fast for the robot: its strides shrink"
 
 
-@pytest.mark.xfail(strict=True, reason="issue 5: at the performer's pace (0.5 s steps, "
-                   "1.2 m/s) 9 of the 11 steps are removed on both robots (the robot "
-                   "travels 0.1-0.2 m): the stance leg's speed from the waist's side-to-side "
-                   "ZMP shift does not shrink with the stride; strict, so it is promoted "
-                   "when it passes")
-def test_a_walk_keeps_its_steps(walk):
+def _g1_walk_open(request):
+    if request.node.callspec.params.get("walk") == "g1":
+        request.applymarker(pytest.mark.xfail(
+            strict=True, reason="issue 5: G1 keeps all 11 steps of walk_normal but its "
+            "strides shrink to 0.80 m of travel (TALOS 1.14 m): at the performer's pace "
+            "(0.5 s steps, 1.2 m/s) its legs' speed bound allows little more; strict, so "
+            "it is promoted when it passes"))
+
+
+def test_a_walk_keeps_its_steps(walk, request):
+    # At the performer's pace the strides shrink (Phase 3b) but the steps stay: 9 of 11
+    # were removed while the waist copied the retargeting's flung pelvis and a swinging
+    # foot's wobble (see test_the_waist_turns_as_the_performer_did below).
+    _g1_walk_open(request)
     removed = [m for m in walk.report["modifications"] if "step removed" in str(m.get("what"))]
     assert len(removed) <= 2, [m["task"] for m in removed]
     travel = np.linalg.norm(walk.motion.base_pos[-1, :2] - walk.motion.base_pos[0, :2])
@@ -121,9 +129,9 @@ def test_a_walk_keeps_its_steps(walk):
 
 @pytest.mark.xfail(strict=True, reason="issue 5: a human walk's pace (1.2 m/s) is past both "
                    "robots' leg speeds; its shrunk, re-timed steps still leave the ZMP "
-                   "outside the soles (TALOS 57, G1 55 fault runs on walk_normal, at "
-                   "frames where the waist falls about as fast as gravity metres out); "
-                   "strict, so it is promoted when it passes")
+                   "outside the soles on walk_normal: TALOS 2 fault runs, 3.1 cm out at "
+                   "worst; G1 30 runs, up to 0.7 m out (frames where the waist falls about "
+                   "as fast as gravity); strict, so it is promoted when it passes")
 def test_a_walks_zmp_stays_inside_the_support_polygon(walk):
     contact = walk.motion.metadata["contact"]
     zmp = balance.zmp_from_motion(walk.motion, walk.robot)
@@ -161,12 +169,83 @@ def test_a_shrunk_step_is_not_caught_up_by_a_longer_one():
 def test_the_zmp_filter_runs_when_a_fault_is_left_that_nothing_refines():
     # bow_active on TALOS: the first pass leaves faults no refinement addresses (the
     # upper body's time-local speed attenuation); the loop used to stop there without
-    # the ZMP filter, 46 cm outside the soles. Now the filter runs and the worst frame
-    # is 1.1 cm out (listed as an unfixed fault: the bound is 1 cm).
+    # the ZMP filter, 46 cm outside the soles. Then the filter ran and one frame stayed
+    # 1.1 cm out, where the pelvis tilt limit stopped the brisk bow within 30 ms; with
+    # the limit eased in time the ZMP stays inside, no fault left.
     path = need_shared(BANDAI / "dataset-1_bow_active_001.bvh")
     gen = pipeline.generate(pipeline.project_from_input(path, robot="talos"), tempo=1.0,
                             robot="talos")
     assert gen.report["zmp_filter_rms_m"], "the ZMP filter did not run"
-    assert gen.report["zmp_min_margin_m"] > -0.02
-    left = [f for f in gen.report["faults"] if not f["fixed"]]
-    assert all(f["kind"] == "zmp" for f in left)
+    assert gen.report["zmp_min_margin_m"] >= 0.0
+    assert not [f for f in gen.report["faults"] if not f["fixed"]]
+
+
+def test_the_pelvis_tilt_limit_eases_a_brisk_bow(monkeypatch):
+    # A pelvis pitching smoothly (minimum jerk) to 45 degrees: limited to the band
+    # without a kink. Briskly (3 rad/s at its fastest) the clip alone stops it within
+    # ~30 ms; eased, the waist's angular acceleration stays near the performer's own
+    # plus TILT_ACCEL. Slowly (0.3 rad/s) the tilt well below the knee stays the
+    # performer's.
+    from types import SimpleNamespace
+    from scipy.spatial.transform import Rotation
+    from stylemotion.temporal import scaling
+    rate, amax, top = 120.0, scaling.MAX_TILT_RAD, np.radians(45)
+    robot = load_robot("talos")
+
+    def limited(peak_speed, ease=True):
+        monkeypatch.setattr(scaling, "TILT_EASE", ease)
+        duration = 1.875 * top / peak_speed
+        t = np.arange(int((0.8 + duration) * rate)) / rate
+        pitch = top * lower._minjerk((t - 0.2) / duration)
+        plan = SimpleNamespace(robot=robot, rate=rate, mods=[],
+                               base_rot_src=Rotation.from_euler("y", pitch[:, None]).as_matrix())
+        scaling._Plan._limit_tilt(plan)
+        assert plan.mods and plan.mods[0]["what"].startswith("pelvis tilt limited")
+        return pitch, np.arccos(np.clip(plan.base_rot_src[:, 2, 2], -1, 1))
+
+    def peak_accel(track):
+        return float(np.abs(np.diff(track, 2)).max()) * rate ** 2
+
+    pitch, clipped = limited(3.0, ease=False)
+    _, eased = limited(3.0)
+    assert clipped.max() <= amax + 1e-9 and eased.max() <= amax + 1e-9
+    assert np.all(eased <= clipped + 1e-9)               # never beyond the clip
+    assert peak_accel(clipped) > 3 * peak_accel(pitch)   # the kink the clip makes
+    assert peak_accel(eased) <= peak_accel(pitch) + 1.5 * scaling.TILT_ACCEL
+    # the eased cut reaches 3 sigma (0.3 s) ahead of the knee (0.75 amax): 0.09 rad at
+    # 0.3 rad/s, so below 0.45 amax the tilt is untouched
+    pitch, tilt = limited(0.3)
+    below = pitch < 0.45 * amax
+    np.testing.assert_allclose(tilt[below], pitch[below], atol=1e-3)
+
+
+def test_the_waist_turns_as_the_performer_did():
+    # walk_normal on TALOS: the retargeting IK flings the pelvis (up to 12.5 rad/s)
+    # chasing swing feet its legs cannot follow; the choreography's waist is the
+    # performer's pelvis (1.8 rad/s at most), whose yaw relative to the feet is taken
+    # from swings turning as temporal scaling plans them.
+    from scipy.spatial.transform import Rotation
+    from stylemotion.temporal.choreography import _planned_yaw
+    from stylemotion.temporal.online import choreography_of
+    path = need_shared(BANDAI / "dataset-1_walk_normal_001.bvh")
+    chor, _ = choreography_of(pipeline.project_from_input(path, robot="talos"), "talos")
+    cap = load(path)
+
+    def spin(rot, rate):
+        r = Rotation.from_matrix(rot)
+        return (r[:-1].inv() * r[1:]).magnitude() * rate
+    ik = Rotation.from_quat(chor.source_motion.base_quat[:, [1, 2, 3, 0]]).as_matrix()
+    assert spin(ik, chor.rate_hz).max() > 5.0          # the IK's flung pelvis
+    pelvis = cap.orientations[:, cap.joint_names.index("pelvis")][:, [1, 2, 3, 0]]
+    performer = spin(Rotation.from_quat(pelvis).as_matrix(), cap.rate_hz).max()
+    assert spin(chor.base_rot, chor.rate_hz).max() <= 1.5 * performer
+    # a swing's in-air wobble is replaced by the planned turn; stance frames are kept
+    from types import SimpleNamespace
+    yaw = np.zeros(120)
+    yaw[40:80] = 0.3 * np.sin(np.linspace(0, 6 * np.pi, 40))
+    yaw[80:] = 0.2
+    step = SimpleNamespace(t0=39 / 120, tf=80 / 120, yaw0=0.0, yawf=0.2)
+    planned = _planned_yaw(yaw, [step], 120.0)
+    assert np.all(np.diff(planned[39:81]) >= -1e-12)   # turns one way, no wobble
+    np.testing.assert_array_equal(planned[:40], yaw[:40])
+    np.testing.assert_array_equal(planned[80:], yaw[80:])

@@ -186,4 +186,12 @@ def retarget_with_details(capture, robot, progress=None, *,
         "measures": {k: v for k, v in targets.measures.items()},
         "elapsed_s": elapsed,
     })
+    pelvis = next((t for t in targets.tasks if t.kind == "pelvis" and t.rot is not None), None)
+    if pelvis is not None:
+        # The base orientation the performer's pelvis asked for (the IK may trade it
+        # away at the capture's tempo, e.g. flinging the body after a swing foot its
+        # leg cannot follow): temporal scaling re-solves the legs at each tempo and
+        # takes its waist orientation from here (temporal.choreography).
+        placement = robot.model.frames[robot.frame_id(pelvis.frame)].placement.rotation
+        motion.metadata["base_rot_target"] = pelvis.rot @ placement.T
     return motion, retargeting

@@ -29,6 +29,7 @@ import numpy as np
 from stylemotion import defaults
 from stylemotion.errors import StylemotionError
 from stylemotion.temporal.kinematics import BatchKinematics, quat_to_matrix, yaw_of
+from stylemotion.temporal.lower import _minjerk as minimum_jerk
 
 
 @dataclass
@@ -95,6 +96,27 @@ class Choreography:
     @property
     def n_frames(self) -> int:
         return int(self.base_rot.shape[0])
+
+
+def _planned_yaw(yaw: np.ndarray, steps, rate: float) -> np.ndarray:
+    """A foot's yaw track (F,) with each of its STEPs' swings turning as temporal
+    scaling plans them (lift-off yaw to landing yaw, minimum jerk: lower.feet) instead
+    of as the retargeted foot turned in the air. The source heading is measured on
+    these, so that the waist, which keeps its yaw relative to the feet's heading,
+    does not copy a swinging foot's wobble (a walk's toe-out swing turned TALOS's
+    pelvis at 5 rad/s against feet whose STEPs had shrunk) and a STEP danced as the
+    performer did leaves the waist exactly the performer's."""
+    out = np.array(yaw, dtype=float)
+    times = np.arange(len(out)) / rate
+    for st in steps:
+        inside = (times > st.t0 + 1e-9) & (times < st.tf - 1e-9)
+        if not inside.any():
+            continue
+        y0 = st.yaw0
+        yf = y0 + float(np.angle(np.exp(1j * (st.yawf - y0))))
+        u = (times[inside] - st.t0) / max(st.tf - st.t0, 1e-9)
+        out[inside] = y0 + (yf - y0) * minimum_jerk(u)
+    return out
 
 
 def _unwrap_near(value: float, ref: float) -> float:
@@ -169,6 +191,15 @@ def build_choreography(sequence, source_motion, robot) -> Choreography:
     kin = BatchKinematics(robot)
     base_rot = quat_to_matrix(motion.base_quat)
     R, p = kin.joint_poses(motion.base_pos, base_rot, motion.q)
+    # The waist's orientation is the performer's (the retargeting's pelvis target), not
+    # the one the retargeting IK settled for at the capture's tempo: that IK trades it
+    # away where a leg at its speed bound cannot follow a swing foot (a walk's pelvis
+    # flung 0.2-0.45 rad within 40 ms, 12 rad/s, where the performer's turns 1.8 rad/s),
+    # and temporal scaling re-solves the legs at each tempo anyway. The feet above are
+    # the IK's (where the robot really stood).
+    wanted = motion.metadata.get("base_rot_target")
+    if wanted is not None and np.shape(wanted) == base_rot.shape:
+        base_rot = np.array(wanted, dtype=float)
     feet = {}
     for side in ("left", "right"):
         Rf, pf = kin.frame_poses(R, p, robot.role_frame(f"{side}_foot"))
@@ -243,7 +274,8 @@ def build_choreography(sequence, source_motion, robot) -> Choreography:
     stands = [(float(s.start_s), float(s.end_s)) for s in sequence.stands]
     # the feet's mean heading as a circular mean: the two unwrapped yaw tracks can sit
     # on branches 2 pi apart (a spin in the air), and their plain mean is then pi off
-    yl, yr = feet["left"][1], feet["right"][1]
+    yl, yr = (_planned_yaw(feet[side][1], [st for st in steps if st.foot == side], rate)
+              for side in ("left", "right"))
     heading = np.unwrap(yl + 0.5 * np.angle(np.exp(1j * (yr - yl))))
     _reanchor_after_unsupported(steps, sequence.unsupported, pos_at,
                                 lambda side, t: float(at(feet[side][1], t)), motion.duration_s)

@@ -60,6 +60,8 @@ ZMP_WARM_START = True     # the ZMP filter starts from the previous pass's corre
 # load (the CLI, the app and batch workers must write identical files).
 LOOP_BUDGET_PASSES = 12
 MAX_TILT_RAD = 0.35       # pelvis tilt off vertical a standing robot may take (20 deg)
+TILT_EASE = True          # False: the plain clip (the tests compare the two)
+TILT_ACCEL = 10.0         # rad/s^2: the eased tilt limit's angular acceleration
 
 
 @dataclass
@@ -250,7 +252,8 @@ class _Plan:
         lay down (held STANDs): a pelvis tilted 60-130 degrees off vertical cannot sit
         on standing legs. The tilt (roll/pitch, the swing of the base's z axis off the
         vertical) is soft-limited to [temporal] max_pelvis_tilt_rad (default
-        MAX_TILT_RAD), untouched below 3/4 of it; the turn about the vertical is kept."""
+        MAX_TILT_RAD), untouched below 3/4 of it where it tilts slowly (a brisk tilt is
+        slowed earlier, see TILT_ACCEL); the turn about the vertical is kept."""
         amax = float(self.robot.config.get("temporal", {}).get("max_pelvis_tilt_rad",
                                                                MAX_TILT_RAD))
         R = self.base_rot_src
@@ -262,6 +265,20 @@ class _Plan:
             return
         limited = angle.copy()
         limited[over] = knee + (amax - knee) * np.tanh((angle[over] - knee) / (amax - knee))
+        if TILT_EASE:
+            # The clip bends the tilt's track at the knee as sharply as the performer
+            # moves (a brisk bow's pelvis at 3 rad/s stops within 30 ms: a 3 cm ZMP
+            # spike): the tilt is scaled down by a factor eased in time, an envelope
+            # (widened minimum, then a Gaussian) that stays under the clip's, so the
+            # waist's angular acceleration stays under TILT_ACCEL (rad/s^2).
+            scale = np.divide(limited, angle, out=np.ones_like(angle), where=angle > 1e-12)
+            # a Gaussian-eased cut of depth D peaks at 0.242 D / sigma^2 (base_height)
+            depth = float((angle - limited).max())
+            sigma = max(0.05, np.sqrt(0.242 * depth / TILT_ACCEL)) * self.rate
+            width = int(6 * sigma) | 1
+            eased = gaussian_filter1d(minimum_filter1d(scale, width, mode="nearest"), sigma,
+                                      mode="nearest")
+            limited = angle * np.clip(np.minimum(scale, eased), 0.0, 1.0)
         axis = np.column_stack([-bz[:, 1], bz[:, 0], np.zeros(len(bz))])   # z x bz
         norm = np.linalg.norm(axis, axis=1)
         # a tilt beyond 90 degrees about an undefined axis (bz straight down) keeps x
