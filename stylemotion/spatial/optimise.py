@@ -561,6 +561,17 @@ class StyleProblem:
                 "clearance": np.flatnonzero(clear.ravel())}
 
 
+def _excess(problem, ev) -> float:
+    """How far the sampled motion goes beyond the band or the speed bound (0 inside)."""
+    return max(float((ev.angle_ratio - problem.band).max()),
+               float((ev.speed_ratio - problem.speed_bound).max()), 0.0)
+
+
+def _ring_miss(problem, ev) -> float:
+    """The landing's distance to the goal (0 for a task without a ring)."""
+    return float(np.linalg.norm(ev.landing - problem.goal)) if problem.ring else 0.0
+
+
 def imitate(style: Style, robot, goal_m: float | None = 2.5, lambda_ring=None,
             lambda_limits=None, hard: bool = False, drag: float = 0.0,
             rate_hz: float = 120.0, max_nfev: int | None = None,
@@ -602,18 +613,25 @@ def _imitate(style, robot, goal_m, lambda_ring, lambda_limits, hard, drag, rate_
         x, nfev = sol.x, nfev + int(sol.nfev)
     method = "least_squares lm"
     ev = problem.evaluate(x)
-    if (ev.angle_ratio > problem.band).any() or (ev.speed_ratio > problem.speed_bound).any():
+    if _excess(problem, ev) > 0.0:
         # LM can also stall with the penalty still paying for a key posture beyond the
         # band (a style asking for more than the robot has: player C's deep bend on
         # TALOS's torso, LM's step collapsing though the gradient points inside): the
         # key postures are boxed into the band and a bounded trust-region run (scipy's
-        # trf) goes on from there.
+        # trf) goes on from there. Its answer is kept only if it is no further out of
+        # the bounds and its ring no further off the goal (beyond RING_TOL_M) than LM's.
         lb, ub = problem.variable_bounds()
-        sol = least_squares(problem.residuals, np.clip(x, lb, ub), jac=problem.jacobian,
-                            method="trf", bounds=(lb, ub), x_scale="jac",
-                            max_nfev=max_nfev or CONTINUATION[-1][1], xtol=1e-6, ftol=1e-6)
-        x, nfev = sol.x, nfev + int(sol.nfev)
-        method += ", then trf inside the band"
+        sol_trf = least_squares(problem.residuals, np.clip(x, lb, ub), jac=problem.jacobian,
+                                method="trf", bounds=(lb, ub), x_scale="jac",
+                                max_nfev=max_nfev or CONTINUATION[-1][1], xtol=1e-6, ftol=1e-6)
+        nfev += int(sol_trf.nfev)
+        ev_trf = problem.evaluate(sol_trf.x)
+        if _excess(problem, ev_trf) <= _excess(problem, ev) and \
+                _ring_miss(problem, ev_trf) <= max(RING_TOL_M, _ring_miss(problem, ev)):
+            x, sol = sol_trf.x, sol_trf
+            method += ", then trf inside the band"
+        else:
+            method += " (a bounded trf run tried, not kept)"
     info = {"method": method, "nfev": nfev, "status": int(sol.status),
             "message": sol.message, "restarts": restarts}
     if hard:
