@@ -105,6 +105,34 @@ def test_phase1_mnsi_keeps_anchors():
 # ----------------------------------------------------------------- the done-when list
 
 
+def test_collision_jacobian_moves_the_swing_foot_as_a_rebuild_would(setup):
+    """The collision QP's Jacobian moves only the swing foot (lower.swing_shift: the
+    swing spline's linearity) instead of rebuilding every frame per perturbation; the
+    move must be the rebuild's, for the landing and the middle point of every STEP."""
+    from stylemotion.temporal import collision, scaling
+    robot, chor = setup
+    plan = scaling._Plan(chor, robot, TimeWarp.build(chor.keyposes_s, chor.duration_s, 1.5))
+    before = plan.feet()
+    delta = np.array([0.013, -0.007, 0.0])
+    checked = 0
+    for sp in plan.steps:
+        frames = (plan.times >= sp.t0) & (plan.times < collision._next_start(plan, sp))
+        for which in ("target", "mid"):
+            moved = collision._displacement(plan, sp, which, plan.times[frames], [delta])[0]
+            saved = sp.target.copy(), sp.mid_shift.copy()
+            if which == "target":
+                sp.target = sp.target + delta
+            else:
+                sp.mid_shift = sp.mid_shift + delta / sp.alpha
+            rebuilt = plan.feet().pos[sp.foot][frames] - before.pos[sp.foot][frames]
+            sp.target, sp.mid_shift = saved
+            assert np.abs(moved - rebuilt).max() < 1e-12
+            if which == "mid":      # the middle point moves the swing by |delta| there
+                assert np.linalg.norm(rebuilt, axis=1).max() > 0.9 * np.linalg.norm(delta)
+            checked += 1
+    assert checked == 2 * len(plan.steps) >= 8
+
+
 @pytest.mark.parametrize("tempo", TEMPI)
 def test_bounds_hold_on_the_exported_csv(setup, results, tempo):
     robot, chor = setup

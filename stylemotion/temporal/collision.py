@@ -6,10 +6,18 @@ landing target (or, early in the swing, its middle point) is moved by dr solving
 
     minimise |dr|^2  subject to  d_p + J_d dr >= clearance   for every pair p,
 
-J_d the finite-difference Jacobian of the pair distances (closest frame of the run)
-with respect to the horizontal foot translation — the thesis' J_d dr <= C with
-C = clearance - d. A handful of constraints in two unknowns: scipy's SLSQP.
-The translation is written back into the STEP's skill parameters.
+d_p the pair's distance over the run and J_d its finite-difference Jacobian with respect
+to the horizontal foot translation, both on the motion as this pass's refinement left
+the plan (rebuilt once per pass: feet, Algorithm 3.1's waist, leg IK of the runs'
+frames) — the thesis' J_d dr <= C with C = clearance - d. The Jacobian moves only the
+swing foot (as the feet would be rebuilt, lower.swing_shift) and re-solves the legs' IK
+on each pair's closest frame of the run, the waist held: the waist's own answer to a
+landing point a centimetre away is left to the next pass's inspection (a whole rebuild
+per perturbation cost 2/3 of the Bandai dance's generate time; with Algorithm 3.1's
+waist following the landing, the Jacobian came 17 % instead of 23 % off the rebuild's
+and the Bandai figures no better, at twice the cost). A handful of constraints in two
+unknowns: scipy's SLSQP. The translation is written back into the STEP's skill
+parameters; a later run of the same pass sees the foot moved by the earlier ones.
 """
 from __future__ import annotations
 
@@ -17,6 +25,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from stylemotion import defaults
+from stylemotion.temporal import lower
 
 EPS_M = 0.01
 
@@ -42,49 +51,110 @@ def _responsible(plan, frame: int):
     return (best, "target") if best is not None else (None, None)
 
 
-def _distances_at(plan, frames, window):
-    """Min distance per pair over ``frames`` after rebuilding the motion."""
-    feet = plan.feet()
-    waist = plan.initial_waist(feet)
-    # the leg IK of the window's frames only (per frame, as a whole solve gives them)
-    base_pos, base_rot, q, _ = plan.solve(feet, waist, window=slice(window[0], window[1]))
-    R, p, _ = plan.kin.joint_poses_cl(base_pos, base_rot, q, joints=plan.caps.joints)
+def _next_start(plan, sp) -> float:
+    """When the foot of ``sp`` lifts off again (its next STEP kept), else infinity."""
+    later = [o.t0 for o in plan.steps if o is not sp and not o.removed and o.foot == sp.foot
+             and o.t0 >= sp.tf]
+    return min(later, default=np.inf)
+
+
+def _displacement(plan, sp, which, times, deltas) -> list:
+    """[(T, 3)] how far the foot of ``sp`` moves at ``times`` when its parameter moves
+    by each of ``deltas``: from lift-off until the foot's next STEP (what that STEP
+    does with a moved start is left to the next rebuild)."""
+    inside = (times >= sp.t0) & (times < _next_start(plan, sp))
+    out = [np.zeros((len(times), 3)) for _ in deltas]
+    if inside.any():
+        for o, moved in zip(out, lower.swing_shift(sp, times[inside], which, deltas)):
+            o[inside] = moved
+    return out
+
+
+def _distances_and_jacobians(plan, feet, problems) -> list:
+    """[(min distance per pair over the frames (P,), d of it / d dr (P, 2))] of each
+    problem (STEP, which, frames, feet positions there, (base_pos, base_rot, q) there):
+    the legs' IK of the frames (as a rebuild solves them, warm started from q) at those
+    feet and with the swing foot moved by EPS_M along x and y. All copies of all problems
+    go through one solve (each frame is its own IK problem), so the differences measure
+    the move alone."""
+    pos = {"left": [], "right": []}
+    base_pos, base_rot, q, at, sizes = [], [], [], [], []
+    for sp, which, frames, foot_pos, pose in problems:
+        m = len(frames)
+        sizes.append(m)
+        moved = _displacement(plan, sp, which, plan.times[frames],
+                              [np.eye(3)[k] * EPS_M for k in range(2)])
+        for s in ("left", "right"):
+            for k in range(3):
+                pos[s].append(foot_pos[s] + (moved[k - 1] if k and s == sp.foot else 0.0))
+        for k in range(3):
+            base_pos.append(pose[0])
+            base_rot.append(pose[1])
+            q.append(pose[2])
+            at.append(frames)
+    idx = np.concatenate(at)
+    pos = {s: np.concatenate(v) for s, v in pos.items()}
+    rot = {s: feet.rot(s)[idx] for s in ("left", "right")}
+    bp, br = np.concatenate(base_pos), np.concatenate(base_rot)
+    qq, resid = plan.ik.solve(bp, br, pos, rot, np.concatenate(q), iterations=8)
+    qq, _ = plan._relax_swing(feet, bp, br, pos, rot, feet.contact[idx], qq, resid)
+    R, p, _ = plan.kin.joint_poses_cl(bp, br, qq, joints=plan.caps.joints)
     d = plan.caps.distances_cl(R, p)
-    return d[frames - window[0]].min(axis=0)
+    out, row = [], 0
+    for m in sizes:
+        dm = d[row:row + 3 * m].reshape(3, m, -1).min(axis=1)
+        row += 3 * m
+        out.append((dm[0], (dm[1:] - dm[0]).T / EPS_M))
+    return out
 
 
 def resolve(plan, ins, feet) -> bool:
     clearance = defaults.LEG_CLEARANCE_M
     target = 2.0 * clearance
-    changed = False
-    done = set()
-    n = len(plan.times)
+    # the plan as this pass's refinement left it (durations, strides, dips)
+    now = plan.feet()
+    runs, done = [], set()
     for a, b in _runs(ins.collision_frames):
         f = a + int(np.argmin(ins.distances[a:b].min(axis=1)))
         j, which = _responsible(plan, f)
         if j is None or (j, which) in done:
             continue
         done.add((j, which))
-        sp = plan.steps[j]
-        frames = np.arange(a, b)
-        window = (max(a - 2, 0), min(b + 2, n))
-        d0 = _distances_at(plan, frames, window)
+        runs.append((a, b, j, which))
+    if not runs:
+        return False
+    frames = np.concatenate([np.arange(a, b) for a, b, _, _ in runs])
+    # the base and legs of the runs' frames only (the IK is per frame)
+    base_pos, base_rot, q, _ = plan.solve(now, plan.initial_waist(now), window=frames)
+    R, p, _ = plan.kin.joint_poses_cl(base_pos, base_rot, q, joints=plan.caps.joints)
+    d = plan.caps.distances_cl(R, p)
+    problems, row = [], 0
+    for a, b, j, which in runs:
+        # each pair's closest frame of the run: the minimum's derivative is the one there
+        rows = row + np.unique(np.argmin(d[row:row + b - a], axis=0))
+        row += b - a
+        fr = frames[rows]
+        problems.append((plan.steps[j], which, fr,
+                         {s: now.pos[s][fr].copy() for s in ("left", "right")},
+                         (base_pos[rows], base_rot[rows], q[rows])))
+    # every run's distances and Jacobian at once; a run whose foot an earlier run of
+    # this pass moved is solved again with that foot moved
+    first = _distances_and_jacobians(plan, now, problems)
+    changed = False
+    applied = []     # (STEP, which, dr) of this pass
+    for problem, (d0, J) in zip(problems, first):
+        sp, which, fr, foot_pos, pose = problem
+        moved = False
+        for other, how, by in applied:    # (its parameter already holds the move)
+            back = _displacement(plan, other, how, plan.times[fr], [-by])[0]
+            if back.any():
+                foot_pos[other.foot] -= back
+                moved = True
+        if moved:
+            d0, J = _distances_and_jacobians(plan, now, [(sp, which, fr, foot_pos, pose)])[0]
         active = d0 < 4 * target
         if not active.any():
-            continue        # no pair near the clearance: no Jacobian needed
-        J = np.zeros((len(d0), 2))
-        for axis in range(2):
-            delta = np.zeros(3)
-            delta[axis] = EPS_M
-            if which == "target":
-                sp.target = sp.target + delta
-            else:
-                sp.mid_shift = sp.mid_shift + delta / max(sp.alpha, 1e-6)
-            J[:, axis] = (_distances_at(plan, frames, window) - d0) / EPS_M
-            if which == "target":
-                sp.target = sp.target - delta
-            else:
-                sp.mid_shift = sp.mid_shift - delta / max(sp.alpha, 1e-6)
+            continue        # no pair near the clearance
         Ja, da = J[active], d0[active]
         cons = {"type": "ineq", "fun": lambda x: da + Ja @ x - target, "jac": lambda x: Ja}
         res = minimize(lambda x: x @ x, np.zeros(2), jac=lambda x: 2 * x, constraints=[cons],
@@ -98,6 +168,7 @@ def resolve(plan, ins, feet) -> bool:
             sp.target = sp.target + shift
         else:
             sp.mid_shift = sp.mid_shift + shift / max(sp.alpha, 1e-6)
+        applied.append((sp, which, shift))
         plan.mods.append({"task": sp.step.label, "phase": "collision",
                           "what": "landing point" if which == "target" else "middle point",
                           "by": [round(float(dr[0]), 4), round(float(dr[1]), 4)],

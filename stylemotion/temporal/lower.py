@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.interpolate import CubicSpline
 
 from stylemotion.tasks.steps import swing_trajectory
 from stylemotion.temporal.kinematics import rot_z
@@ -42,6 +43,9 @@ class StepPlan:
     rf: np.ndarray = None
     yaw0: float = 0.0
     yawf: float = 0.0
+    # what the landing was computed from (the other foot then, its source landing,
+    # whether it stood): swing_shift redoes the landing for a moved target
+    landing_from: tuple = field(default=None, repr=False)
 
     def __post_init__(self):
         if self.target is None:
@@ -121,6 +125,7 @@ def feet(plans: list[StepPlan], start_feet: dict, times: np.ndarray) -> Feet:
             yf0 = y0 + float(np.angle(np.exp(1j * (target_yaw - y0))))
             yf = y0 + plan.alpha * (yf0 - y0)
         plan.r0, plan.rf, plan.yaw0, plan.yawf = r0, rf, y0, yf
+        plan.landing_from = (cur[other], source[other], other_down)
         i0 = int(min(max(np.ceil(plan.t0 / dt - 1e-9), 0), n))
         i1 = int(min(max(np.floor(plan.tf / dt + 1e-9), 0), n - 1))
         pos[side][last[side]:i0] = r0
@@ -159,12 +164,48 @@ def feet(plans: list[StepPlan], start_feet: dict, times: np.ndarray) -> Feet:
     return Feet(pos=pos, yaw=yaw, contact=contact, swing=swing)
 
 
-def _reachable_target(plan: StepPlan, r0, other_now, other_source, other_down: bool):
+def swing_shift(plan: StepPlan, times: np.ndarray, which: str, deltas) -> list:
+    """[(T, 3)] how the foot of a STEP moves at ``times`` (inside its swing or after it,
+    before the foot's next STEP) when feet() rebuilds it with its landing target moved by
+    each of ``deltas`` (which = "target"; _reachable_target redone from what the
+    landing was computed from) or its middle point moved by it (which = "mid",
+    mid_shift += delta / alpha), the other STEPs as they are. The swing is a spline
+    through (r0, r1, rf) (swing_trajectory), linear in them: the move is the same
+    clamped spline through (0, dr1, drf), its two basis functions computed once."""
+    out = [np.zeros((len(times), 3)) for _ in deltas]
+    if plan.removed:
+        return out
+    r0, rf = plan.r0, plan.rf
+    t1, r1 = plan.middle(r0, rf)
+    t1 = min(max(t1, plan.t0 + 1e-6), plan.tf - 1e-6)     # as swing_trajectory
+    basis = CubicSpline([plan.t0, t1, plan.tf], np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]),
+                        bc_type="clamped", axis=0)(np.clip(times, plan.t0, plan.tf))
+    other_now, other_source, other_down = plan.landing_from
+    for k, delta in enumerate(deltas):
+        delta = np.asarray(delta, float)
+        if which == "target":
+            target, _ = _reachable_target(plan, r0, other_now, other_source, other_down,
+                                          target=plan.target + delta)
+            moved = r0 + plan.alpha * (target - r0)
+            moved[2] = 0.0
+            drf = moved - rf
+            dr1 = plan.middle(r0, moved)[1] - r1
+        else:
+            drf, dr1 = np.zeros(3), delta
+        # the height is untouched (a horizontal move; feet() clamps only z)
+        out[k] = basis[:, :1] * dr1 + basis[:, 1:] * drf
+        out[k][:, 2] = 0.0
+    return out
+
+
+def _reachable_target(plan: StepPlan, r0, other_now, other_source, other_down: bool,
+                      target=None):
     """(landing target, landing yaw) of a STEP starting from r0 (see the module doc):
     the original target when it is no farther than the performer's stride, otherwise
     the performer's landing relative to the standing other foot, moved toward the
-    original target while the stride stays within the performer's."""
-    target = np.asarray(plan.target, float)
+    original target while the stride stays within the performer's. ``target``: the
+    STEP's landing target if None."""
+    target = np.asarray(plan.target if target is None else target, float)
     yaw = float(plan.step.yawf)
     stride = float(np.linalg.norm((np.asarray(plan.step.rf) - plan.step.r0)[:2]))
     if not other_down or np.linalg.norm((target - r0)[:2]) <= stride + 1e-6:
