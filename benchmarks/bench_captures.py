@@ -1,5 +1,6 @@
 """Prints what temporal scaling leaves on every capture of a folder: the bounds, the
-ZMP margin, the closest leg capsules and the unfixed faults by kind, per robot.
+ZMP margin, the closest leg capsules, the unfixed faults by kind and the STEPs removed,
+per robot.
 
 Not a speed benchmark: a generalisation check on captures the suite does not pin
 down (the Bandai bows and walks, the C3D trials), so a change that helps one dance
@@ -49,10 +50,12 @@ def main() -> None:
             r = gen.report
             left = Counter(x["kind"] for x in r["faults"] if not x["fixed"])
             clean += not left
+            removed = sum("step removed" in str(m.get("what")) for m in r["modifications"])
             print(f"  {Path(f).name:42s} {r['duration_s']:5.1f} s  angle {r['max_angle_ratio']:.3f}"
                   f"  speed {r['max_velocity_ratio']:.3f}  ZMP margin {r['zmp_min_margin_m']:+8.3f} m"
                   f"  legs {r['min_leg_distance_m']:+.3f} m  unfixed "
-                  f"{dict(left) or 'none'}  ({time.perf_counter() - t:.1f} s)")
+                  f"{dict(left) or 'none'}, steps removed {removed}"
+                  f"  ({time.perf_counter() - t:.1f} s)")
         print(f"  {clean} of {len(files)} without an unfixed fault")
 
 
