@@ -15,19 +15,24 @@ import numpy as np
 
 
 
-def _public_solve1(a, b, signature=None):
+def _public_solve1(a, b):
     return np.linalg.solve(a, b)
 
 
 def _checked_solve1():
     """numpy.linalg.solve's own LAPACK gufunc (private: same bits without the argument
-    checks), if this numpy has it with the call signature used here and it agrees with
-    the public call on a test system; else the public call."""
+    checks), if this numpy has it and, called as here, it agrees with the public call
+    on a test system and fills its answer with NaN when LAPACK fails (a singular
+    system: see _lapack_failed); else the public call. It is called on float64 arrays
+    without numpy.linalg.solve's signature="dd->d": the ufunc then picks that same loop
+    itself, and parsing the signature string would cost a third of a 32-variable solve."""
     try:
         from numpy.linalg._umath_linalg import solve1
         a = np.array([[4.0, 1.0], [1.0, 3.0]])
         b = np.array([1.0, 2.0])
-        if np.array_equal(solve1(a, b, signature="dd->d"), np.linalg.solve(a, b)):
+        with np.errstate(all="ignore"):
+            singular = solve1(np.ones((2, 2)), b)
+        if np.array_equal(solve1(a, b), np.linalg.solve(a, b)) and np.isnan(singular).all():
             return solve1
     except Exception:   # pragma: no cover - another numpy: the public call
         pass
@@ -193,25 +198,26 @@ def solve_box_qp_batch(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndar
     return x_out, state, solves
 
 
-def _solve(M, rhs):
-    """numpy.linalg.solve(M, rhs) for a 1-D rhs, bit for bit: its LAPACK gufunc called
-    directly (numpy.linalg.solve spends most of its 5 us checking arguments; the IK
-    makes some 90,000 such solves a dance). A singular M (never seen: H is damped) goes
-    through numpy.linalg.solve, which raises as before."""
-    x = _solve1(M, rhs, signature="dd->d")
-    if not np.isfinite(x).all():
-        return np.linalg.solve(M, rhs)
-    return x
+# Call overhead, not arithmetic, is the cost of these 32-38 variable problems: the
+# helpers below use the cheapest numpy calls with the same result (np.count_nonzero
+# for .any(), which goes through a Python wrapper; the ndarray methods for the np.*
+# functions; a 0-d int8 zero for comparisons of the int8 state, which a Python int
+# would first convert).
+_ZERO8 = np.zeros((), dtype=np.int8)
 
 
-def _free_solution(H, g, x, fi, bi):
-    """The minimiser over the free variables ``fi`` with the bound ones ``bi`` held at x
-    (the same arithmetic as _solve_free, in fewer numpy calls)."""
-    rhs = g.take(fi)
-    Hf = H.take(fi, 0)
-    if bi.size:
-        rhs = rhs - Hf.take(bi, 1).dot(x.take(bi))
-    return _solve(Hf.take(fi, 1), rhs)
+def _finite(x) -> bool:
+    """np.isfinite(x).all(), in fewer calls."""
+    return np.count_nonzero(np.isfinite(x)) == x.size
+
+
+def _lapack_failed(x) -> bool:
+    """Whether numpy's LAPACK gufunc failed on the system whose answer is x: it then
+    fills x with NaN, so its first entry tells. (Any other non-finite answer is what
+    numpy.linalg.solve returns too, bit for bit, so only a failure needs the public
+    call, which raises.)"""
+    v = x.item(0)
+    return v != v
 
 
 def _gtol(H, g, lo, hi, tol):
@@ -223,23 +229,40 @@ def _primal_active_set(H, g, lo, hi, x, state, max_iter, tol, gtol):
     """Primal active-set method from a feasible ``x``: each step solves on the free set,
     walks towards that solution until a bound blocks (which then binds), or, when
     nothing blocks, frees the bound variable whose multiplier has the wrong sign. For a
-    positive definite H the cost falls at every step, so it cannot cycle."""
+    positive definite H the cost falls at every step, so it cannot cycle.
+
+    A bound variable sits exactly at its bound throughout (it is set there, and a step
+    is zero on it), so with lo <= hi only free ones can lie outside [lo - tol, hi + tol]:
+    the test runs on the whole vector, which needs fewer calls than on the free part."""
     lo_t, hi_t = lo - tol, hi + tol
     solves = 0
     for solves in range(1, max_iter + 1):
-        fi = (state == 0).nonzero()[0]
+        fi = np.logical_not(state).nonzero()[0]
         target = x.copy()
         if fi.size:
-            sol = _free_solution(H, g, x, fi, state.nonzero()[0])
+            # The minimiser over the free variables with the bound ones held at x: the
+            # arithmetic of _solve_free in fewer numpy calls, inline (as below), and
+            # numpy.linalg.solve's gufunc without its argument checks (numpy.linalg.solve
+            # spends most of its 5 us on them; some 90,000 solves a dance). A singular
+            # block (never seen: H is damped) goes through numpy.linalg.solve, which
+            # raises as before.
+            rhs = g.take(fi)
+            Hf = H.take(fi, 0)
+            bi = state.nonzero()[0]
+            if bi.size:
+                rhs = rhs - Hf.take(bi, 1).dot(x.take(bi))
+            Hff = Hf.take(fi, 1)
+            sol = _solve1(Hff, rhs)
+            if _lapack_failed(sol):
+                sol = np.linalg.solve(Hff, rhs)
             target[fi] = sol
-            over = ((sol < lo_t.take(fi)) | (sol > hi_t.take(fi))).nonzero()[0]
-            if over.size:
+            idx = ((target < lo_t) | (target > hi_t)).nonzero()[0]
+            if idx.size:
                 step = target - x
-                idx = fi[over]
                 s_i, x_i = step[idx], x[idx]
                 room = np.where(s_i < 0, lo[idx] - x_i, hi[idx] - x_i)
                 ratio = np.minimum(np.maximum(room / s_i, 0.0), 1.0)   # np.clip, in fewer calls
-                j = int(np.argmin(ratio))
+                j = int(ratio.argmin())
                 x = x + ratio[j] * step
                 block = idx[j]
                 if s_i[j] < 0:
@@ -250,7 +273,7 @@ def _primal_active_set(H, g, lo, hi, x, state, max_iter, tol, gtol):
         x = target
         # state * grad > 0: a bound variable's multiplier of the wrong sign (0 if free).
         wrong = state * (H.dot(x) - g)
-        j = int(np.argmax(wrong))
+        j = int(wrong.argmax())
         if wrong[j] <= gtol:
             np.clip(x, lo, hi, out=x)
             return x, state, solves, True
@@ -283,35 +306,38 @@ def solve_box_qp_hybrid(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.nda
     lo_t, hi_t = lo - tol, hi + tol
     solves = 0
     for solves in range(1, pivots + 1):
-        # The bound variables at their bounds (the free ones are overwritten below).
-        x = np.where(state < 0, lo, hi)
-        fi = (state == 0).nonzero()[0]
-        if fi.size:   # _free_solution, inline (the commonest path of the IK)
+        # The bound variables at their bounds (the free ones are overwritten below):
+        # np.where(state < 0, lo, hi), in cheaper calls.
+        x = hi.copy()
+        np.copyto(x, lo, where=np.less(state, _ZERO8))
+        fi = np.logical_not(state).nonzero()[0]
+        if fi.size:   # the free variables' minimiser (see _primal_active_set)
             rhs = g.take(fi)
             Hf = H.take(fi, 0)
             bi = state.nonzero()[0]
             if bi.size:
                 rhs = rhs - Hf.take(bi, 1).dot(x.take(bi))
-            x[fi] = _solve1(Hf.take(fi, 1), rhs, signature="dd->d")
-        grad = H.dot(x) - g
+            x[fi] = _solve1(Hf.take(fi, 1), rhs)
         # A bound variable sits at lo or hi (lo <= hi), so only free ones can be below
         # or above; state * grad > gtol is a multiplier of the wrong sign.
         below = x < lo_t
         above = x > hi_t
-        wrong = state * grad
-        if (wrong > tol).any():
+        wrong = state * (H.dot(x) - g)
+        wrong_tol = wrong > tol
+        if np.count_nonzero(wrong_tol):
             if gtol is None:
                 gtol = _gtol(H, g, lo, hi, tol)
-            wrong = wrong > gtol
+            wrong_tol = wrong > gtol
+        out = below | above
+        if not np.count_nonzero(out):
+            if not np.count_nonzero(wrong_tol):
+                if not _finite(x):   # a singular block (H not damped): as before
+                    return solve_box_qp(H, g, lo, hi, active, max_iter=pivots, tol=tol)
+                return x, state, solves
         else:
-            wrong = wrong > tol   # all False
-        if not (below | above | wrong).any():
-            if not np.isfinite(x).all():   # a singular block (H not damped): as before
-                return solve_box_qp(H, g, lo, hi, active, max_iter=pivots, tol=tol)
-            return x, state, solves
-        state[below] = -1
-        state[above] = 1
-        state[wrong] = 0
+            state[below] = -1
+            state[above] = 1
+        state[wrong_tol] = 0
     x = np.clip(x, lo, hi)
     state = np.where(x <= lo, -1, np.where(x >= hi, 1, 0)).astype(np.int8)
     if gtol is None:

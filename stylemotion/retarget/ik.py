@@ -34,7 +34,7 @@ from stylemotion.errors import Cancelled
 import pinocchio as pin
 
 from stylemotion.retarget import contacts as contact_mod
-from stylemotion.retarget.boxqp import solve_box_qp, solve_box_qp_hybrid
+from stylemotion.retarget.boxqp import _lapack_failed, solve_box_qp, solve_box_qp_hybrid
 from stylemotion.retarget.targets import rot_z, yaw_of
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -43,12 +43,15 @@ LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 def _checked_inv():
     """numpy.linalg.inv's own LAPACK gufunc (private: same bits without the argument
-    checks) if this numpy has it with this signature and it agrees with the public
-    call on a test matrix; else the public call (see boxqp._checked_solve1)."""
+    checks) if this numpy has it with this signature, it agrees with the public call
+    on a test matrix and fills its answer with NaN when LAPACK fails; else the public
+    call (see boxqp._checked_solve1)."""
     try:
         from numpy.linalg._umath_linalg import inv
         m = np.array([[4.0, 1.0], [1.0, 3.0]])
-        if np.array_equal(inv(m, signature="d->d"), np.linalg.inv(m)):
+        with np.errstate(all="ignore"):
+            singular = inv(np.ones((2, 2)), signature="d->d")
+        if np.array_equal(inv(m, signature="d->d"), np.linalg.inv(m)) and np.isnan(singular).all():
             return inv
     except Exception:   # pragma: no cover - another numpy: the public call
         pass
@@ -59,9 +62,9 @@ _inv_gufunc = _checked_inv()
 
 
 def _inv(M):
-    """numpy.linalg.inv(M), bit for bit, without its argument checks (see boxqp._solve)."""
+    """numpy.linalg.inv(M), bit for bit, without its argument checks (see boxqp._checked_solve1)."""
     out = _inv_gufunc(M, signature="d->d")
-    return out if np.isfinite(out).all() else np.linalg.inv(M)
+    return np.linalg.inv(M) if _lapack_failed(out) else out   # (raises as before)
 
 
 @dataclass
@@ -149,7 +152,9 @@ def _repin(target, start: int, end: int, placement, runs) -> None:
     if np.linalg.norm(d_xy) < 1e-4 and abs(d_yaw) < 1e-4:
         return
     pos[start:end + 1, :2] += d_xy
-    target.rot[start:end + 1] = rot_z(np.full(end - start + 1, d_yaw)) @ target.rot[start:end + 1]
+    # One rotation for the whole run (broadcast: the same product per frame as a stack
+    # of copies of it).
+    target.rot[start:end + 1] = rot_z(np.array(d_yaw)) @ target.rot[start:end + 1]
     later = [s for s, _ in runs if s > end]
     stop = later[0] if later else len(pos)
     if stop > end + 1:
@@ -158,24 +163,25 @@ def _repin(target, start: int, end: int, placement, runs) -> None:
         target.rot[end + 1:stop] = rot_z((1 - u) * d_yaw) @ target.rot[end + 1:stop]
 
 
-def _held(oMf, tasks, stance, root, gp, feet, corners, settings, pelvis_fid=-1,
-          body_floor=None) -> bool:
+def _held(trans_v, rotT_v, task_slot, stance, root, gp, feet_slots, corners, settings,
+          pelvis_slot=-1, body_floor=None) -> bool:
     """Strict contacts: the root foot on its goal, the other stance feet within
     hold_tolerance of theirs (horizontally), no sole corner below the floor and the
-    pelvis not below ``body_floor`` (each by more than floor_tolerance)."""
+    pelvis not below ``body_floor`` (each by more than floor_tolerance).
+    (trans_v, rotT_v: the placements' views by slot, see _placement_views.)"""
     for i in stance:
-        e = gp[i] - oMf[tasks[i].fid].translation
+        e = gp[i] - trans_v[task_slot[i]]
         if i == root:
             if float(np.abs(e).max()) > settings.root_tolerance:
                 return False
         elif float(np.hypot(e[0], e[1])) > settings.hold_tolerance:
             return False
-    for fid in feet:
-        M = oMf[fid]
-        if float(corners.dot(M.rotation[2]).min()) + M.translation[2] < -settings.floor_tolerance:
+    for s_ in feet_slots:
+        # corners.dot(rotation[2]): the corners' heights above the foot's origin.
+        if float(corners.dot(rotT_v[s_][:, 2]).min()) + trans_v[s_][2] < -settings.floor_tolerance:
             return False
-    if body_floor is not None and pelvis_fid >= 0 and \
-            oMf[pelvis_fid].translation[2] < body_floor - settings.floor_tolerance:
+    if body_floor is not None and pelvis_slot >= 0 and \
+            trans_v[pelvis_slot][2] < body_floor - settings.floor_tolerance:
         return False
     return True
 
@@ -183,6 +189,13 @@ def _held(oMf, tasks, stance, root, gp, feet, corners, settings, pelvis_fid=-1,
 
 # A pelvis this close to its floor has each step checked on the real placements.
 PELVIS_PROBE_M = 0.1
+
+
+def _placement_views(data, fids):
+    """Views of data.oMf[fid].translation and of its rotation's transpose for each fid:
+    pinocchio writes the placements in place, so the views follow every update."""
+    return ([data.oMf[fid].translation for fid in fids],
+            [data.oMf[fid].rotation.T for fid in fids])
 
 
 class _Task:
@@ -258,7 +271,6 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
     q_default = robot.default_q
 
     qfull = np.empty((F, model.nq))
-    band_active = np.zeros((F, n), dtype=bool)
     speed_active = np.zeros((F, n), dtype=bool)
     floor_active = np.zeros(F, dtype=bool)
     root_of = np.full(F, -1)
@@ -295,10 +307,11 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
     held = np.zeros(F, dtype=bool)
     unsettled = np.zeros(F, dtype=bool)
     strict = settings.strict_contacts
+    # (the sixth positional parameter of both: pivots, max_iter)
     if settings.qp_solver == "hybrid":
-        qp, qp_args = solve_box_qp_hybrid, {"pivots": settings.qp_pivots}
+        qp, qp_arg = solve_box_qp_hybrid, settings.qp_pivots
     else:
-        qp, qp_args = solve_box_qp, {"max_iter": settings.qp_max_iter}
+        qp, qp_arg = solve_box_qp, settings.qp_max_iter
 
     # Gathering the task rows: one slot per frame whose Jacobian or placement a step
     # uses (plus a zero slot for tasks not relative to another frame); each task's
@@ -312,6 +325,7 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
     zero_jac, zero_pos = np.zeros((6, nv)), np.zeros(3)
     plus, minus, wrows, pos_tasks, pos_slot, pos_rel, pos_rows, rot_tasks, scaled = \
         [], [], [], [], [], [], [], [], []
+    task_rows = {}   # task index -> (position row, rotation row), -1 if none
     for ti, t in enumerate(tasks):
         s_, rel = slot_of[t.fid], slot_of.get(t.rel_fid, zero_slot)
         pr = rr = -1
@@ -332,6 +346,7 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
             rot_tasks.append((ti, rr, s_))
         if t.scale is not None:
             scaled.append((ti, t, pr, rr))
+        task_rows[ti] = (pr, rr) if t.rel_fid < 0 else (-1, -1)
     r_tasks = len(plus)
     plus_rows, minus_rows = np.array(plus, dtype=np.intp), np.array(minus, dtype=np.intp)
     wbase = np.array(wrows, dtype=float)
@@ -341,7 +356,22 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
     feet_slots = [slot_of[fid] for fid in feet]
     pelvis_slot = slot_of.get(pelvis_fid, -1)
     probe = model.createData()      # placements of a trial step (the pelvis floor)
+    A_tasks, b_tasks = A[:r_tasks], b[:r_tasks]
+    n_corners = len(corners)
     reg_j = reg[6:].copy()
+    # Placements as views into robot.data (pinocchio updates them in place), taken once
+    # rather than fetched from data.oMf at every step: translation and R^T per slot.
+    trans_v, rotT_v = _placement_views(data, slot_fids)
+    trans_v.append(zero_pos)
+    # The root foot's error (goal minus placement, its position and log3 rotation) is
+    # the same arithmetic as its task rows' error when it is not relative to another
+    # frame (t - 0 is t): those rows of ebuf, not a second computation.
+    root_rows = {ti: np.r_[pr:pr + 3, rr:rr + 3] for ti, (pr, rr) in task_rows.items()
+                 if pr >= 0 and rr >= 0}
+    task_slot = [slot_of[t.fid] for t in tasks]
+    pos_rows_flat = pos_rows.ravel()
+    # The task rows' blocks of A and b (the floor rows follow them when held).
+    A_tasks_base, A_tasks_joints = A_tasks[:, :6], A_tasks[:, 6:]
 
     q_before = None   # the solution two frames back (for the warm start)
     # robot.data holds the Jacobians and placements at q: a frame that ends on its check
@@ -356,7 +386,7 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
     for k in range(F):
         first = k == 0
         q_ref = q_default if post_ref is None else post_ref[k]
-        qj_prev = q[7:].copy()
+        qj_prev = q[7:]   # (read before q changes: the speed box)
         q_last = q.copy() if settings.warm_start else None
         if first:
             jlo, jhi = band_lo, band_hi
@@ -451,18 +481,23 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
             if rr >= 0:
                 wvec[rr:rr + 3] = t.wr * s_k
         GP = np.array([gp[ti] for ti in pos_tasks]) if pos_tasks else None
+        rot_goals = [(rr, gr[ti], rotT_v[s_]) for ti, rr, s_ in rot_tasks]
         wcol = wvec[:, None]
         root_slot = slot_of[tasks[current_root].fid] if current_root >= 0 and not first else -1
         while True:
             if not lin_q:
                 computeJ(model, data, q)
-                update(model, data)
+                # Every slot's Jacobian, each fetched once. getFrameJacobian also places
+                # its frame (data.oMf[fid], the same product as updateFramePlacements),
+                # and the slots' placements are all that a step or the check reads: the
+                # other frames are placed once, at the end.
+                Jall = [getJ(model, data, fid, LWA) for fid in slot_fids]
                 lin_q = True
             if strict and not first and it >= 1 and (it >= iterations
                                                       or last_step < settings.step_tolerance):
                 # Judge the frame on its result, not on the last linearisation.
-                if _held(oMf, tasks, stance, current_root, gp, feet, corners, settings,
-                         pelvis_fid, body_floor):
+                if _held(trans_v, rotT_v, task_slot, stance, current_root, gp, feet_slots,
+                         corners, settings, pelvis_slot, body_floor):
                     break
                 if it >= iterations + settings.strict_iterations:
                     unsettled[k] = True
@@ -471,21 +506,20 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
             # Strict contacts: steps beyond the usual count shrink, so that the linearised
             # pins and floor rows converge instead of trading errors step after step.
             tr_k = tr if not strict or it <= iterations else tr * 0.6 ** (it - iterations)
-            # Every frame Jacobian and placement of this linearisation, each fetched once;
-            # the task rows are then gathered from them in a few array operations with
-            # the same arithmetic per entry as a task-by-task assembly. (a.dot(b) below is
-            # a @ b, the same BLAS call, in a third of its call overhead on these small
-            # arrays; np.minimum(np.maximum()) is np.clip without its Python wrappers.)
-            Ms = [oMf[fid] for fid in slot_fids]
-            Jall = [getJ(model, data, fid, LWA) for fid in slot_fids]
+            # The task rows are gathered from the slots' Jacobians and placements in a few
+            # array operations with the same arithmetic per entry as a task-by-task
+            # assembly. (a.dot(b) below is a @ b, the same BLAS call, in a third of its
+            # call overhead on these small arrays; np.minimum(np.maximum()) is np.clip
+            # without its Python wrappers.)
             Jflat = np.concatenate(Jall + [zero_jac])
-            Tall = np.array([M.translation for M in Ms] + [zero_pos])
-            A[:r_tasks] = (Jflat.take(plus_rows, 0) - Jflat.take(minus_rows, 0)) * wcol
-            if pos_tasks:
-                ebuf[pos_rows] = GP - (Tall[pos_slot] - Tall[pos_rel])
-            for ti, rr, s_ in rot_tasks:
-                ebuf[rr:rr + 3] = log3(gr[ti].dot(Ms[s_].rotation.T))
-            np.multiply(ebuf, wvec, out=b[:r_tasks])
+            Tall = np.array(trans_v)
+            np.multiply(np.subtract(Jflat.take(plus_rows, 0), Jflat.take(minus_rows, 0)), wcol,
+                        out=A_tasks)
+            if pos_tasks:   # (take and put: fancy indexing in fewer calls)
+                ebuf.put(pos_rows_flat, GP - (Tall.take(pos_slot, 0) - Tall.take(pos_rel, 0)))
+            for rr, G, RT in rot_goals:
+                ebuf[rr:rr + 3] = log3(G.dot(RT))
+            np.multiply(ebuf, wvec, out=b_tasks)
             r = r_tasks
             # The floor is a hard constraint on every sole corner of a foot that is not
             # the root (the root's pin is on the floor, flat): corners near the floor are
@@ -495,16 +529,18 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
             for s_ in feet_slots:
                 if s_ == root_slot:
                     continue
-                M = Ms[s_]
-                world = corners.dot(M.rotation.T)
-                z = world[:, 2] + M.translation[2]
+                world = corners.dot(rotT_v[s_])
+                z = world[:, 2] + trans_v[s_][2]
                 near = (z < watch).nonzero()[0]
                 c = near.size
                 if c:
                     J = Jall[s_]
-                    wn = world[near]
-                    floor_a[m:m + c] = J[2] + wn[:, 1:2] * J[3] - wn[:, 0:1] * J[4]
-                    floor_z[m:m + c] = z[near]
+                    if c < n_corners:
+                        world, z = world[near], z[near]
+                    # J[2] + y J[3] - x J[4]: the corners' vertical rows
+                    np.subtract(np.add(J[2], world[:, 1:2] * J[3]), world[:, 0:1] * J[4],
+                                out=floor_a[m:m + c])
+                    floor_z[m:m + c] = z
                     m += c
             if body_floor is not None and pelvis_slot >= 0:
                 # The pelvis stays above pelvis_floor: without it, a robot whose feet
@@ -515,17 +551,23 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
                     floor_a[m] = Jall[pelvis_slot][2]
                     floor_z[m] = zp
                     m += 1
-            on = np.zeros(m, dtype=bool)
+            on = None   # the floor rows held (after a first solve)
+            na = 0
             rt = current_root if not first else -1
             qj = q[7:]
             post = w_post_j * (q_ref - qj)
             lo_j = np.maximum(jlo - qj, -tr_k)
             hi_j = np.minimum(jhi - qj, tr_k)
             if rt >= 0:
-                M = Ms[root_slot]
                 Jc = Jall[root_slot]
-                ec = np.concatenate([gp[rt] - M.translation, log3(gr[rt].dot(M.rotation.T))])
-                root_off = float(np.abs(ec[:3]).max())
+                rows_rt = root_rows.get(rt)
+                if rows_rt is not None:
+                    ec = ebuf.take(rows_rt)
+                else:
+                    ec = np.concatenate([gp[rt] - trans_v[root_slot],
+                                         log3(gr[rt].dot(rotT_v[root_slot]))])
+                # (read only by the non-strict stop test and on the first frame)
+                root_off = float(np.abs(ec[:3]).max()) if not strict or first else None
                 np.minimum(np.maximum(ec, neg_corr, out=ec), corr, out=ec)   # np.clip, fewer calls
                 # dq_base = t0 + T dq_joints keeps the root foot on its pin (to first order).
                 P = _inv(Jc[:, :6])
@@ -540,21 +582,22 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
                 lo[6:] = lo_j
                 hi[6:] = hi_j
             for _attempt in range(4):
-                na = int(on.sum())
                 if na:
                     floor_hit = True
                     A[r:r + na] = floor_a[:m][on] * sqrt_floor
                     b[r:r + na] = -floor_z[:m][on] * sqrt_floor
-                Ar = A[:r + na]
-                br = b[:r + na]
+                    Ar = A[:r + na]
+                    br = b[:r + na]
+                    Ab, Ar_j = Ar[:, :6], Ar[:, 6:]
+                else:
+                    Ar, br, Ab, Ar_j = A_tasks, b_tasks, A_tasks_base, A_tasks_joints
                 if rt >= 0:
-                    Ab = Ar[:, :6]
-                    Aj = Ar[:, 6:] + Ab.dot(T)
+                    Aj = Ar_j + Ab.dot(T)
                     bj = br - Ab.dot(t0)
                     H = Aj.T.dot(Aj)
                     H.ravel()[::n + 1] += reg_j
                     g = Aj.T.dot(bj) + post
-                    dqj, active_j, solves = qp(H, g, lo_j, hi_j, active[6:], **qp_args)
+                    dqj, active_j, solves = qp(H, g, lo_j, hi_j, active[6:], qp_arg)
                     active[6:] = active_j
                     active[:6] = 0
                     dq = np.concatenate([t0 + T.dot(dqj), dqj])
@@ -563,14 +606,17 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
                     H.ravel()[::nv + 1] += reg
                     g = Ar.T.dot(br)
                     g[6:] += post
-                    dq, active, solves = qp(H, g, lo, hi, active, **qp_args)
+                    dq, active, solves = qp(H, g, lo, hi, active, qp_arg)
                 total_solves += solves
                 if m == 0:
                     break
-                new = (floor_z[:m] + floor_a[:m].dot(dq) < -1e-5) & ~on
-                if not new.any():
+                new = floor_z[:m] + floor_a[:m].dot(dq) < -1e-5
+                if on is not None:
+                    new &= ~on
+                if not np.count_nonzero(new):
                     break
-                on |= new
+                on = new if on is None else on | new
+                na = np.count_nonzero(on)
             if body_floor is not None and pelvis_slot >= 0 and \
                     Tall[pelvis_slot, 2] - body_floor < PELVIS_PROBE_M:
                 # The pelvis row is linearised: a step that turns the body a lot can fold
@@ -589,7 +635,8 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
             # The joints are additive (1-dof revolute): clip away float drift exactly.
             qj = q[7:]
             np.minimum(np.maximum(qj, jlo, out=qj), jhi, out=qj)
-            last_step = float(np.abs(dq).max())
+            if it < iterations:   # (the strict check reads it only then)
+                last_step = float(np.abs(dq).max())
             if strict and not first:
                 continue
             if it >= iterations and (rt < 0 or root_off < settings.root_tolerance
@@ -598,16 +645,22 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
             if np.abs(dq).max() < settings.step_tolerance and (rt < 0 or root_off < settings.root_tolerance):
                 break
         qfull[k] = q
-        qj = q[7:]
-        band_active[k] = (qj <= band_lo + 1e-9) | (qj >= band_hi - 1e-9)
-        if not first:
-            speed_active[k] = np.abs(qj - qj_prev) >= vdt - 1e-9
         floor_active[k] = floor_hit
         root_of[k] = current_root
         if progress is not None and (k % step_limit == 0 or k == F - 1):
+            update(model, data)   # the callback sees robot.data as before (see below)
             lin_q = False   # the callback may use robot.data
             if progress(k + 1, F) is False:
                 raise Cancelled("retargeting cancelled")
+    if progress is None:
+        # robot.data as before: every frame placed at the last linearisation (the steps
+        # placed only the slots' frames; the last progress call did this otherwise).
+        update(model, data)
+    # Band and speed flags of every frame at once (the same comparisons per frame; a
+    # frame's q_prev is the frame before's solution).
+    qjs = qfull[:, 7:]
+    band_active = (qjs <= band_lo + 1e-9) | (qjs >= band_hi - 1e-9)
+    speed_active[1:] = np.abs(qjs[1:] - qjs[:-1]) >= vdt - 1e-9
     return IKResult(qfull=qfull, band_active=band_active, speed_active=speed_active,
                     floor_active=floor_active, solves=total_solves, root=root_of, late_landing=late,
                     held_flight=held, unsettled=unsettled)
