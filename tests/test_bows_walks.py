@@ -196,7 +196,7 @@ def test_the_pelvis_tilt_limit_eases_a_brisk_bow(monkeypatch):
         monkeypatch.setattr(scaling, "TILT_EASE", ease)
         duration = 1.875 * top / peak_speed
         t = np.arange(int((0.8 + duration) * rate)) / rate
-        pitch = top * lower._minjerk((t - 0.2) / duration)
+        pitch = top * lower.minimum_jerk((t - 0.2) / duration)
         plan = SimpleNamespace(robot=robot, rate=rate, mods=[],
                                base_rot_src=Rotation.from_euler("y", pitch[:, None]).as_matrix())
         scaling._Plan._limit_tilt(plan)

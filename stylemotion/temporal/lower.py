@@ -23,7 +23,7 @@ from stylemotion.tasks.steps import swing_trajectory
 from stylemotion.temporal.kinematics import rot_z
 
 
-def _minjerk(u):
+def minimum_jerk(u):
     u = np.clip(u, 0.0, 1.0)
     return u ** 3 * (10 - 15 * u + 6 * u ** 2)
 
@@ -144,7 +144,7 @@ def feet(plans: list[StepPlan], start_feet: dict, times: np.ndarray) -> Feet:
                 traj = swing_trajectory(plan.t0, r0, t1, r1, plan.tf, rf, t)
                 traj[:, 2] = np.maximum(traj[:, 2], 0.0)
                 u = (t - plan.t0) / max(plan.tf - plan.t0, 1e-9)
-                yaw_seg = y0 + (yf - y0) * _minjerk(u)
+                yaw_seg = y0 + (yf - y0) * minimum_jerk(u)
                 # in the air strictly between lift-off and landing
                 inside = (t > plan.t0 + 1e-9) & (t < plan.tf - 1e-9)
                 plan._swing = (times, key, traj, yaw_seg, inside)
