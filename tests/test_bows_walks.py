@@ -107,20 +107,12 @@ def test_a_walk_keeps_its_legs_apart_inside_the_bounds(walk, tmp_path):
     assert shrunk, "the walk is too fast for the robot: its strides shrink"
 
 
-def _g1_walk_open(request):
-    if request.node.callspec.params.get("walk") == "g1":
-        request.applymarker(pytest.mark.xfail(
-            strict=True, reason="issue 5: G1 keeps all 11 steps of walk_normal but its "
-            "strides shrink to 0.80 m of travel (TALOS 1.14 m): at the performer's pace "
-            "(0.5 s steps, 1.2 m/s) its legs' speed bound allows little more; strict, so "
-            "it is promoted when it passes"))
-
-
-def test_a_walk_keeps_its_steps(walk, request):
+def test_a_walk_keeps_its_steps(walk):
     # At the performer's pace the strides shrink (Phase 3b) but the steps stay: 9 of 11
     # were removed while the waist copied the retargeting's flung pelvis and a swinging
-    # foot's wobble (see test_the_waist_turns_as_the_performer_did below).
-    _g1_walk_open(request)
+    # foot's wobble (see test_the_waist_turns_as_the_performer_did below); G1 travelled
+    # only 0.80 m while shrunk landings could come nearer the standing foot than its
+    # stance width.
     removed = [m for m in walk.report["modifications"] if "step removed" in str(m.get("what"))]
     assert len(removed) <= 2, [m["task"] for m in removed]
     travel = np.linalg.norm(walk.motion.base_pos[-1, :2] - walk.motion.base_pos[0, :2])
@@ -129,8 +121,8 @@ def test_a_walk_keeps_its_steps(walk, request):
 
 @pytest.mark.xfail(strict=True, reason="issue 5: a human walk's pace (1.2 m/s) is past both "
                    "robots' leg speeds; its shrunk, re-timed steps still leave the ZMP "
-                   "outside the soles on walk_normal: TALOS 2 fault runs, 3.1 cm out at "
-                   "worst; G1 30 runs, up to 0.7 m out (frames where the waist falls about "
+                   "outside the soles on walk_normal: TALOS 5 fault runs, 5.5 cm out at "
+                   "worst; G1 19 runs, up to 1.5 m out (frames where the waist falls about "
                    "as fast as gravity); strict, so it is promoted when it passes")
 def test_a_walks_zmp_stays_inside_the_support_polygon(walk):
     contact = walk.motion.metadata["contact"]
@@ -164,6 +156,29 @@ def test_a_shrunk_step_is_not_caught_up_by_a_longer_one():
     plans = [lower.StepPlan(step=s, t0=0.5 + k, tf=1.0 + k) for k, s in enumerate(src)]
     lower.feet(plans, start, times)
     assert [p.rf[0] for p in plans] == pytest.approx([0.5, 1.0, 1.5])
+
+
+def test_a_shrunk_landing_keeps_the_stance_width_on_its_own_side():
+    """A right step from behind the standing left foot to 0.2 m ahead of it, 0.12 m to
+    its right: shrunk to half it would land 0.06 m beside it (TALOS keeps its feet
+    0.13 m apart); it lands 0.13 m to the right instead, and a landing crossed over to
+    the left foot's other side is uncrossed. Width 0 keeps the plain shrink."""
+    class Src:
+        def __init__(self, foot, r0, rf):
+            self.foot, self.r0, self.rf, self.yawf = foot, np.array(r0), np.array(rf), 0.0
+            self.stylistic, self.height, self.mid_u = False, 0.05, 0.5
+            self.mid_offset = np.zeros(3)
+    start = {"left": (np.array([0.0, 0.0, 0.0]), 0.0), "right": (np.array([-0.2, 0.0, 0.0]), 0.0)}
+    times = np.arange(0, 2.0, 1 / 120)
+    for landing_y, alpha in ((-0.12, 0.5), (0.05, 1.0)):
+        step = Src("right", [-0.2, 0.0, 0], [0.2, landing_y, 0])
+        for width, expected_y in ((0.13, -0.13), (0.0, alpha * landing_y)):
+            plan = lower.StepPlan(step=step, t0=0.5, tf=1.0)
+            plan.alpha = alpha
+            feet = lower.feet([plan], start, times, stance_width=width)
+            assert plan.rf[1] == pytest.approx(expected_y, abs=1e-9)
+            assert plan.rf[0] == pytest.approx(-0.2 + alpha * 0.4, abs=1e-9)
+            assert feet.pos["right"][-1, 1] == pytest.approx(expected_y, abs=1e-9)
 
 
 def test_the_zmp_filter_runs_when_a_fault_is_left_that_nothing_refines():

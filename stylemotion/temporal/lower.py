@@ -88,8 +88,11 @@ class Feet:
         return self.derived[key]
 
 
-def feet(plans: list[StepPlan], start_feet: dict, times: np.ndarray) -> Feet:
-    """Sole poses of both feet at ``times`` from the STEP plans (in time order)."""
+def feet(plans: list[StepPlan], start_feet: dict, times: np.ndarray,
+         stance_width: float = 0.0) -> Feet:
+    """Sole poses of both feet at ``times`` from the STEP plans (in time order). A
+    landing beside a standing foot keeps at least ``stance_width`` sideways from it, on
+    its own side (_kept_apart)."""
     n = len(times)
     dt = times[1] - times[0] if n > 1 else 1.0
     pos, yaw = {}, {}
@@ -122,10 +125,12 @@ def feet(plans: list[StepPlan], start_feet: dict, times: np.ndarray) -> Feet:
         else:
             rf = r0 + plan.alpha * (target - r0)
             rf[2] = 0.0
+            if other_down:
+                rf = _kept_apart(rf, side, cur[other], stance_width)
             yf0 = y0 + float(np.angle(np.exp(1j * (target_yaw - y0))))
             yf = y0 + plan.alpha * (yf0 - y0)
         plan.r0, plan.rf, plan.yaw0, plan.yawf = r0, rf, y0, yf
-        plan.landing_from = (cur[other], source[other], other_down)
+        plan.landing_from = (cur[other], source[other], other_down, stance_width)
         i0 = int(min(max(np.ceil(plan.t0 / dt - 1e-9), 0), n))
         i1 = int(min(max(np.floor(plan.tf / dt + 1e-9), 0), n - 1))
         pos[side][last[side]:i0] = r0
@@ -180,7 +185,7 @@ def swing_shift(plan: StepPlan, times: np.ndarray, which: str, deltas) -> list:
     t1 = min(max(t1, plan.t0 + 1e-6), plan.tf - 1e-6)     # as swing_trajectory
     basis = CubicSpline([plan.t0, t1, plan.tf], np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]),
                         bc_type="clamped", axis=0)(np.clip(times, plan.t0, plan.tf))
-    other_now, other_source, other_down = plan.landing_from
+    other_now, other_source, other_down, stance_width = plan.landing_from
     for k, delta in enumerate(deltas):
         delta = np.asarray(delta, float)
         if which == "target":
@@ -188,6 +193,8 @@ def swing_shift(plan: StepPlan, times: np.ndarray, which: str, deltas) -> list:
                                           target=plan.target + delta)
             moved = r0 + plan.alpha * (target - r0)
             moved[2] = 0.0
+            if other_down:
+                moved = _kept_apart(moved, plan.foot, other_now, stance_width)
             drf = moved - rf
             dr1 = plan.middle(r0, moved)[1] - r1
         else:
@@ -196,6 +203,20 @@ def swing_shift(plan: StepPlan, times: np.ndarray, which: str, deltas) -> list:
         out[k] = basis[:, :1] * dr1 + basis[:, 1:] * drf
         out[k][:, 2] = 0.0
     return out
+
+
+def _kept_apart(rf, side: str, other, width: float):
+    """Landing ``rf`` at least ``width`` sideways from the standing ``other`` foot
+    (position, yaw), on its own side, in that foot's frame: a stride shrunk toward its
+    lift-off point (Phase 3b), a landing moved by the collision QP or relative to a
+    moved foot can come nearer than the robot's stance width
+    (retarget.targets.min_stance_width), where the feet and shins touch."""
+    if width <= 0.0:
+        return rf
+    (p_other, y_other), sign = other, (1.0 if side == "left" else -1.0)
+    axis = np.array([-np.sin(y_other), np.cos(y_other), 0.0])
+    sep = sign * float((rf - p_other) @ axis)
+    return rf if sep >= width else rf + sign * (width - sep) * axis
 
 
 def _reachable_target(plan: StepPlan, r0, other_now, other_source, other_down: bool,

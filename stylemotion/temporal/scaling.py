@@ -33,6 +33,7 @@ from stylemotion import balance, defaults
 from stylemotion.errors import Cancelled, StylemotionError
 from stylemotion.motion import Fault, RobotMotion
 from stylemotion.robot.limits import AngleLimit, SpeedLimit, soft_clip
+from stylemotion.retarget.targets import min_stance_width
 from stylemotion.temporal import collision as collision_mod
 from stylemotion.temporal import effort, lower, middle, upper
 from stylemotion.temporal.kinematics import (BatchKinematics, LegCapsules, LegIK,
@@ -120,6 +121,8 @@ class _Plan:
         self.other_cols = [k for k in range(len(names))
                            if k not in self.leg_cols and k not in self.upper_cols]
         self.vbound = robot.safe_velocity.copy()
+        # the sideways distance the retargeting kept the feet apart: landings keep it
+        self.stance_width = min_stance_width(robot)
         # Lower body, Phase 1: every task time through the keypose-anchored warp ...
         step_times = [(float(warp.to_out(s.t0)), float(warp.to_out(s.tf))) for s in chor.steps]
         self.timeline = LowerTimeline(step_times, warp.out)
@@ -299,7 +302,7 @@ class _Plan:
     def feet(self):
         for plan, t in zip(self.steps, self.timeline.times):
             plan.t0, plan.tf = t
-        feet = lower.feet(self.steps, self.chor.start_feet, self.times)
+        feet = lower.feet(self.steps, self.chor.start_feet, self.times, self.stance_width)
         # what is derived from the feet (and the STEP plans feet() just filled) is
         # computed once per rebuild: see _of_feet
         self._latest_feet, self._feet_cache = feet, {}
