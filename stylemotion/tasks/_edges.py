@@ -13,16 +13,12 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import brentq
 
+from stylemotion.easing import minimum_jerk
+
 LOW, HIGH = 0.25, 0.75
 
-
-def minjerk(u):
-    u = np.clip(u, 0.0, 1.0)
-    return u ** 3 * (10.0 - 15.0 * u + 6.0 * u * u)
-
-
-_U_LOW = brentq(lambda u: float(minjerk(u)) - LOW, 0.0, 1.0)
-_U_HIGH = brentq(lambda u: float(minjerk(u)) - HIGH, 0.0, 1.0)
+_U_LOW = brentq(lambda u: float(minimum_jerk(u)) - LOW, 0.0, 1.0)
+_U_HIGH = brentq(lambda u: float(minimum_jerk(u)) - HIGH, 0.0, 1.0)
 
 
 def crossing(t: np.ndarray, x: np.ndarray, level: float) -> float:
@@ -46,7 +42,7 @@ def minjerk_span(t: np.ndarray, progress: np.ndarray) -> tuple[float, float]:
     return start, start + duration
 
 
-_U15 = brentq(lambda u: float(minjerk(u)) - 0.15, 0.0, 1.0)
+_U15 = brentq(lambda u: float(minimum_jerk(u)) - 0.15, 0.0, 1.0)
 _U85 = 1.0 - _U15
 
 

@@ -29,7 +29,7 @@ import numpy as np
 from stylemotion import defaults
 from stylemotion.errors import StylemotionError
 from stylemotion.temporal.kinematics import BatchKinematics, quat_to_matrix, yaw_of
-from stylemotion.temporal.lower import minimum_jerk
+from stylemotion.easing import minimum_jerk
 
 
 @dataclass

@@ -19,13 +19,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from stylemotion.easing import minimum_jerk
 from stylemotion.tasks.steps import swing_trajectory
 from stylemotion.temporal.kinematics import rot_z
 
 
-def minimum_jerk(u):
-    u = np.clip(u, 0.0, 1.0)
-    return u ** 3 * (10 - 15 * u + 6 * u ** 2)
 
 
 @dataclass
