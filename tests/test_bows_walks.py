@@ -8,6 +8,7 @@ import pytest
 from conftest import BANDAI, need_shared
 from stylemotion import balance, pipeline
 from stylemotion.capture import load
+from stylemotion.easing import minimum_jerk
 from stylemotion.export import read_csv, write_csv
 from stylemotion.faults import CollisionLimit
 from stylemotion.retarget import retarget_with_details
@@ -121,9 +122,9 @@ def test_a_walk_keeps_its_steps(walk):
 
 @pytest.mark.xfail(strict=True, reason="issue 5: a human walk's pace (1.2 m/s) is past both "
                    "robots' leg speeds; its shrunk, re-timed steps still leave the ZMP "
-                   "outside the soles on walk_normal: TALOS 5 fault runs, 5.5 cm out at "
-                   "worst; G1 19 runs, up to 1.5 m out (frames where the waist falls about "
-                   "as fast as gravity); strict, so it is promoted when it passes")
+                   "outside the soles on walk_normal: TALOS 3 fault runs, up to 0.98 m out; "
+                   "G1 21 runs, up to 1.0 m out (frames where the waist falls about as fast "
+                   "as gravity); strict, so it is promoted when it passes")
 def test_a_walks_zmp_stays_inside_the_support_polygon(walk):
     contact = walk.motion.metadata["contact"]
     zmp = balance.zmp_from_motion(walk.motion, walk.robot)
@@ -211,7 +212,7 @@ def test_the_pelvis_tilt_limit_eases_a_brisk_bow(monkeypatch):
         monkeypatch.setattr(scaling, "TILT_EASE", ease)
         duration = 1.875 * top / peak_speed
         t = np.arange(int((0.8 + duration) * rate)) / rate
-        pitch = top * lower.minimum_jerk((t - 0.2) / duration)
+        pitch = top * minimum_jerk((t - 0.2) / duration)
         plan = SimpleNamespace(robot=robot, rate=rate, mods=[],
                                base_rot_src=Rotation.from_euler("y", pitch[:, None]).as_matrix())
         scaling._Plan._limit_tilt(plan)

@@ -220,9 +220,8 @@ def test_proportional_baseline_exceeds_speed_bound_on_talos(setup, tempo):
 BANDAI_TEMPI = (1.2,)
 BANDAI_OPEN = ("issue 5 open: the Bandai dance is a floor/breakdance routine (pelvis tilted "
                "60-130 deg, base down to 0.2 m, 31 unsupported intervals held as STANDs); "
-               "measured at 1.2: min leg distance -0.039 m (-0.005 m before the waist took "
-               "the performer's pelvis orientation; -0.13 m before the ZMP filter's error cap; "
-               "-0.15 to -0.19 m at 0.85/1.0 before it), ZMP "
+               "measured at 1.2: the legs now clear (+0.065 m; -0.039 m before crossed feet "
+               "were uncrossed), 196 unfixed faults, ZMP "
                "up to metres outside (deep SQUATs of 0.4-0.6 m and the 16-22 s crouch the legs cannot "
                "reach: leg IK misses of up to 3.8 m, the loop ends on its 12-pass budget); "
                "every such fault is in the report, unfixed; strict, so it is promoted when it "
@@ -284,8 +283,9 @@ def test_bandai_report_lists_what_had_to_give(bandai):
     assert np.isfinite(rep["zmp_min_margin_m"])
 
 
-@pytest.mark.xfail(strict=True, reason=BANDAI_OPEN)
 def test_bandai_legs_do_not_collide(bandai):
+    # since crossed feet pointing the same way are uncrossed by the retargeting and a
+    # shrunk landing keeps the stance width: +0.065 m at 1.2 (-0.039 m before)
     tempo, gen, back = bandai
     assert CollisionLimit().min_distance(back, gen.robot) > 0.0
 

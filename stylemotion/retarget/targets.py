@@ -6,7 +6,8 @@ contact (flat, at the position and yaw where the contact starts); between contac
 swing follows the capture, blended so that it leaves and reaches the pins smoothly.
 The feet keep a minimum stance width (``min_stance_width``): a performer's feet may
 stand together or walk on a line, a robot's wider hips then put its feet and shins
-inside each other; a foot landing too near the standing one lands farther out.
+inside each other; a foot landing too near the standing one lands farther out, and
+crossed feet pointing the same way are uncrossed (a robot's legs cannot cross).
 """
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 from scipy.spatial.transform import Rotation
 
+from stylemotion.easing import minimum_jerk
 from stylemotion.errors import StylemotionError
 from stylemotion.retarget import contacts as contact_mod
 
@@ -216,6 +218,11 @@ def _foot_values(j, side, contact, pelvis_forward, scale_xy, leg_scale, measures
 STANCE_WIDTH_CLEARANCE_M = 0.02   # leg capsules this far apart at the minimum width
 
 
+# Feet whose yaws differ by less than this are uncrossed when crossed (they point the
+# same way: crossed legs); turned further apart (a pivot, a spin) they are not.
+UNCROSS_MAX_TURN_RAD = np.radians(45.0)
+
+
 def min_stance_width(robot) -> float:
     """The narrowest distance between the feet, sideways, the robot may stand with:
     [retarget] min_stance_width_m, or the width at which its legs, parallel as in the
@@ -281,10 +288,13 @@ def _stance_width_offsets(values: dict, contacts: dict, width: float, rate: floa
                else values[o][s, 3])
         axis = _left_axis(yaw)
         sep = float((p["left"] - p["right"]) @ axis)
-        # crossed feet (a cross-step, a spin) are kept apart on the side they are on:
-        # pushing one through the other leg would be worse than the crossing
-        side_of = 1.0 if sep >= 0 else -1.0
-        deficit = width - abs(sep)
+        # Crossed feet pointing the same way (a catwalk's cross-over) are uncrossed: the
+        # legs cannot cross (walk_proud's put TALOS's shins 13 cm into each other). Feet
+        # turned apart (a pivot, a spin) are kept on the side they are on: pushing one
+        # round the other would take it out of the legs' reach.
+        turned = abs(float(np.angle(np.exp(1j * (values[side][s, 3] - values[o][s, 3])))))
+        side_of = 1.0 if sep >= 0 or turned < UNCROSS_MAX_TURN_RAD else -1.0
+        deficit = width - side_of * sep
         if deficit <= 0:
             continue
         if together:        # both feet start down here: each moves half
@@ -304,20 +314,26 @@ def _stance_width_offsets(values: dict, contacts: dict, width: float, rate: floa
             before, after = a - 1, b + 1
             off_a = off[before] if before >= 0 else (off[after] if after < n else 0.0)
             off_b = off[after] if after < n else off_a
-            u = ((np.arange(a, b + 1) - before) / float(after - before))[:, None]
+            # eased (minimum jerk): a linear blend lands the foot with the shift's speed
+            u = minimum_jerk((np.arange(a, b + 1) - before) / float(after - before))[:, None]
             off[a:b + 1] = (1 - u) * off_a + u * off_b
             pos = values[side][a:b + 1, :2] + off[a:b + 1]
             other_pos = values[o][a:b + 1, :2] + offsets[o][a:b + 1]
             axis = _left_axis(values[o][a:b + 1, 3])
             sep = sign[side] * np.einsum("fi,fi->f", pos - other_pos, axis)
-            deficit = np.where(contacts[o][a:b + 1], np.maximum(width - np.abs(sep), 0.0), 0.0)
+            turned = np.abs(np.angle(np.exp(1j * (values[side][a:b + 1, 3]
+                                                  - values[o][a:b + 1, 3]))))
+            own = (sep >= 0) | (turned < UNCROSS_MAX_TURN_RAD)     # as the pins above
+            deficit = np.where(contacts[o][a:b + 1],
+                               np.maximum(width - np.where(own, sep, -sep), 0.0), 0.0)
             if not deficit.any():
                 continue
-            # out on the side the foot is on (its own, or crossed over): each side's
-            # push is a smoothed upper envelope of the deficit there
+            # out to the foot's own side, or to the side it crossed over to where the
+            # feet are turned apart: each side's push is a smoothed upper envelope of
+            # the deficit there
             bulge = np.zeros(len(deficit))
             for side_of in (1.0, -1.0):
-                d = np.where((sep >= 0) == (side_of > 0), deficit, 0.0)
+                d = np.where(own == (side_of > 0), deficit, 0.0)
                 if d.any():
                     bulge += side_of * gaussian_filter1d(maximum_filter1d(
                         d, int(4 * smooth) | 1, mode="nearest"), smooth, mode="nearest")
