@@ -75,6 +75,37 @@ def test_feet_together_are_retargeted_apart(name, style, robots):
 
 
 @pytest.mark.parametrize("name", ["talos", "g1"])
+def test_a_catwalks_crossed_feet_are_uncrossed(name, robots):
+    # walk_proud crosses the feet (one placed in front of the other, past it sideways):
+    # a robot's legs cannot cross, so wherever both feet stand pointing the same way
+    # the left one is at least the stance width to the left of the right one (crossed,
+    # TALOS's shins went 13 cm into each other)
+    from stylemotion.retarget import contacts
+    from stylemotion.retarget.targets import UNCROSS_MAX_TURN_RAD
+    robot = robots[name]
+    _, details = retarget_with_details(load(need_shared(BANDAI / "dataset-1_walk_proud_001.bvh")),
+                                       robot)
+    feet = {t.name.split("_")[0]: t for t in details.targets.tasks if t.kind == "foot"}
+    yaw = {s: np.arctan2(f.rot[:, 1, 0], f.rot[:, 0, 0]) for s, f in feet.items()}
+    turn = np.abs(np.angle(np.exp(1j * (yaw["left"] - yaw["right"]))))
+    both = feet["left"].contact & feet["right"].contact & (turn < UNCROSS_MAX_TURN_RAD)
+    assert both.sum() > 100          # double supports (a walk: ~14 % of its frames)
+    # sideways in the frame of the foot that was standing when the other landed
+    since = {}
+    for side, f in feet.items():
+        start = np.zeros(len(f.contact), int)
+        for a, b in contacts.runs(f.contact):
+            start[a:b + 1] = a
+        since[side] = start
+    standing = np.where(since["left"] <= since["right"], yaw["left"], yaw["right"])
+    axis = np.column_stack([-np.sin(standing), np.cos(standing)])
+    sep = np.einsum("fi,fi->f", feet["left"].pos[:, :2] - feet["right"].pos[:, :2], axis)
+    # (uncrossed: measured 0.112 / 0.129 m on TALOS / G1, whose widths are 0.130 / 0.144;
+    # crossed it was -0.11 m; the rule works on the pins' yaws at each landing)
+    assert sep[both].min() >= 0.75 * min_stance_width(robot), sep[both].min()
+
+
+@pytest.mark.parametrize("name", ["talos", "g1"])
 @pytest.mark.parametrize("style", BOWS)
 def test_bows_generate_without_leg_collisions_or_faults(name, style, tmp_path):
     path = need_shared(BANDAI / f"dataset-1_bow_{style}_001.bvh")
