@@ -130,6 +130,22 @@ def walk(request):
                              robot=name)
 
 
+def test_a_walks_reach_faults_say_which_foot_and_where(walk):
+    # each run of frames where a foot misses its planned pose is its own fault, per
+    # foot, with its worst miss (the report used to give only the worst frame of all)
+    from stylemotion.temporal.scaling import REACH_TOL_M
+    reach = [f for f in walk.report["faults"] if f["kind"] == "reach"]
+    assert reach
+    for side in ("left", "right"):
+        runs = sorted((f["start_frame"], f["end_frame"]) for f in reach
+                      if f["subject"] == f"{side} foot")
+        assert all(a <= b for a, b in runs)
+        assert all(b0 + 1 < a1 for (_, b0), (a1, _) in zip(runs, runs[1:]))   # apart
+    assert {f["subject"] for f in reach} <= {"left foot", "right foot"}
+    for f in reach:
+        assert f["value"] > REACH_TOL_M and f"{100 * f['value']:.1f} cm" in f["note"]
+
+
 def test_a_walk_keeps_its_legs_apart_inside_the_bounds(walk, tmp_path):
     back = read_csv(write_csv(walk.motion, tmp_path / "walk.csv"))
     assert CollisionLimit().min_distance(back, walk.robot) > 0.0

@@ -972,11 +972,17 @@ def _report(chor, robot, motion, feet, warp, tempo, method, mods, iterations, st
     f, k = np.unravel_index(np.argmin(d), d.shape)
     qfull = robot.configuration(motion.base_pos[f], motion.base_quat[f], motion.q[f])
     min_dist = float(robot.capsule_distance(qfull, *caps.pairs[k]))
-    if resid is not None and resid.max() > REACH_TOL_M:
-        f = int(np.argmax(resid.max(axis=1)))
-        faults.append(Fault(kind="reach", start_frame=f, end_frame=f, subject="feet",
-                            value=float(resid.max()), bound=REACH_TOL_M, fixed=False,
-                            note="a foot misses its planned pose"))
+    if resid is not None:
+        # every run of frames where a foot misses its planned pose, per foot, as the
+        # other limits report theirs (not only the worst frame of the whole motion)
+        for s, side in enumerate(("left", "right")):
+            for a, b in balance._runs(resid[:, s] > REACH_TOL_M):
+                worst = float(resid[a:b, s].max())
+                faults.append(Fault(
+                    kind="reach", start_frame=int(a), end_frame=int(b - 1),
+                    subject=f"{side} foot", value=worst, bound=REACH_TOL_M, fixed=False,
+                    note=f"the {side} foot misses its planned pose by up to "
+                         f"{100 * worst:.1f} cm (beyond the leg's reach inside its band)"))
     motion.faults = sorted(faults, key=lambda x: (x.start_frame, x.kind, x.subject))
     return {
         "tempo": tempo if np.isscalar(tempo) else [list(map(float, e)) for e in tempo],
