@@ -27,9 +27,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from stylemotion import defaults
+from stylemotion.easing import minimum_jerk
 from stylemotion.errors import StylemotionError
 from stylemotion.temporal.kinematics import BatchKinematics, quat_to_matrix, yaw_of
-from stylemotion.easing import minimum_jerk
 
 
 @dataclass
