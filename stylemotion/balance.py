@@ -313,6 +313,37 @@ def initial_waist(times: np.ndarray, left_xy: np.ndarray, right_xy: np.ndarray,
     return out
 
 
+def cart_zmp(waist_xy: np.ndarray, com_height: float, dt: float) -> np.ndarray:
+    """(F, k) the cart-table model's ZMP x - (z/g) x'' of a waist trajectory, with the
+    second difference cart_table_correction solves with (the end frames: x itself)."""
+    w = np.asarray(waist_xy, float)
+    acc = np.zeros_like(w)
+    acc[1:-1] = (w[2:] - 2 * w[1:-1] + w[:-2]) / dt ** 2
+    return w - com_height / GRAVITY * acc
+
+
+def cart_feasible_waist(waist_xy: np.ndarray, desired: np.ndarray, com_height: float,
+                        dt: float, radius: float, where: np.ndarray | None = None):
+    """``waist_xy`` (F, 2) moved just enough that its cart-table ZMP (x - z/g x'') stays
+    within ``radius`` of the desired ZMP (in the frames ``where``, default all): the
+    part of the error beyond the radius is removed by one exact cart-table solve.
+
+    Algorithm 3.1 puts the waist 80 % of the way over the support foot at each STEP's
+    middle; at a human walk's pace (a STEP every 0.2-0.3 s) that asks the waist for
+    accelerations of 30 m/s^2 and more, a ZMP metres away that the multibody passes,
+    whose per-frame error is capped, cannot bring back. Returns (waist, largest move)."""
+    w = np.asarray(waist_xy, float)
+    e = desired - cart_zmp(w, com_height, dt)
+    norm = np.linalg.norm(e, axis=1, keepdims=True)
+    excess = e * np.maximum(0.0, 1.0 - radius / np.maximum(norm, 1e-12))
+    if where is not None:
+        excess[~np.asarray(where, bool)] = 0.0
+    if not excess.any():
+        return w.copy(), 0.0
+    dx = cart_table_correction(excess, com_height, dt)
+    return w + dx, float(np.abs(dx).max())
+
+
 def cart_table_correction(zmp_error: np.ndarray, com_height: float, dt: float,
                           fix_start: bool = True, fix_end: bool = True) -> np.ndarray:
     """Waist shift dx (F, k) whose cart-table ZMP change equals ``zmp_error``.

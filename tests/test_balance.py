@@ -63,6 +63,55 @@ def test_initial_waist_leans_toward_the_support_foot_at_step_mid_times():
     assert np.allclose(waist[0], [0, 0]) and np.allclose(waist[-1], [0, 0], atol=1e-9)
 
 
+def _walk_waist(step_s, dt=1 / 120):
+    """Algorithm 3.1's waist and the desired ZMP for steps every ``step_s`` on feet
+    0.2 m apart, alternating feet, walking forward 0.3 m a step."""
+    n_steps = 8
+    t = np.arange(0, (n_steps + 2) * step_s, dt)
+    stride = 0.3
+    left = np.column_stack([np.zeros_like(t), np.full_like(t, 0.1)])
+    right = np.column_stack([np.zeros_like(t), np.full_like(t, -0.1)])
+    swing = np.zeros(len(t), int)
+    steps = []
+    for k in range(n_steps):
+        t0 = (k + 0.5) * step_s
+        t1 = t0 + 0.8 * step_s
+        foot = "left" if k % 2 == 0 else "right"
+        track = left if foot == "left" else right
+        moving = (t >= t0) & (t < t1)
+        track[moving, 0] += stride * (t[moving] - t0) / (t1 - t0)
+        track[t >= t1, 0] += stride
+        swing[moving] = 1 if foot == "left" else 2
+        steps.append((t0, 0.5 * (t0 + t1), foot))
+    waist = balance.initial_waist(t, left, right, steps)
+    return waist, balance.desired_zmp(t, left, right, swing), dt
+
+
+def test_a_walks_initial_waist_is_made_cart_table_feasible():
+    z = 0.9
+    waist, desired, dt = _walk_waist(0.25)   # a human walk's pace
+    before = np.linalg.norm(_lipm_zmp(waist, z, dt) - desired, axis=1)
+    assert before[1:-1].max() > 0.3          # Algorithm 3.1 asks far too much of the waist
+    fixed, moved = balance.cart_feasible_waist(waist, desired, z, dt, radius=0.03)
+    after = np.linalg.norm(_lipm_zmp(fixed, z, dt) - desired, axis=1)
+    assert after[1:-1].max() <= 0.03 + 1e-6
+    assert moved > 0.05
+    np.testing.assert_allclose(fixed[[0, -1]], waist[[0, -1]], atol=1e-12)  # ends stay
+    # only the frames asked for: the rest keeps (most of) its excess
+    half = np.arange(len(waist)) < len(waist) // 2
+    part, _ = balance.cart_feasible_waist(waist, desired, z, dt, radius=0.03, where=half)
+    err = np.linalg.norm(_lipm_zmp(part, z, dt) - desired, axis=1)
+    assert err[1:len(waist) // 2].max() <= 0.03 + 1e-6
+    assert err[len(waist) // 2:-1].max() > 0.2
+
+
+def test_a_slow_dances_initial_waist_is_left_as_it_is():
+    waist, desired, dt = _walk_waist(1.5)
+    # (its cart ZMP strays up to 0.198 m: Algorithm 3.1 stops 0.8 of the way to a foot)
+    fixed, moved = balance.cart_feasible_waist(waist, desired, 0.9, dt, radius=0.25)
+    assert moved == 0.0 and np.array_equal(fixed, waist)
+
+
 def _zmp_by_rnea(motion, robot):
     """An independent oracle: the floor wrench as the free-flyer's inverse dynamics
     (rnea root wrench), with forward-difference derivatives."""
