@@ -167,11 +167,33 @@ def test_a_walk_keeps_its_steps(walk):
     assert travel > 1.0
 
 
+def test_zmp_faults_the_filter_left_are_retried_and_only_a_better_result_kept(walk, monkeypatch):
+    # Algorithm 3.1's waist at a walk's pace asks for 30 m/s^2 (TALOS walk_normal: the
+    # ZMP 0.98 m out); retries with the waist made cart-table feasible around the
+    # faults are kept only when the exported motion is better and no worse elsewhere
+    from stylemotion.defaults import LEG_CLEARANCE_M
+    from stylemotion.temporal import scaling
+    monkeypatch.setattr(scaling, "ZMP_RETRIES", 0)
+    name = walk.robot.name
+    plain = pipeline.generate(pipeline.project_from_input(
+        BANDAI / "dataset-1_walk_normal_001.bvh", robot=name), tempo=1.0, robot=name)
+    before, after = scaling._fault_figures(plain.report), scaling._fault_figures(walk.report)
+    assert all(a <= b for a, b in zip(after["zmp"], before["zmp"]))
+    assert after["legs"] >= min(before["legs"], LEG_CLEARANCE_M)
+    assert after["reach"] <= max(before["reach"], scaling.ZMP_RETRY_REACH_M)
+    assert after["bounds"] <= before["bounds"]
+    retried = [m for m in walk.report["modifications"] if "cart-table feasible" in m["what"]]
+    assert bool(retried) == (after != before)
+    if name == "talos":
+        assert retried and before["zmp"][1] > 0.9 and after["zmp"][1] < 0.08   # 0.98 -> 0.05 m
+
+
 @pytest.mark.xfail(strict=True, reason="issue 5: a human walk's pace (1.2 m/s) is past both "
                    "robots' leg speeds; its shrunk, re-timed steps still leave the ZMP "
-                   "outside the soles on walk_normal: TALOS 3 fault runs, up to 0.98 m out; "
-                   "G1 21 runs, up to 1.0 m out (frames where the waist falls about as fast "
-                   "as gravity); strict, so it is promoted when it passes")
+                   "outside the soles on walk_normal: TALOS 3 fault runs, up to 5.0 cm out "
+                   "(0.98 m before the retries with a cart-table feasible waist); G1 21 "
+                   "runs, up to 1.0 m out (frames where the waist falls about as fast as "
+                   "gravity); strict, so it is promoted when it passes")
 def test_a_walks_zmp_stays_inside_the_support_polygon(walk):
     contact = walk.motion.metadata["contact"]
     zmp = balance.zmp_from_motion(walk.motion, walk.robot)

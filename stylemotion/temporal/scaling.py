@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d, minimum_filter1d
@@ -56,6 +57,14 @@ REACH_CEILING_SMOOTH_S = 0.05
 REACH_CEILING_ACCEL = 0.3
 REACH_CEILING_MAX_M = 0.25
 ZMP_WARM_START = True     # the ZMP filter starts from the previous pass's correction
+# ZMP faults the filter leaves: passes with the initial waist made cart-table feasible
+# around them (frames within ZMP_RETRY_REACH_S; faults that near a foot the legs miss
+# are left), its cart ZMP within ZMP_RETRY_RADIUS_M of the plan; the best result is
+# kept (see _zmp_retries)
+ZMP_RETRIES = 2
+ZMP_RETRY_REACH_S = 0.3
+ZMP_RETRY_RADIUS_M = 0.03
+ZMP_RETRY_REACH_M = 0.01   # a retry may leave a foot this far off its plan (or the loop's)
 # Refinement passes before the ZMP filter is forced on: a budget counted in passes, not
 # seconds, so that the same inputs give the same motion on any machine and under any
 # load (the CLI, the app and batch workers must write identical files).
@@ -137,6 +146,7 @@ class _Plan:
         self._upper_effort()
         self.q_prev = None
         self.dip = np.zeros(len(self.times))
+        self.cart_mask = None   # frames whose initial waist is made cart-table feasible
 
     # ---------------------------------------------------------- middle body
     def _squat_free_fall(self):
@@ -451,8 +461,15 @@ class _Plan:
                 continue
             t1, _ = p.middle(p.r0, p.rf)
             steps.append((p.t0, t1, p.foot))
+        waist = balance.initial_waist(self.times, c["left"], c["right"], steps)
+        if self.cart_mask is not None:
+            # around ZMP faults the ZMP filter left (see _zmp_retries): no faster than
+            # the cart-table model lets the ZMP stay on its plan
+            waist, _ = balance.cart_feasible_waist(
+                waist, _desired(self, feet), _com_height(self), 1.0 / self.rate,
+                ZMP_RETRY_RADIUS_M, where=self.cart_mask)
         # the base sits above the feet as in the source standing posture
-        return balance.initial_waist(self.times, c["left"], c["right"], steps) + self.base_offset
+        return waist + self.base_offset
 
     @property
     def base_offset(self):
@@ -800,18 +817,7 @@ def scale(choreography, robot, tempo, method: str = "styles", progress=None,
         feet = plan.feet()
         plan.zmp_on = zmp_on
         if zmp_on:
-            desired = _desired(plan, feet)
-            waist0 = plan.initial_waist(feet)
-            com_h = _com_height(plan)
-            # warm start: the previous pass's correction carried onto the new
-            # Algorithm 3.1 waist; the refinement since then was local, so it is most
-            # of the answer (fewer IK + ZMP passes)
-            waist, zmp_history = middle.compensate(
-                waist0, plan.zmp_of_factory(feet), desired, com_h, 1.0 / plan.rate,
-                warm=None if zmp_delta is None or not ZMP_WARM_START else waist0 + zmp_delta)
-            zmp_delta = waist - waist0
-            if robot.config.get("temporal", {}).get("ease_for_reach", robot.name == "g1"):
-                waist = _keep_reach(plan, feet, waist0, waist)
+            waist, zmp_history, zmp_delta = _balanced_waist(plan, feet, zmp_delta)
         else:
             waist = plan.initial_waist(feet)
         base_pos, base_rot, q, resid = plan.solve(feet, waist)
@@ -837,6 +843,9 @@ def scale(choreography, robot, tempo, method: str = "styles", progress=None,
     else:
         if not (ins.clean and zmp_on):
             stopped = f"iteration cap {cap} reached with faults left"
+    candidates = [_Candidate(feet, base_pos, base_rot, q, ins, zmp_history)]
+    if zmp_history:
+        candidates += _zmp_retries(plan, candidates[0], zmp_delta)
     if getattr(plan, "reach_lowering_m", 0.0) > 1e-3:
         plan.mods.append({"task": "waist", "phase": "middle",
                           "what": "waist kept within the legs' reach over the feet",
@@ -844,8 +853,145 @@ def scale(choreography, robot, tempo, method: str = "styles", progress=None,
     if stopped is not None:
         plan.mods.append({"task": "fault inspector loop", "phase": "loop",
                           "what": "stopped early", "by": iterations, "reason": stopped})
-    return _finish(plan, feet, base_pos, base_rot, q, ins, tempo, started, iterations,
-                   zmp_history)
+    return _finish_best(plan, candidates, tempo, started, iterations)
+
+
+class _Candidate(NamedTuple):
+    """A finished pass of the loop: what _finish needs, and for a ZMP retry its
+    cart-feasible frames and the modifications its pass made."""
+    feet: object
+    base_pos: np.ndarray
+    base_rot: np.ndarray
+    q: np.ndarray
+    ins: _Inspection
+    history: list
+    mask: np.ndarray | None = None
+    mods: tuple | list = ()
+
+
+def _finish_best(plan, candidates, tempo, started, iterations):
+    """The loop's result finished (see _finish); with ZMP retries (_zmp_retries), each
+    one finished too and the best report kept: a retry wins if its exported motion's
+    ZMP is better in one figure and worse in none (frames without a ZMP, the worst
+    distance outside the polygon, the frames outside), its legs come no
+    closer than the loop's result's (or the clearance), no foot misses its plan by
+    more than the loop's result's worst miss or ZMP_RETRY_REACH_M, and it has no more
+    angle or speed faults. (A foot a few millimetres off its plan is a far smaller
+    fault than a robot whose ZMP leaves its feet.)"""
+    mods = list(plan.mods)
+    best = None
+    for c in candidates:
+        plan.mods = mods + list(c.mods)
+        if c.mask is not None:
+            on = np.flatnonzero(c.mask)
+            plan.mods.append({"task": "waist", "phase": "middle",
+                              "what": "made cart-table feasible around ZMP faults the "
+                                      "filter left", "by": round(len(on) / plan.rate, 3),
+                              "frames": [int(on[0]), int(on[-1])]})
+        result = _finish(plan, c.feet, c.base_pos, c.base_rot, c.q, c.ins, tempo, started,
+                         iterations, c.history)
+        figures = _fault_figures(result.report)
+        if best is None:
+            first = figures
+            best = (figures, result, plan.mods)
+            continue
+        zmp, held = figures["zmp"], best[0]["zmp"]
+        if (all(a <= b for a, b in zip(zmp, held)) and zmp != held
+                and figures["legs"] >= min(first["legs"], defaults.LEG_CLEARANCE_M)
+                and figures["reach"] <= max(first["reach"], ZMP_RETRY_REACH_M)
+                and figures["bounds"] <= first["bounds"]):
+            best = (figures, result, plan.mods)
+    plan.mods = best[2]
+    result = best[1]
+    result.report["compute_s"] = round(time.perf_counter() - started, 4)
+    return result
+
+
+def _fault_figures(report) -> dict:
+    """What _finish_best compares: the ZMP's frames without a ZMP where a foot is
+    down, its worst distance outside the polygon and its frames outside, the closest
+    leg capsules, the worst foot miss, the number of angle and speed faults."""
+    faults = [f for f in report["faults"] if not f["fixed"]]
+    zmp = [f for f in faults if f["kind"] == "zmp"]
+
+    def frames(fs):
+        return sum(f["end_frame"] - f["start_frame"] + 1 for f in fs)
+    no_zmp = [f for f in zmp if f["subject"] == "floor force"]
+    outside = [f for f in zmp if f["subject"] != "floor force"]
+    worst = max([float(f["value"]) for f in outside] + [0.0])
+    return {"zmp": (frames(no_zmp), worst, frames(outside)),
+            "legs": float(report["min_leg_distance_m"]),
+            "reach": max([float(f["value"]) for f in faults if f["kind"] == "reach"] + [0.0]),
+            "bounds": sum(f["kind"] in ("angle", "speed") for f in faults)}
+
+
+def _balanced_waist(plan, feet, zmp_delta):
+    """The horizontal waist of a pass with the ZMP filter on: Algorithm 3.1 (the
+    plan's initial waist), then Nishiwaki's compensation. Returns (waist, RMS history,
+    the correction to warm-start the next pass with)."""
+    robot = plan.robot
+    waist0 = plan.initial_waist(feet)
+    # warm start: the previous pass's correction carried onto the new Algorithm 3.1
+    # waist; the refinement since then was local, so it is most of the answer (fewer
+    # IK + ZMP passes)
+    waist, history = middle.compensate(
+        waist0, plan.zmp_of_factory(feet), _desired(plan, feet), _com_height(plan),
+        1.0 / plan.rate,
+        warm=None if zmp_delta is None or not ZMP_WARM_START else waist0 + zmp_delta)
+    delta = waist - waist0
+    if robot.config.get("temporal", {}).get("ease_for_reach", robot.name == "g1"):
+        waist = _keep_reach(plan, feet, waist0, waist)
+    return waist, history, delta
+
+
+def _zmp_faults(plan, feet, base_pos, base_rot, q) -> np.ndarray:
+    """(F,) frames with a foot down whose planned whole-body ZMP is more than the ZMP
+    bound outside the support polygon, or has none (the floor would have to pull)."""
+    R, p, _ = plan.kin.joint_poses_cl(base_pos, base_rot, q)
+    zmp = plan.kin.zmp_cl(R, p, 1.0 / plan.rate)
+    finite = np.isfinite(zmp).all(axis=1)
+    margins = support_margins(np.where(finite[:, None], zmp, 0.0), feet, plan.robot)
+    return feet.contact.any(axis=1) & (~finite | (margins < -balance.ZmpLimit().tolerance_m))
+
+
+def _zmp_retries(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
+    """ZMP faults the filter left (beyond the thesis, whose filter is the last word):
+    where Algorithm 3.1's waist asks for more acceleration than the balance can give
+    (steps at a walk's pace: 30 m/s^2 and more), up to ZMP_RETRIES more passes with the
+    initial waist made cart-table feasible around the faults
+    (balance.cart_feasible_waist), the region growing with each pass. Returns the
+    passes as candidates for _finish_best (none when the loop's planned ZMP has no
+    fault the waist could fix); plan.mods is left as it was."""
+    kernel = np.ones(2 * int(round(ZMP_RETRY_REACH_S * plan.rate)) + 1)
+
+    def retry_frames(c: _Candidate) -> np.ndarray:
+        # a ZMP fault near a foot the legs miss is the miss's (the rebuilt body is not
+        # the planned one there), not the waist's: the balance cannot fix it
+        missed = np.convolve(c.ins.reach_frames.astype(float), kernel, mode="same") > 0
+        return _zmp_faults(plan, c.feet, c.base_pos, c.base_rot, c.q) & ~missed
+
+    bad = retry_frames(result)
+    out = []
+    mask = np.zeros(len(plan.times), bool)
+    mods = plan.mods
+    for _ in range(ZMP_RETRIES):
+        grown = mask | (np.convolve(bad.astype(float), kernel, mode="same") > 0)
+        if grown.sum() == mask.sum():
+            break    # no fault, or only where the last pass already made the waist feasible
+        mask = grown
+        plan.cart_mask = mask.copy()
+        plan.mods = []
+        feet = plan.feet()
+        waist, history, _ = _balanced_waist(plan, feet, zmp_delta)
+        base_pos, base_rot, q, resid = plan.solve(feet, waist)
+        trial = _Candidate(feet, base_pos, base_rot, q,
+                           _inspect(plan, base_pos, base_rot, q, resid), history,
+                           mask.copy(), plan.mods)
+        out.append(trial)
+        bad = retry_frames(trial)
+    plan.cart_mask = None
+    plan.mods = mods
+    return out
 
 
 def _keep_reach(plan, feet, waist0, waist, passes: int = 4):
