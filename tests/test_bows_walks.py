@@ -17,6 +17,7 @@ from stylemotion.robot import load_robot
 from stylemotion.robot.limits import AngleLimit, SpeedLimit
 from stylemotion.tasks import detect_steps
 from stylemotion.temporal import lower
+from stylemotion.temporal.kinematics import quat_to_matrix
 
 WALKS = ("normal", "old", "tired")
 BOWS = ("happy", "proud")   # before the stance width both robots' feet collided
@@ -72,6 +73,39 @@ def test_feet_together_are_retargeted_apart(name, style, robots):
     assert sep[both].min() >= width - 0.01, (sep[both].min(), width)
     assert AngleLimit().ratio(motion, robot).max() <= 0.8 + 1e-6
     assert SpeedLimit().ratio(motion, robot).max() <= 0.65 + 1e-6
+
+
+@pytest.mark.parametrize("style", ["active", "happy"])
+def test_a_brisk_walk_is_retargeted_walking_on_g1(style, robots):
+    # G1's fast legs, turning the base through its root leg with no bound on the base,
+    # turned it 5 degrees in one step, jammed the swing leg at its bands and left the
+    # robot standing on one foot for the rest of the walk while the performer walked on
+    # (walk_active: 202 frames of "jump given up", pelvis 3.9 m and a foot 3.0 m off its
+    # target; walk_happy: 204 such frames, feet 1.9 / 2.7 m off). Now the base's speed
+    # bound holds in single support too.
+    from stylemotion.retarget.ik import SolverSettings
+    robot = robots["g1"]
+    motion, details = retarget_with_details(_capture("walk", style), robot)
+    pelvis = next(t for t in details.targets.tasks if t.kind == "pelvis")
+    assert details.errors[pelvis.name]["position"].max() < 0.4     # 0.31 m, walk_happy
+    for foot in ("left_ankle", "right_ankle"):
+        assert details.errors[foot]["position"].max() < 0.45, foot
+    assert details.result.held_flight.sum() <= 10
+    # the bound itself, in single support, frame to frame (the local-frame bound per
+    # axis, so the norm up to sqrt(3) times it)
+    s = SolverSettings()
+    R = quat_to_matrix(motion.base_quat)
+    turn = np.linalg.norm(_log3_batch(np.einsum("fji,fjk->fik", R[:-1], R[1:])), axis=1)
+    feet = [t for t in details.targets.tasks if t.kind == "foot"]
+    single = (feet[0].contact ^ feet[1].contact)[1:] & (feet[0].contact ^ feet[1].contact)[:-1]
+    assert (turn[single] * motion.rate_hz).max() <= np.sqrt(3) * s.base_turn_rate * 1.01
+    assert AngleLimit().ratio(motion, robot).max() <= 0.8 + 1e-6
+    assert SpeedLimit().ratio(motion, robot).max() <= 0.65 + 1e-6
+
+
+def _log3_batch(R):
+    import pinocchio as pin
+    return np.array([pin.log3(r) for r in R])
 
 
 @pytest.mark.parametrize("name", ["talos", "g1"])

@@ -123,6 +123,10 @@ class SolverSettings:
     # 0: the previous solution itself. With iterations=2 it is ~1.4x faster on TALOS's
     # Bandai dance, but not the default: its output differs (see bench_retarget.py).
     warm_start: float = 0.0
+    # base_speed and base_turn_rate also bound a base moved by a root foot's leg in single
+    # support (False: only a free base is bounded; None: robot.toml [retarget]
+    # bound_rooted_base decides, default false).
+    bound_rooted_base: bool | None = None
 
 
 @dataclass
@@ -268,6 +272,9 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
     lo = np.empty(nv)
     hi = np.empty(nv)
     base_step = np.array([settings.base_speed] * 3 + [settings.base_turn_rate] * 3) * dt
+    bound_rooted = settings.bound_rooted_base
+    if bound_rooted is None:
+        bound_rooted = bool(robot.config.get("retarget", {}).get("bound_rooted_base", False))
     q_default = robot.default_q
 
     qfull = np.empty((F, model.nq))
@@ -629,6 +636,25 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
                     if z_new >= min(z_now, body_floor) - settings.floor_tolerance:
                         break
                     dq = 0.5 * dq
+            if rt >= 0 and bound_rooted and len(stance) == 1 and \
+                    (np.abs(base_moved + dq[:6]) > base_step).any():
+                # The base moves through the root leg's speed-bounded joints, but six of
+                # them together can still turn it faster than a pelvis ever does (a
+                # fast robot's leg, G1's, turned it 5 degrees in one step and jammed the
+                # swing leg at its bands for the rest of a walk): in single support the
+                # base's own bound per frame holds too, the joints' step scaled to it
+                # (in double support the other stance foot holds the base, and a
+                # scaled step would let that foot slip). The root foot's pin
+                # correction is never scaled: a foot held off its pin would slip.
+                d = T.dot(dq[6:])             # the base's move the joints make
+                correction = dq[:6] - d
+                start = base_moved + correction
+                room = np.where(d > 0, base_step - start, -base_step - start)
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    fit = np.where(d != 0, room / d, np.inf)
+                scale = float(np.clip(fit.min(), 0.0, 1.0))
+                if scale < 1.0:
+                    dq = np.concatenate([correction + scale * d, scale * dq[6:]])
             q = integrate(model, q, dq)
             lin_q = False
             base_moved += dq[:6]
