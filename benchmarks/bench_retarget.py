@@ -50,8 +50,11 @@ def main() -> None:
         else ik.SolverSettings()
     for item in args.set:
         name, _, value = item.partition("=")
-        kind = type(getattr(settings, name))   # AttributeError names a wrong field
-        setattr(settings, name, value.lower() in ("1", "true", "yes") if kind is bool else kind(value))
+        current = getattr(settings, name)   # AttributeError names a wrong field
+        # (a None default is a switch the robot decides: given here, a bool)
+        flag = current is None or isinstance(current, bool)
+        setattr(settings, name, value.lower() in ("1", "true", "yes") if flag
+                else type(current)(value))
     if args.set:
         print("settings:", ", ".join(args.set))
     walls, cpus, wholes, loads = [], [], [], []
