@@ -8,7 +8,8 @@ and hurts others shows here.
 Run: .venv/bin/python benchmarks/bench_captures.py [--robot talos,g1] [--tempo 1.0]
                                                  [GLOB ...]
      default GLOBs: ../shared/captures/bandai/dataset-1_*.bvh (bows, walks, the dance
-     excepted: it has its own benchmark) and ../shared/captures/c3d/*.c3d
+     excepted: it has its own benchmark), the first raise-hand trial of each of
+     dataset-2's seven styles and ../shared/captures/c3d/*.c3d
 """
 from __future__ import annotations
 
@@ -21,7 +22,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "captures"
 DEFAULT = [str(SHARED / "bandai" / "dataset-1_bow_*.bvh"),
-           str(SHARED / "bandai" / "dataset-1_walk_*.bvh"), str(SHARED / "c3d" / "*.c3d")]
+           str(SHARED / "bandai" / "dataset-1_walk_*.bvh"),
+           str(SHARED / "bandai" / "dataset-2_raise-up-right-hand_*_001.bvh"),
+           str(SHARED / "c3d" / "*.c3d")]
 
 
 def main() -> None:
