@@ -225,9 +225,10 @@ def test_zmp_faults_the_filter_left_are_retried_and_only_a_better_result_kept(wa
 @pytest.mark.xfail(strict=True, reason="issue 5: a human walk's pace (1.2 m/s) is past both "
                    "robots' leg speeds; its shrunk, re-timed steps still leave the ZMP "
                    "outside the soles on walk_normal: TALOS 3 fault runs, up to 5.0 cm out "
-                   "(0.98 m before the retries with a cart-table feasible waist); G1 21 "
-                   "runs, up to 1.0 m out (frames where the waist falls about as fast as "
-                   "gravity); strict, so it is promoted when it passes")
+                   "(0.98 m before the retries with a cart-table feasible waist); G1 27 "
+                   "runs, up to 0.65 m out (1.0 m before its retargeting bounded the base "
+                   "in single support), its feet missing their plans; strict, so it is "
+                   "promoted when it passes")
 def test_a_walks_zmp_stays_inside_the_support_polygon(walk):
     contact = walk.motion.metadata["contact"]
     zmp = balance.zmp_from_motion(walk.motion, walk.robot)
