@@ -843,17 +843,11 @@ def scale(choreography, robot, tempo, method: str = "styles", progress=None,
     else:
         if not (ins.clean and zmp_on):
             stopped = f"iteration cap {cap} reached with faults left"
-    candidates = [_Candidate(feet, base_pos, base_rot, q, ins, zmp_history)]
+    candidates = [_Candidate(feet, base_pos, base_rot, q, ins, zmp_history,
+                             reach_lowering_m=getattr(plan, "reach_lowering_m", 0.0))]
     if zmp_history:
         candidates += _zmp_retries(plan, candidates[0], zmp_delta)
-    if getattr(plan, "reach_lowering_m", 0.0) > 1e-3:
-        plan.mods.append({"task": "waist", "phase": "middle",
-                          "what": "waist kept within the legs' reach over the feet",
-                          "by": round(plan.reach_lowering_m, 4)})
-    if stopped is not None:
-        plan.mods.append({"task": "fault inspector loop", "phase": "loop",
-                          "what": "stopped early", "by": iterations, "reason": stopped})
-    return _finish_best(plan, candidates, tempo, started, iterations)
+    return _finish_best(plan, candidates, tempo, started, iterations, stopped)
 
 
 class _Candidate(NamedTuple):
@@ -867,11 +861,13 @@ class _Candidate(NamedTuple):
     history: list
     mask: np.ndarray | None = None
     mods: tuple | list = ()
+    reach_lowering_m: float = 0.0   # the waist lowered under the legs' reach (base_height)
 
 
-def _finish_best(plan, candidates, tempo, started, iterations):
-    """The loop's result finished (see _finish); with ZMP retries (_zmp_retries), each
-    one finished too and the best report kept: a retry wins if its exported motion's
+def _finish_best(plan, candidates, tempo, started, iterations, stopped):
+    """The loop's result finished (see _finish), with the modifications that close the
+    loop (the waist lowered for reach, an early stop); with ZMP retries (_zmp_retries),
+    each one finished too and the best report kept: a retry wins if its exported motion's
     ZMP is better in one figure and worse in none (frames without a ZMP, the worst
     distance outside the polygon, the frames outside), its legs come no
     closer than the loop's result's (or the clearance), no foot misses its plan by
@@ -882,6 +878,13 @@ def _finish_best(plan, candidates, tempo, started, iterations):
     best = None
     for c in candidates:
         plan.mods = mods + list(c.mods)
+        if c.reach_lowering_m > 1e-3:
+            plan.mods.append({"task": "waist", "phase": "middle",
+                              "what": "waist kept within the legs' reach over the feet",
+                              "by": round(c.reach_lowering_m, 4)})
+        if stopped is not None:
+            plan.mods.append({"task": "fault inspector loop", "phase": "loop",
+                              "what": "stopped early", "by": iterations, "reason": stopped})
         if c.mask is not None:
             on = np.flatnonzero(c.mask)
             plan.mods.append({"task": "waist", "phase": "middle",
@@ -986,7 +989,7 @@ def _zmp_retries(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
         base_pos, base_rot, q, resid = plan.solve(feet, waist)
         trial = _Candidate(feet, base_pos, base_rot, q,
                            _inspect(plan, base_pos, base_rot, q, resid), history,
-                           mask.copy(), plan.mods)
+                           mask.copy(), plan.mods, getattr(plan, "reach_lowering_m", 0.0))
         out.append(trial)
         bad = retry_frames(trial)
     plan.cart_mask = None
