@@ -153,6 +153,32 @@ def test_arm_chain_kinematics_match_pinocchio(name, robots):
                                        atol=1e-5)
 
 
+def test_hand_speed_capacity_is_the_fastest_hand_motion_along_a_direction(robots):
+    # benchmarks/bench_hands.py's figure: no joint velocity inside the speed bound moves
+    # the hand faster along u, and the bang-bang one (each joint at its bound, the
+    # helpful way) reaches it; Jacobian by finite differences, not arms._jac
+    from stylemotion.retarget.arms import ArmChain, hand_speed_capacity
+    robot = robots["talos"]
+    frames = [robot.role_frame(f"left_{r}") for r in ("hand", "elbow", "shoulder")]
+    chain = ArmChain(robot, "left", *frames, robot.role_frame("chest"))
+    rng = np.random.default_rng(5)
+    chest = np.eye(3)[None]
+    v = robot.safe_velocity[chain.cols]
+    for _ in range(5):
+        x = rng.uniform(robot.safe_lower[chain.cols], robot.safe_upper[chain.cols])[None]
+        u = rng.normal(size=3)
+        u /= np.linalg.norm(u)
+        cap = hand_speed_capacity(chain, chest, x, u[None], v)[0]
+        h0 = chain.fk(chest, x)[0][0]
+        J = np.column_stack([(chain.fk(chest, x + 1e-7 * np.eye(len(v))[i])[0][0] - h0) / 1e-7
+                             for i in range(len(v))])
+        best = u @ J @ (np.sign(J.T @ u) * v)
+        assert np.isclose(best, cap, rtol=1e-4)
+        others = rng.uniform(-v, v, (500, len(v))) @ J.T @ u
+        assert others.max() <= cap + 1e-9
+        assert cap > 0.5     # a TALOS arm moves its hand at metres per second
+
+
 @pytest.fixture(scope="module")
 def bandai_runs(robots, tmp_path_factory):
     need_shared(BANDAI_DANCE)

@@ -114,6 +114,15 @@ def _jac(point_rel, sh, axes, origins, sh_index):
     return np.swapaxes(J - Js, 1, 2)
 
 
+def hand_speed_capacity(chain: ArmChain, chest_rot, x, direction, joint_speed) -> np.ndarray:
+    """(B,) the fastest the arm at postures ``x`` (B,n) can move its hand along the unit
+    ``direction`` (B,3) with each joint within ``joint_speed`` (n,) rad/s: the sum over
+    joints of |J_i . u| v_i (every joint at its bound, each the helpful way)."""
+    hand, _, axes, origins, sh, si = chain.fk(chest_rot, x)
+    J = _jac(hand, sh, axes, origins, si)
+    return np.sum(np.abs(np.einsum("bin,bi->bn", J, direction)) * joint_speed, axis=1)
+
+
 def solve_batch(chain: ArmChain, chest_rot, hand_t, elbow_t, x0, lo, hi, x_post,
                 w_hand, w_elbow, w_post, iterations=15):
     """Damped Gauss-Newton on the arm alone for a batch, joints kept in [lo, hi] (joints
