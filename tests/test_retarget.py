@@ -113,7 +113,9 @@ def _hand_errors(details, hand):
         strict=True, reason="issue 3 open: after fast hand moves TALOS's arms jam with 3-4 "
         "joints at their band edges in the wrong humeral rotation (hand p90 35/30 cm off "
         "where reachable). Each target is reachable inside the band frame by frame, but "
-        "not in time under TALOS's arm speed bound: a whole-trajectory arm plan (SQP, the "
+        "not in time under TALOS's arm speed bound (the targets outrun the arm's fastest "
+        "hand motion in 10.5/15.8 % of the reachable frames: benchmarks/bench_hands.py, "
+        "so 5 cm p90 is out of reach inside the bound): a whole-trajectory arm plan (SQP, the "
         "speed bound a hard constraint, hand only) still leaves 20/6.7 cm, and pulled "
         "towards it the IK gets 19/5.7 cm while the Bandai dance gets worse; strict, so it "
         "is promoted the day it passes")),
