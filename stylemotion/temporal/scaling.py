@@ -965,12 +965,12 @@ def _zmp_retries(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
     (balance.cart_feasible_waist), the region growing with each pass. Returns the
     passes as candidates for _finish_best (none when the loop's planned ZMP has no
     fault the waist could fix); plan.mods is left as it was."""
-    kernel = np.ones(2 * int(round(ZMP_RETRY_REACH_S * plan.rate)) + 1)
+    reach = int(round(ZMP_RETRY_REACH_S * plan.rate))
 
     def retry_frames(c: _Candidate) -> np.ndarray:
         # a ZMP fault near a foot the legs miss is the miss's (the rebuilt body is not
         # the planned one there), not the waist's: the balance cannot fix it
-        missed = np.convolve(c.ins.reach_frames.astype(float), kernel, mode="same") > 0
+        missed = _near(c.ins.reach_frames, reach)
         return _zmp_faults(plan, c.feet, c.base_pos, c.base_rot, c.q) & ~missed
 
     bad = retry_frames(result)
@@ -978,7 +978,7 @@ def _zmp_retries(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
     mask = np.zeros(len(plan.times), bool)
     mods = plan.mods
     for _ in range(ZMP_RETRIES):
-        grown = mask | (np.convolve(bad.astype(float), kernel, mode="same") > 0)
+        grown = mask | _near(bad, reach)
         if grown.sum() == mask.sum():
             break    # no fault, or only where the last pass already made the waist feasible
         mask = grown
@@ -997,6 +997,11 @@ def _zmp_retries(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
     return out
 
 
+def _near(frames: np.ndarray, half: int) -> np.ndarray:
+    """(F,) bool: the frames within ``half`` frames of one of ``frames``."""
+    return np.convolve(frames.astype(float), np.ones(2 * half + 1), mode="same") > 0
+
+
 def _keep_reach(plan, feet, waist0, waist, passes: int = 4):
     """Where the compensated waist takes a foot out of the legs' reach (an ankle at its
     band), pull the waist back toward Algorithm 3.1's (reachable) one there, smoothly;
@@ -1009,8 +1014,7 @@ def _keep_reach(plan, feet, waist0, waist, passes: int = 4):
         bad = resid.max(axis=1) > REACH_TOL_M * 0.5
         if not bad.any():
             return w
-        grow = np.convolve(bad.astype(float), np.ones(2 * half + 1), mode="same") > 0
-        target = np.where(grow, 0.5 * lam, lam)
+        target = np.where(_near(bad, half), 0.5 * lam, lam)
         kernel = np.hanning(2 * half + 1)
         kernel /= kernel.sum()
         lam = np.minimum(lam, np.convolve(np.pad(target, half, mode="edge"), kernel,
