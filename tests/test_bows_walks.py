@@ -212,14 +212,47 @@ def test_zmp_faults_the_filter_left_are_retried_and_only_a_better_result_kept(wa
     plain = pipeline.generate(pipeline.project_from_input(
         BANDAI / "dataset-1_walk_normal_001.bvh", robot=name), tempo=1.0, robot=name)
     before, after = scaling._fault_figures(plain.report), scaling._fault_figures(walk.report)
+    slack = scaling.RETRY_SLACK_M      # a millimetre, never into a collision
     assert all(a <= b for a, b in zip(after["zmp"], before["zmp"]))
-    assert after["legs"] >= min(before["legs"], LEG_CLEARANCE_M)
-    assert after["reach"] <= max(before["reach"], scaling.ZMP_RETRY_REACH_M)
+    assert after["legs"] >= min(before["legs"], LEG_CLEARANCE_M) - slack
+    assert after["legs"] >= min(before["legs"], 0.0)
+    assert after["reach"] <= max(before["reach"], scaling.ZMP_RETRY_REACH_M) + slack
     assert after["bounds"] <= before["bounds"]
     retried = [m for m in walk.report["modifications"] if "cart-table feasible" in m["what"]]
     assert bool(retried) == (after != before)
     if name == "talos":
         assert retried and before["zmp"][1] > 0.9 and after["zmp"][1] < 0.08   # 0.98 -> 0.05 m
+
+
+def _roll(base_quat):
+    R = quat_to_matrix(base_quat)
+    return np.arctan2(R[:, 2, 1], R[:, 2, 2])     # about the pelvis' forward axis (ZYX)
+
+
+@pytest.mark.parametrize("style", ["old", "sad"])
+def test_g1_levels_its_pelvis_where_a_hip_roll_band_holds_a_foot(style, monkeypatch):
+    # G1's hip roll may adduct 10 degrees inside its band; the performer's pelvis drops
+    # on the swing side, so the stance hip sits at its band and the foot is missed
+    # (walk_old: ZMP 11.6 cm out, walk_sad 25.7 cm): a retry levels the pelvis there
+    from stylemotion.temporal import scaling
+    path = need_shared(BANDAI / f"dataset-1_walk_{style}_001.bvh")
+    gen = pipeline.generate(pipeline.project_from_input(path, robot="g1"), tempo=1.0,
+                            robot="g1")
+    monkeypatch.setattr(scaling, "ROLL_RETRIES", 0)
+    plain = pipeline.generate(pipeline.project_from_input(path, robot="g1"), tempo=1.0,
+                              robot="g1")
+    before, after = scaling._fault_figures(plain.report), scaling._fault_figures(gen.report)
+    assert before["zmp"][1] > 0.1
+    assert all(a <= b for a, b in zip(after["zmp"], before["zmp"]))
+    assert after["zmp"][1] <= 0.01, after          # inside the ZMP bound
+    assert after["reach"] <= max(before["reach"], scaling.ZMP_RETRY_REACH_M)
+    assert after["legs"] >= min(before["legs"], 0.0) and after["bounds"] <= before["bounds"]
+    levelled = [m for m in gen.report["modifications"] if "pelvis roll" in m["what"]]
+    assert levelled
+    roll, roll_plain = _roll(gen.motion.base_quat), _roll(plain.motion.base_quat)
+    for m in levelled:
+        for f in m["frames"]:
+            assert abs(roll[f]) < 1e-6 < abs(roll_plain[f])
 
 
 @pytest.mark.xfail(strict=True, reason="issue 5: a human walk's pace (1.2 m/s) is past both "

@@ -65,6 +65,9 @@ ZMP_RETRIES = 2
 ZMP_RETRY_REACH_S = 0.3
 ZMP_RETRY_RADIUS_M = 0.03
 ZMP_RETRY_REACH_M = 0.01   # a retry may leave a foot this far off its plan (or the loop's)
+# ... and its legs this much closer (not into each other), a foot this much further:
+# a millimetre is nothing against a ZMP that leaves the feet
+RETRY_SLACK_M = 0.001
 # Refinement passes before the ZMP filter is forced on: a budget counted in passes, not
 # seconds, so that the same inputs give the same motion on any machine and under any
 # load (the CLI, the app and batch workers must write identical files).
@@ -72,6 +75,10 @@ LOOP_BUDGET_PASSES = 12
 MAX_TILT_RAD = 0.35       # pelvis tilt off vertical a standing robot may take (20 deg)
 TILT_EASE = True          # False: the plain clip (the tests compare the two)
 TILT_ACCEL = 10.0         # rad/s^2: the eased tilt limit's angular acceleration
+# Retries with the pelvis levelled where a foot hangs on a hip roll at its band
+# (_roll_retries), and the levelling's reach either side of the missed frames
+ROLL_RETRIES = 2
+ROLL_EASE_HALF_S = 0.2
 
 
 @dataclass
@@ -146,6 +153,7 @@ class _Plan:
         self._upper_effort()
         self.q_prev = None
         self.dip = np.zeros(len(self.times))
+        self.roll_scale = np.ones(len(self.times))   # the pelvis roll kept (ease_roll)
         self.cart_mask = None   # frames whose initial waist is made cart-table feasible
 
     # ---------------------------------------------------------- middle body
@@ -407,6 +415,16 @@ class _Plan:
         heading = np.where(np.abs(d) <= np.pi, 0.5 * (yl + yr),
                            yl + 0.5 * np.angle(np.exp(1j * d)))
         R = rot_z(heading - self.heading_src) @ self.base_rot_src
+        eased = np.flatnonzero(self.roll_scale < 1.0)
+        if len(eased):
+            # R = Rz Ry Rx(roll) (ZYX): a right factor Rx((s - 1) roll) keeps s * roll
+            R = R.copy()
+            turn = (self.roll_scale[eased] - 1.0) * self._source_roll()[eased]
+            c, s = np.cos(turn), np.sin(turn)
+            Rx = np.zeros((len(eased), 3, 3))
+            Rx[:, 0, 0] = 1.0
+            Rx[:, 1, 1], Rx[:, 1, 2], Rx[:, 2, 1], Rx[:, 2, 2] = c, -s, s, c
+            R[eased] = R[eased] @ Rx
         # The pelvis may turn against the planted feet only as far as the hip yaw
         # joints allow (a performer lying on the side or sitting turned away cannot be
         # copied on standing legs): with the hip yaw q = foot yaw - pelvis yaw, each
@@ -434,6 +452,50 @@ class _Plan:
                                       "yaw bands", "by": round(float(np.abs(psi - lim).max()), 4),
                               "frames": int((up | down).sum())})
         return rot_z(lim - psi) @ R
+
+    def _source_roll(self) -> np.ndarray:
+        """(F,) the planned pelvis roll about its forward axis (ZYX Euler)."""
+        R = self.base_rot_src
+        return np.arctan2(R[:, 2, 1], R[:, 2, 2])
+
+    def ease_roll(self, frames, resid, q) -> np.ndarray:
+        """Where a foot the legs miss (``frames``, ``resid`` (F, 2)) hangs on a leg whose
+        hip roll sits at its band and the performer's pelvis roll pushes it there (a
+        human pelvis drops on the swing side; G1's hip roll may adduct only 10 degrees
+        inside its band), level the pelvis there, eased in and out over
+        ROLL_EASE_HALF_S: rotating the pelvis by d about its forward axis turns the hip
+        roll by about -d (lowering the waist does not move that joint). ``q`` (F, N):
+        the solved motion. Returns (F,) the frames it eased (none for legs without a
+        hip roll joint)."""
+        helped = np.zeros(len(self.times), bool)
+        roll = self._source_roll()
+        for s, side in enumerate(("left", "right")):
+            chain, cols, _, _ = self.ik.legs[side]
+            k = next((i for i, j in enumerate(chain) if self.kin.axis[j] == 0), None)
+            if k is None:
+                continue
+            c = cols[k]
+            lo, hi = self.ik.lo[c], self.ik.hi[c]
+            at_lo, at_hi = q[:, c] <= lo + 1e-3, q[:, c] >= hi - 1e-3
+            helped |= (frames & (resid[:, s] > REACH_TOL_M)
+                       & ((at_lo & (roll > 1e-3)) | (at_hi & (roll < -1e-3)))
+                       & (self.roll_scale > 1e-3))
+        if not helped.any():
+            return helped
+        half = int(round(ROLL_EASE_HALF_S * self.rate))
+        target = np.where(_near(helped, half), 0.0, 1.0)
+        kernel = np.hanning(2 * half + 1)
+        kernel /= kernel.sum()
+        eased = np.convolve(np.pad(target, half, mode="edge"), kernel, mode="valid")
+        self.roll_scale = np.minimum(self.roll_scale, eased)
+        on = np.flatnonzero(helped)
+        self.mods.append({"task": f"waist orientation {on[0] / self.rate:.2f}-"
+                                  f"{on[-1] / self.rate:.2f} s", "phase": "middle",
+                          "what": "pelvis roll eased toward level (a stance hip roll at "
+                                  "its band)",
+                          "by": round(float(self.roll_scale[on].min()), 4),
+                          "frames": [int(on[0]), int(on[-1])]})
+        return helped
 
     def _pelvis_yaw_band(self, feet, heading):
         """(lo, hi) (F,) pelvis yaw the two legs' hip-yaw bands allow (near ``heading``),
@@ -846,7 +908,11 @@ def scale(choreography, robot, tempo, method: str = "styles", progress=None,
     candidates = [_Candidate(feet, base_pos, base_rot, q, ins, zmp_history,
                              reach_lowering_m=getattr(plan, "reach_lowering_m", 0.0))]
     if zmp_history:
-        candidates += _zmp_retries(plan, candidates[0], zmp_delta)
+        c = candidates[0]
+        planned = _zmp_faults(plan, c.feet, c.base_pos, c.base_rot, c.q)
+        if planned.any():    # a retry is kept only for a better ZMP (_finish_best)
+            candidates += _zmp_retries(plan, c, zmp_delta, planned)
+            candidates += _roll_retries(plan, c, zmp_delta)
     return _finish_best(plan, candidates, tempo, started, iterations, stopped)
 
 
@@ -871,7 +937,8 @@ def _finish_best(plan, candidates, tempo, started, iterations, stopped):
     ZMP is better in one figure and worse in none (frames without a ZMP, the worst
     distance outside the polygon, the frames outside), its legs come no
     closer than the loop's result's (or the clearance), no foot misses its plan by
-    more than the loop's result's worst miss or ZMP_RETRY_REACH_M, and it has no more
+    more than the loop's result's worst miss or ZMP_RETRY_REACH_M (both within
+    RETRY_SLACK_M, and legs never into each other that were not), and it has no more
     angle or speed faults. (A foot a few millimetres off its plan is a far smaller
     fault than a robot whose ZMP leaves its feet.)"""
     mods = list(plan.mods)
@@ -899,9 +966,12 @@ def _finish_best(plan, candidates, tempo, started, iterations, stopped):
             best = (figures, result, plan.mods)
             continue
         zmp, held = figures["zmp"], best[0]["zmp"]
+        legs_floor = min(first["legs"], defaults.LEG_CLEARANCE_M) - RETRY_SLACK_M
+        if first["legs"] >= 0.0:
+            legs_floor = max(legs_floor, 0.0)     # never into a collision
         if (all(a <= b for a, b in zip(zmp, held)) and zmp != held
-                and figures["legs"] >= min(first["legs"], defaults.LEG_CLEARANCE_M)
-                and figures["reach"] <= max(first["reach"], ZMP_RETRY_REACH_M)
+                and figures["legs"] >= legs_floor
+                and figures["reach"] <= max(first["reach"], ZMP_RETRY_REACH_M) + RETRY_SLACK_M
                 and figures["bounds"] <= first["bounds"]):
             best = (figures, result, plan.mods)
     plan.mods = best[2]
@@ -957,23 +1027,26 @@ def _zmp_faults(plan, feet, base_pos, base_rot, q) -> np.ndarray:
     return feet.contact.any(axis=1) & (~finite | (margins < -balance.ZmpLimit().tolerance_m))
 
 
-def _zmp_retries(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
+def _zmp_retries(plan, result: _Candidate, zmp_delta, planned) -> list[_Candidate]:
     """ZMP faults the filter left (beyond the thesis, whose filter is the last word):
     where Algorithm 3.1's waist asks for more acceleration than the balance can give
     (steps at a walk's pace: 30 m/s^2 and more), up to ZMP_RETRIES more passes with the
     initial waist made cart-table feasible around the faults
     (balance.cart_feasible_waist), the region growing with each pass. Returns the
-    passes as candidates for _finish_best (none when the loop's planned ZMP has no
-    fault the waist could fix); plan.mods is left as it was."""
+    passes as candidates for _finish_best (none when the loop's planned ZMP faults,
+    ``planned`` (F,) from _zmp_faults, are all ones the waist cannot fix); plan.mods
+    is left as it was."""
     reach = int(round(ZMP_RETRY_REACH_S * plan.rate))
 
-    def retry_frames(c: _Candidate) -> np.ndarray:
+    def retry_frames(c: _Candidate, faults=None) -> np.ndarray:
         # a ZMP fault near a foot the legs miss is the miss's (the rebuilt body is not
         # the planned one there), not the waist's: the balance cannot fix it
         missed = _near(c.ins.reach_frames, reach)
-        return _zmp_faults(plan, c.feet, c.base_pos, c.base_rot, c.q) & ~missed
+        if faults is None:
+            faults = _zmp_faults(plan, c.feet, c.base_pos, c.base_rot, c.q)
+        return faults & ~missed
 
-    bad = retry_frames(result)
+    bad = retry_frames(result, planned)
     out = []
     mask = np.zeros(len(plan.times), bool)
     mods = plan.mods
@@ -993,6 +1066,33 @@ def _zmp_retries(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
         out.append(trial)
         bad = retry_frames(trial)
     plan.cart_mask = None
+    plan.mods = mods
+    return out
+
+
+def _roll_retries(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
+    """Feet the legs miss because a hip roll sits at its band where the performer's
+    pelvis rolls against it (G1's hip roll may adduct only 10 degrees inside its band;
+    a human pelvis drops on the swing side): up to ROLL_RETRIES more passes with the
+    pelvis levelled there (_Plan.ease_roll), the balance recomputed. Candidates for
+    _finish_best, kept only if better (levelling inside the loop helped some walks and
+    sent others' refinement elsewhere: it is judged on the finished motion, as the ZMP
+    retries are). plan.mods and the pelvis roll are left as they were."""
+    out = []
+    mods = plan.mods
+    c = result
+    for _ in range(ROLL_RETRIES):
+        plan.mods = list(c.mods) if c is not result else []
+        if not plan.ease_roll(c.ins.reach_frames, c.ins.resid, c.q).any():
+            break
+        feet = plan.feet()
+        waist, history, _ = _balanced_waist(plan, feet, zmp_delta)
+        base_pos, base_rot, q, resid = plan.solve(feet, waist)
+        c = _Candidate(feet, base_pos, base_rot, q,
+                       _inspect(plan, base_pos, base_rot, q, resid), history, None,
+                       plan.mods, getattr(plan, "reach_lowering_m", 0.0))
+        out.append(c)
+    plan.roll_scale = np.ones(len(plan.times))
     plan.mods = mods
     return out
 
