@@ -79,6 +79,10 @@ TILT_ACCEL = 10.0         # rad/s^2: the eased tilt limit's angular acceleration
 # (_roll_retries), and the levelling's reach either side of the missed frames
 ROLL_RETRIES = 2
 ROLL_EASE_HALF_S = 0.2
+# ... not tried where a foot is this far off its plan anywhere: that body is not the
+# planned one (floor work, a crouch beyond the legs), which a level pelvis does not
+# change (retried and refused on the Bandai dance, 2 s more for nothing)
+ROLL_RETRY_MAX_MISS_M = 0.3
 
 
 @dataclass
@@ -1079,6 +1083,8 @@ def _roll_retries(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
     sent others' refinement elsewhere: it is judged on the finished motion, as the ZMP
     retries are). plan.mods and the pelvis roll are left as they were."""
     out = []
+    if float(result.ins.resid.max()) > ROLL_RETRY_MAX_MISS_M:
+        return out    # floor work the legs cannot follow (the Bandai dance's 0.96 m)
     mods = plan.mods
     c = result
     for _ in range(ROLL_RETRIES):
