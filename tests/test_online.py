@@ -10,6 +10,7 @@ import pytest
 
 from stylemotion.errors import StylemotionError
 from stylemotion.export.csv_motion import read_csv
+from stylemotion.robot import load_robot
 from stylemotion.robot.limits import AngleLimit, SpeedLimit
 from stylemotion.temporal.live import LiveSession
 from stylemotion.temporal.online import (OnlineGenerator, choreography_of, pollard_track,
@@ -258,3 +259,24 @@ def test_a_window_lowers_the_arms_as_the_whole_dance_does(chor):
     assert fraction == whole[0]
     np.testing.assert_array_equal(weights, whole[1][i0:i0 + len(weights)])
     assert len(weights) == sub.n_frames < choreography.n_frames
+
+
+def test_cli_live_plays_a_capture_without_keyposes_as_one_segment(tmp_path):
+    # bow_normal's one slow bow has no stop the analysis takes for a keypose: keypose 0
+    # (the schedule's start) is the whole dance; it said "keyposes 0..-1" and exited
+    from conftest import BANDAI, need_shared
+    from stylemotion.cli import main
+
+    path = need_shared(BANDAI / "dataset-1_bow_normal_001.bvh")
+    out, rep = tmp_path / "bow.csv", tmp_path / "bow.json"
+    assert main(["live", str(path), "--robot", "talos", "--schedule", "0:1.2",
+                 "-o", str(out), "--report", str(rep)]) == 0
+    report = json.loads(rep.read_text())
+    assert report["n_keyposes"] == 0
+    assert [(s["tempo"], s["start_s"]) for s in report["segments"]] == [(1.2, 0.0)]
+    back = read_csv(out)
+    assert AngleLimit().ratio(back, load_robot("talos")).max() <= 0.8 + 1e-6
+    assert SpeedLimit().ratio(back, load_robot("talos")).max() <= 0.65 + 1e-6
+    assert main(["live", str(path), "--robot", "talos", "--schedule", "0:1.0,2:1.2",
+                 "-o", str(tmp_path / "no.csv")]) == 2
+    assert not (tmp_path / "no.csv").exists()

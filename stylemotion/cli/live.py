@@ -106,10 +106,15 @@ def run(args) -> int:
             schedule = [(s.first_keypose, s.tempo) for s in project.tempo_map]
         else:
             schedule = [(0, float(project.tempo))]
-        beyond = [k for k, _ in schedule if k >= gen.n_keyposes]
+        # keypose 0 is the start of the schedule: a dance without keyposes is one
+        # segment, played at keypose 0's tempo
+        beyond = [k for k, _ in schedule if k >= max(gen.n_keyposes, 1)]
         if beyond:
+            have = (f"has keyposes 0..{gen.n_keyposes - 1}" if gen.n_keyposes else
+                    "has no keyposes (it is one segment): schedule keypose 0 only, or mark "
+                    "keyposes in the app or the project")
             raise StylemotionError(f"schedule keypose {beyond[0]} does not exist: the dance "
-                                   f"has keyposes 0..{gen.n_keyposes - 1}")
+                                   f"{have}")
         motion = gen.run(lambda j: schedule_tempo(schedule, j))
     report = gen.report()
     report.update(extra)
