@@ -156,18 +156,29 @@ def test_bows_generate_without_leg_collisions_or_faults(name, style, tmp_path):
     assert not [f for f in gen.report["faults"] if not f["fixed"]]
 
 
+_WALKS = {}
+
+
+def _walk_normal(name, style="normal"):
+    if (style, name) not in _WALKS:
+        path = need_shared(BANDAI / f"dataset-1_walk_{style}_001.bvh")
+        _WALKS[style, name] = pipeline.generate(
+            pipeline.project_from_input(path, robot=name), tempo=1.0, robot=name)
+    return _WALKS[style, name]
+
+
 @pytest.fixture(scope="module", params=["talos", "g1"])
 def walk(request):
-    path = need_shared(BANDAI / "dataset-1_walk_normal_001.bvh")
-    name = request.param
-    return pipeline.generate(pipeline.project_from_input(path, robot=name), tempo=1.0,
-                             robot=name)
+    return _walk_normal(request.param)
 
 
-def test_a_walks_reach_faults_say_which_foot_and_where(walk):
+@pytest.mark.parametrize("name", ["talos", "g1"])
+def test_a_walks_reach_faults_say_which_foot_and_where(name):
     # each run of frames where a foot misses its planned pose is its own fault, per
-    # foot, with its worst miss (the report used to give only the worst frame of all)
+    # foot, with its worst miss (the report used to give only the worst frame of all);
+    # walk_old: TALOS's walk_normal has none left since the swing floor
     from stylemotion.temporal.scaling import REACH_TOL_M
+    walk = _walk_normal(name, "old")
     reach = [f for f in walk.report["faults"] if f["kind"] == "reach"]
     assert reach
     for side in ("left", "right"):
@@ -201,16 +212,25 @@ def test_a_walk_keeps_its_steps(walk):
     assert travel > 1.0
 
 
-def test_zmp_faults_the_filter_left_are_retried_and_only_a_better_result_kept(walk, monkeypatch):
+@pytest.mark.parametrize("name", ["talos", "g1"])
+def test_zmp_faults_the_filter_left_are_retried_and_only_a_better_result_kept(name, monkeypatch):
     # Algorithm 3.1's waist at a walk's pace asks for 30 m/s^2 (TALOS walk_normal: the
     # ZMP 0.98 m out); retries with the waist made cart-table feasible around the
-    # faults are kept only when the exported motion is better and no worse elsewhere
+    # faults are kept only when the exported motion is better and no worse elsewhere.
+    # Measured with Phase 3a's donor STEPs free to shrink to their speed bound, as
+    # they were when the retries were built (walk_normal's violent swings; with the
+    # swing floor TALOS's walk_normal has no ZMP fault left to retry)
     from stylemotion.defaults import LEG_CLEARANCE_M
     from stylemotion.temporal import scaling
+    monkeypatch.setattr(scaling, "SWING_ACCEL_MAX", np.inf)
+    path = need_shared(BANDAI / "dataset-1_walk_normal_001.bvh")
+
+    def run():
+        return pipeline.generate(pipeline.project_from_input(path, robot=name), tempo=1.0,
+                                 robot=name)
+    walk = run()
     monkeypatch.setattr(scaling, "ZMP_RETRIES", 0)
-    name = walk.robot.name
-    plain = pipeline.generate(pipeline.project_from_input(
-        BANDAI / "dataset-1_walk_normal_001.bvh", robot=name), tempo=1.0, robot=name)
+    plain = run()
     before, after = scaling._fault_figures(plain.report), scaling._fault_figures(walk.report)
     slack = scaling.RETRY_SLACK_M      # a millimetre, never into a collision
     assert all(a <= b for a, b in zip(after["zmp"], before["zmp"]))
@@ -255,14 +275,18 @@ def test_g1_levels_its_pelvis_where_a_hip_roll_band_holds_a_foot(style, monkeypa
             assert abs(roll[f]) < 1e-6 < abs(roll_plain[f])
 
 
-@pytest.mark.xfail(strict=True, reason="issue 5: a human walk's pace (1.2 m/s) is past both "
-                   "robots' leg speeds; its shrunk, re-timed steps still leave the ZMP "
-                   "outside the soles on walk_normal: TALOS 3 fault runs, up to 5.0 cm out "
-                   "(0.98 m before the retries with a cart-table feasible waist); G1 27 "
-                   "runs, up to 0.65 m out (1.0 m before its retargeting bounded the base "
-                   "in single support), its feet missing their plans; strict, so it is "
-                   "promoted when it passes")
-def test_a_walks_zmp_stays_inside_the_support_polygon(walk):
+@pytest.mark.parametrize("name", [
+    "talos",
+    pytest.param("g1", marks=pytest.mark.xfail(
+        strict=True, reason="issue 5: a human walk's pace (1.2 m/s) is past both robots' "
+        "leg speeds; its shrunk, re-timed steps still leave G1's ZMP outside the soles on "
+        "walk_normal: up to 0.72 m out over 13 frames (1.0 m before its retargeting "
+        "bounded the base in single support), its feet missing their plans; strict, so "
+        "it is promoted when it passes"))])
+def test_a_walks_zmp_stays_inside_the_support_polygon(name):
+    # TALOS: 0.98 m out at first, 4.9 cm with the ZMP retries, inside since Phase 3a's
+    # re-timing leaves other STEPs the swing their balance can carry (_swing_floor)
+    walk = _walk_normal(name)
     contact = walk.motion.metadata["contact"]
     zmp = balance.zmp_from_motion(walk.motion, walk.robot)
     margins = balance.zmp_margins(zmp, balance.support_track(walk.motion, walk.robot,

@@ -102,6 +102,34 @@ def test_phase1_mnsi_keeps_anchors():
     assert np.isclose(a0, 0.5) and np.isclose(b1, 1.5)   # far ends did not move
 
 
+def test_phase3a_donor_steps_keep_the_swing_their_balance_can_carry():
+    """A faulty STEP (E = 2) between STANDs at their minimum takes time from a slow
+    STEP (E = 0.2): its speed would let it shrink to 0.5 * 0.2 / 0.65 = 0.15 s, and a
+    swing that fast throws the ZMP off the sole, so it keeps its floor (0.3 s); without
+    one the thesis' rule (down to its own speed bound) holds."""
+    from stylemotion.temporal.scaling import SWING_ACCEL_MAX, _swing_floor
+
+    for floor, donor_left in ((0.3, 0.3), (None, 0.5 * 0.2 / 0.65)):
+        tl = LowerTimeline([(0.035, 0.535), (0.605, 1.105)], np.array([0.0, 1.14]))
+        assert tl.enforce_mnsi() == []
+        factor = tl.lengthen(1, 2.0, {0: 0.2, 1: 2.0}, 0.65,
+                             floors=None if floor is None else {0: floor})
+        (a0, b0), (a1, b1) = tl.times
+        assert b0 - a0 == pytest.approx(donor_left, abs=1e-9)
+        assert factor == pytest.approx((b1 - a1) / 0.5, abs=1e-9)
+        assert a0 == pytest.approx(0.035) and b1 == pytest.approx(1.14 - 0.035)
+        assert a1 - b0 == pytest.approx(0.07)
+
+    class Plan:       # a STEP plan: stride 0.8 m shrunk to half
+        alpha = 0.5
+
+        class step:
+            r0, rf = np.zeros(3), np.array([0.8, 0.0, 0.0])
+    # the minimum-jerk swing over 0.4 m in that time peaks at SWING_ACCEL_MAX
+    T = _swing_floor(Plan)
+    assert 5.77 * 0.4 / T ** 2 == pytest.approx(SWING_ACCEL_MAX, rel=1e-9)
+
+
 # ----------------------------------------------------------------- the done-when list
 
 

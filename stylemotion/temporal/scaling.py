@@ -77,6 +77,8 @@ TILT_EASE = True          # False: the plain clip (the tests compare the two)
 TILT_ACCEL = 10.0         # rad/s^2: the eased tilt limit's angular acceleration
 # Retries with the pelvis levelled where a foot hangs on a hip roll at its band
 # (_roll_retries), and the levelling's reach either side of the missed frames
+# the swing foot's peak acceleration Phase 3a's re-timing of other STEPs may ask for
+SWING_ACCEL_MAX = 20.0
 ROLL_RETRIES = 2
 ROLL_EASE_HALF_S = 0.2
 # ... not tried where a foot is this far off its plan anywhere: that body is not the
@@ -736,11 +738,14 @@ def _refine(plan: _Plan, ins: _Inspection, feet, iteration: int) -> bool:
         E[j] = e
         if e > FAULT_RATIO:
             covered[a:b] = True
-    # Phase 3a / 3b in descending order of the velocity excess ratio
+    # Phase 3a / 3b in descending order of the velocity excess ratio; a STEP gives
+    # time to another only down to the swing its balance can carry (_swing_floor)
+    floors = {j: _swing_floor(plan.steps[j]) for j in E}
     for j in sorted((j for j in E if E[j] > FAULT_RATIO), key=lambda j: -E[j]):
         sp = plan.steps[j]
         label = sp.step.label
-        factor = plan.timeline.lengthen(j, E[j], E, defaults.SPEED_PLAN_MARGIN)
+        factor = plan.timeline.lengthen(j, E[j], E, defaults.SPEED_PLAN_MARGIN,
+                                        floors=floors)
         if factor > 1.005:
             plan.mods.append({"task": label, "phase": "3a", "what": "duration",
                               "by": round(factor, 4), "E": round(E[j], 4)})
@@ -821,6 +826,16 @@ def _refine(plan: _Plan, ins: _Inspection, feet, iteration: int) -> bool:
 
 
 # ------------------------------------------------------------------ the loop
+
+
+def _swing_floor(sp) -> float:
+    """The shortest duration a STEP may be given by Phase 3a's re-timing of others
+    (beyond the thesis, whose donors go down to their own speed bound): a minimum-jerk
+    swing over stride d in T peaks at 5.77 d / T^2, and a swing leg accelerated that
+    hard throws the ZMP off the sole (a walk's 0.8 s STEP squeezed to 0.13 s, 0.57 m,
+    swung TALOS's ZMP 16 cm out), so T >= sqrt(5.77 d / SWING_ACCEL_MAX)."""
+    d = sp.alpha * _stride(sp)
+    return float(np.sqrt(5.77 * d / SWING_ACCEL_MAX))
 
 
 def _shrink_for_reach(plan, sp, miss: float, why: str) -> None:

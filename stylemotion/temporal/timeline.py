@@ -190,11 +190,13 @@ class LowerTimeline:
         return mods
 
     # ------------------------------------------------------------- Phase 3a
-    def lengthen(self, step: int, excess: float, E_of: dict, margin: float) -> float:
+    def lengthen(self, step: int, excess: float, E_of: dict, margin: float,
+                 floors: dict | None = None) -> float:
         """Phase 3a for one faulty STEP with velocity excess ``excess``: lengthen it by
         shortening the following STAND to its minimum, then by taking time from pieces
         of the group with allowance (STANDs above their minimum, STEPs whose own excess
-        ratio leaves room). Returns the factor the STEP's duration grew by."""
+        ratio leaves room, none below its ``floors`` entry, seconds). Returns the
+        factor the STEP's duration grew by."""
         g = self.group_of(step)
         if g is None:
             return 1.0
@@ -216,9 +218,10 @@ class LowerTimeline:
                     continue
                 e = E_of.get(q.task, 1.0)
                 allowance = q.duration * (1.0 - e / margin)
-                if allowance > 1e-4:
-                    donors.append(Piece("step", q.task, q.duration,
-                                        max(q.minimum, q.duration - allowance)))
+                floor = max(q.minimum, (floors or {}).get(q.task, 0.0),
+                            q.duration - allowance)
+                if q.duration - floor > 1e-4:
+                    donors.append(Piece("step", q.task, q.duration, floor))
                     donors[-1].ref = q
             got += _take(donors, need - got)
             for d in donors:
