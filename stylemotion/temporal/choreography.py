@@ -119,6 +119,22 @@ def _planned_yaw(yaw: np.ndarray, steps, rate: float) -> np.ndarray:
     return out
 
 
+def _held_yaw(yaw: np.ndarray, unsupported, rate: float) -> np.ndarray:
+    """A foot's yaw track (F,) held from where the capture's last unsupported interval
+    starts when the capture ends in it (a foot in the air at the end: the robot keeps
+    both feet down to the end). The waist keeps its yaw relative to the feet's
+    heading; without this, a walk's last lifted foot spun G1's pelvis at 10 rad/s over
+    the feet it kept down (a 0.7 m ZMP spike). (Inside the capture the performer's
+    feet land again, and the heading of a spin or a jump is the dance's.)"""
+    out = np.array(yaw, dtype=float)
+    n = len(out)
+    for u in unsupported:
+        a = max(int(np.floor(u.start_s * rate)), 0)
+        if int(np.ceil(u.end_s * rate)) >= n - 1 and a < n - 1:
+            out[a + 1:] = out[a]
+    return out
+
+
 def _unwrap_near(value: float, ref: float) -> float:
     return ref + float(np.angle(np.exp(1j * (value - ref))))
 
@@ -274,7 +290,8 @@ def build_choreography(sequence, source_motion, robot) -> Choreography:
     stands = [(float(s.start_s), float(s.end_s)) for s in sequence.stands]
     # the feet's mean heading as a circular mean: the two unwrapped yaw tracks can sit
     # on branches 2 pi apart (a spin in the air), and their plain mean is then pi off
-    yl, yr = (_planned_yaw(feet[side][1], [st for st in steps if st.foot == side], rate)
+    yl, yr = (_held_yaw(_planned_yaw(feet[side][1], [st for st in steps if st.foot == side],
+                                     rate), sequence.unsupported, rate)
               for side in ("left", "right"))
     heading = np.unwrap(yl + 0.5 * np.angle(np.exp(1j * (yr - yl))))
     _reanchor_after_unsupported(steps, sequence.unsupported, pos_at,
