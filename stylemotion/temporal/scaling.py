@@ -75,10 +75,11 @@ LOOP_BUDGET_PASSES = 12
 MAX_TILT_RAD = 0.35       # pelvis tilt off vertical a standing robot may take (20 deg)
 TILT_EASE = True          # False: the plain clip (the tests compare the two)
 TILT_ACCEL = 10.0         # rad/s^2: the eased tilt limit's angular acceleration
+# the swing foot's peak acceleration (m/s^2) Phase 3a's re-timing of other STEPs may
+# ask for (_swing_floor)
+SWING_ACCEL_MAX = 20.0
 # Retries with the pelvis levelled where a foot hangs on a hip roll at its band
 # (_roll_retries), and the levelling's reach either side of the missed frames
-# the swing foot's peak acceleration Phase 3a's re-timing of other STEPs may ask for
-SWING_ACCEL_MAX = 20.0
 ROLL_RETRIES = 2
 ROLL_EASE_HALF_S = 0.2
 # ... not tried where a foot is this far off its plan anywhere: that body is not the
