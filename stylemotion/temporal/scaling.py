@@ -1047,6 +1047,16 @@ def _zmp_faults(plan, feet, base_pos, base_rot, q) -> np.ndarray:
     return feet.contact.any(axis=1) & (~finite | (margins < -balance.ZmpLimit().tolerance_m))
 
 
+def _balanced_pass(plan, zmp_delta, mask=None) -> _Candidate:
+    """One pass of a retry: the feet rebuilt, the balanced waist, the legs, inspected;
+    the candidate carries plan.mods as the pass left them."""
+    feet = plan.feet()
+    waist, history, _ = _balanced_waist(plan, feet, zmp_delta)
+    base_pos, base_rot, q, resid = plan.solve(feet, waist)
+    return _Candidate(feet, base_pos, base_rot, q, _inspect(plan, base_pos, base_rot, q, resid),
+                      history, mask, plan.mods, getattr(plan, "reach_lowering_m", 0.0))
+
+
 def _zmp_retries(plan, result: _Candidate, zmp_delta, planned) -> list[_Candidate]:
     """ZMP faults the filter left (beyond the thesis, whose filter is the last word):
     where Algorithm 3.1's waist asks for more acceleration than the balance can give
@@ -1077,12 +1087,7 @@ def _zmp_retries(plan, result: _Candidate, zmp_delta, planned) -> list[_Candidat
         mask = grown
         plan.cart_mask = mask.copy()
         plan.mods = []
-        feet = plan.feet()
-        waist, history, _ = _balanced_waist(plan, feet, zmp_delta)
-        base_pos, base_rot, q, resid = plan.solve(feet, waist)
-        trial = _Candidate(feet, base_pos, base_rot, q,
-                           _inspect(plan, base_pos, base_rot, q, resid), history,
-                           mask.copy(), plan.mods, getattr(plan, "reach_lowering_m", 0.0))
+        trial = _balanced_pass(plan, zmp_delta, mask.copy())
         out.append(trial)
         bad = retry_frames(trial)
     plan.cart_mask = None
@@ -1107,12 +1112,7 @@ def _roll_retries(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
         plan.mods = list(c.mods) if c is not result else []
         if not plan.ease_roll(c.ins.reach_frames, c.ins.resid, c.q).any():
             break
-        feet = plan.feet()
-        waist, history, _ = _balanced_waist(plan, feet, zmp_delta)
-        base_pos, base_rot, q, resid = plan.solve(feet, waist)
-        c = _Candidate(feet, base_pos, base_rot, q,
-                       _inspect(plan, base_pos, base_rot, q, resid), history, None,
-                       plan.mods, getattr(plan, "reach_lowering_m", 0.0))
+        c = _balanced_pass(plan, zmp_delta)
         out.append(c)
     plan.roll_scale = np.ones(len(plan.times))
     plan.mods = mods
