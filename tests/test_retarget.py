@@ -80,6 +80,48 @@ def test_hybrid_box_qp_matches_a_reference_solver_past_its_pivoting_budget():
         assert np.any(active != 0)
 
 
+def test_compiled_box_qp_gives_the_numpy_versions_answers_bit_for_bit():
+    # The retargeting IK is chaotic in rounding: the compiled solver must not change a
+    # bit. Problems of the IK's sizes, from guesses far off and close, through both the
+    # pivoting and the active-set stages.
+    from stylemotion.retarget import boxqp, boxqp_compiled
+    kernel = boxqp_compiled.kernel()
+    assert kernel is not None, "the compiled box QP is not available (numba, numpy's OpenBLAS)"
+    rng = np.random.default_rng(3)
+    stages = set()
+    for trial in range(300):
+        n = int(rng.integers(1, 40))
+        A = rng.normal(size=(n + 3, n))
+        H = A.T @ A + 1e-4 * np.eye(n)
+        g = rng.normal(size=n) * rng.choice([0.1, 3.0, 30.0])
+        lo, hi = -rng.uniform(0.0, 0.5, n), rng.uniform(0.0, 0.5, n)
+        start = rng.integers(-1, 2, n).astype(np.int8)
+        pivots = int(rng.integers(1, 9))
+        ref = boxqp._solve_box_qp_hybrid_numpy(H, g, lo, hi, start, pivots)
+        state = start.copy()
+        x, solves, status = kernel(H, g, lo, hi, state, pivots, 200, 1e-12)
+        assert status == 0
+        assert np.array_equal(x, ref[0]) and np.array_equal(state, ref[1]) and solves == ref[2]
+        stages.add(solves > pivots)
+    assert stages == {False, True}   # both stages were exercised
+
+
+def test_retargeting_with_the_compiled_box_qp_is_the_numpy_versions_bit_for_bit(folk, robots):
+    from stylemotion.retarget import boxqp, boxqp_compiled, ik, targets
+    robot = robots["talos"]
+    kernel = boxqp_compiled.kernel()
+    assert kernel is not None
+    runs = []
+    saved = boxqp._COMPILED[0]
+    try:
+        for solver in (kernel, None):
+            boxqp._COMPILED[0] = solver
+            runs.append(ik.solve(robot, targets.build(folk.capture, robot)))
+    finally:
+        boxqp._COMPILED[0] = saved
+    assert np.array_equal(runs[0].qfull, runs[1].qfull) and runs[0].solves == runs[1].solves
+
+
 @pytest.mark.parametrize("name", ROBOTS)
 def test_folk_dance_inside_bounds_with_pinned_feet(name, folk_runs, robots):
     motion, details, csv_motion = folk_runs[name]

@@ -285,6 +285,35 @@ def solve_box_qp_hybrid(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.nda
                         active: np.ndarray | None = None, pivots: int = 8,
                         max_iter: int = 200, tol: float = 1e-12
                         ) -> tuple[np.ndarray, np.ndarray, int]:
+    """solve_box_qp's answer, for the retargeting IK (see _solve_box_qp_hybrid_numpy):
+    compiled where boxqp_compiled can be used (bit-identical answers, ~10x faster),
+    the numpy version otherwise and for every case the compiled one hands back."""
+    compiled = _COMPILED[0]
+    if compiled is False:
+        compiled = _COMPILED[0] = _compiled()
+    if compiled is not None:
+        state = np.zeros(g.shape[0], dtype=np.int8) if active is None else active.astype(np.int8)
+        x, solves, status = compiled(H, g, lo, hi, state, pivots, max_iter, tol)
+        if status == 0:
+            return x, state, solves
+    return _solve_box_qp_hybrid_numpy(H, g, lo, hi, active, pivots, max_iter, tol)
+
+
+_COMPILED = [False]   # the compiled solver once looked for (None: not available)
+
+
+def _compiled():
+    try:
+        from stylemotion.retarget import boxqp_compiled
+    except ImportError:   # pragma: no cover - no numba: the numpy version
+        return None
+    return boxqp_compiled.kernel()
+
+
+def _solve_box_qp_hybrid_numpy(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                               active: np.ndarray | None = None, pivots: int = 8,
+                               max_iter: int = 200, tol: float = 1e-12
+                               ) -> tuple[np.ndarray, np.ndarray, int]:
     """solve_box_qp's answer, for the retargeting IK: block principal pivoting from the
     warm-started active set for up to ``pivots`` solves (usually enough: one or two),
     then, instead of scipy's BVLS (milliseconds a call; about one IK frame in ten of
