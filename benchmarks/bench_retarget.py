@@ -8,8 +8,8 @@ Goal (issue 3): >= 2,000 IK frames/s on one core.
 --set NAME=VALUE overrides a SolverSettings field for trying a setting's speed, e.g.
 --set warm_start=1 --set iterations=2 (about 1.4x faster on TALOS, but its output
 differs from the default's, and on G1 its worst tracking frames are worse).
---numpy-qp runs the box QP's numpy version instead of the compiled one (the same
-answers bit for bit; for comparing their speed).
+--numpy runs the IK's numpy steps instead of the compiled ones (retarget/compiled.py:
+the same answers bit for bit; for comparing their speed).
 """
 from __future__ import annotations
 
@@ -33,8 +33,8 @@ def main() -> None:
     parser.add_argument("--capture", default=str(DANCE))
     parser.add_argument("--legacy", action="store_true",
                         help="the solver as before strict contacts and the hybrid box QP")
-    parser.add_argument("--numpy-qp", action="store_true",
-                        help="the box QP's numpy version, not the compiled one")
+    parser.add_argument("--numpy", action="store_true",
+                        help="the IK's numpy steps, not the compiled ones")
     parser.add_argument("--ik-only", action="store_true", help="skip the whole-retarget timing")
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help="a SolverSettings field, e.g. --set warm_start=1 --set iterations=2")
@@ -47,11 +47,11 @@ def main() -> None:
 
     import numpy as np
     from stylemotion.retarget import boxqp
-    if args.numpy_qp:
+    if args.numpy:
         boxqp._COMPILED[0] = None
     else:   # compiled (or loaded from numba's cache) before timing
         boxqp.solve_box_qp_hybrid(np.eye(2), np.ones(2), -np.ones(2), np.ones(2))
-        print("box QP:", "compiled" if boxqp._COMPILED[0] else "numpy (compiled one unavailable)")
+        print("IK steps:", "compiled" if boxqp._COMPILED[0] else "numpy (compiled unavailable)")
     capture = load(args.capture)
     robot = load_robot(args.robot)
     n = capture.n_frames

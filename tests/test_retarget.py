@@ -84,8 +84,8 @@ def test_compiled_box_qp_gives_the_numpy_versions_answers_bit_for_bit():
     # The retargeting IK is chaotic in rounding: the compiled solver must not change a
     # bit. Problems of the IK's sizes, from guesses far off and close, through both the
     # pivoting and the active-set stages.
-    from stylemotion.retarget import boxqp, boxqp_compiled
-    kernel = boxqp_compiled.kernel()
+    from stylemotion.retarget import boxqp, compiled
+    kernel = compiled.kernel()
     assert kernel is not None, "the compiled box QP is not available (numba, numpy's OpenBLAS)"
     rng = np.random.default_rng(3)
     stages = set()
@@ -106,10 +106,17 @@ def test_compiled_box_qp_gives_the_numpy_versions_answers_bit_for_bit():
     assert stages == {False, True}   # both stages were exercised
 
 
+def test_compiled_rooted_ik_step_gives_the_numpy_calls_answers_bit_for_bit():
+    from stylemotion.retarget import compiled
+    kernel = compiled.kernel()
+    assert kernel is not None
+    assert compiled.rooted_step_agrees(kernel, np.random.default_rng(5), 150)
+
+
 def test_retargeting_with_the_compiled_box_qp_is_the_numpy_versions_bit_for_bit(folk, robots):
-    from stylemotion.retarget import boxqp, boxqp_compiled, ik, targets
+    from stylemotion.retarget import boxqp, compiled, ik, targets
     robot = robots["talos"]
-    kernel = boxqp_compiled.kernel()
+    kernel = compiled.kernel()
     assert kernel is not None
     runs = []
     saved = boxqp._COMPILED[0]

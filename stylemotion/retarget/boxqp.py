@@ -286,12 +286,13 @@ def solve_box_qp_hybrid(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.nda
                         max_iter: int = 200, tol: float = 1e-12
                         ) -> tuple[np.ndarray, np.ndarray, int]:
     """solve_box_qp's answer, for the retargeting IK (see _solve_box_qp_hybrid_numpy):
-    compiled where boxqp_compiled can be used (bit-identical answers, ~10x faster),
-    the numpy version otherwise and for every case the compiled one hands back."""
+    compiled (retarget/compiled.py: bit-identical answers, a few times faster) where
+    it can be used and H is C-ordered, the numpy version otherwise and for every case
+    the compiled one hands back."""
     compiled = _COMPILED[0]
     if compiled is False:
         compiled = _COMPILED[0] = _compiled()
-    if compiled is not None:
+    if compiled is not None and H.flags.c_contiguous:
         state = np.zeros(g.shape[0], dtype=np.int8) if active is None else active.astype(np.int8)
         x, solves, status = compiled(H, g, lo, hi, state, pivots, max_iter, tol)
         if status == 0:
@@ -299,15 +300,15 @@ def solve_box_qp_hybrid(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.nda
     return _solve_box_qp_hybrid_numpy(H, g, lo, hi, active, pivots, max_iter, tol)
 
 
-_COMPILED = [False]   # the compiled solver once looked for (None: not available)
+_COMPILED = [False]   # compiled.kernel() once looked for (None: not available)
 
 
 def _compiled():
     try:
-        from stylemotion.retarget import boxqp_compiled
+        from stylemotion.retarget import compiled
     except ImportError:   # pragma: no cover - no numba: the numpy version
         return None
-    return boxqp_compiled.kernel()
+    return compiled.kernel()
 
 
 def _solve_box_qp_hybrid_numpy(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,

@@ -202,6 +202,29 @@ def _placement_views(data, fids):
             [data.oMf[fid].rotation.T for fid in fids])
 
 
+def rooted_step(Ar, br, T, t0, reg, post, lo, hi, active, qp, qp_arg):
+    """One Gauss-Newton step with a root foot: the base eliminated (dq_base = t0 + T
+    dq_joints), the task rows Ar, br give the joints' box QP. Returns (dq, the joints'
+    active set, solves). (compiled.rooted_step is this, compiled.)"""
+    n = len(reg)
+    Ab, Ar_j = Ar[:, :6], Ar[:, 6:]
+    Aj = Ar_j + Ab.dot(T)
+    bj = br - Ab.dot(t0)
+    H = Aj.T.dot(Aj)
+    H.ravel()[::n + 1] += reg
+    g = Aj.T.dot(bj) + post
+    dqj, active_j, solves = qp(H, g, lo, hi, active, qp_arg)
+    return np.concatenate([t0 + T.dot(dqj), dqj]), active_j, solves
+
+
+def boxqp_compiled_kernel():
+    """boxqp's compiled pieces, or None (see boxqp._compiled)."""
+    from stylemotion.retarget import boxqp
+    if boxqp._COMPILED[0] is False:
+        boxqp._COMPILED[0] = boxqp._compiled()
+    return boxqp._COMPILED[0]
+
+
 class _Task:
     __slots__ = ("kind", "fid", "rel_fid", "pos", "rot", "wp", "wr", "name", "scale")
 
@@ -319,6 +342,12 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
         qp, qp_arg = solve_box_qp_hybrid, settings.qp_pivots
     else:
         qp, qp_arg = solve_box_qp, settings.qp_max_iter
+    # The rooted step compiled (retarget/compiled.py: bit for bit rooted_step's answer)
+    compiled_step = None
+    if settings.qp_solver == "hybrid":
+        kernel = boxqp_compiled_kernel()
+        if kernel is not None:
+            compiled_step = kernel.rooted_step
 
     # Gathering the task rows: one slot per frame whose Jacobian or placement a step
     # uses (plus a zero slot for tasks not relative to another frame); each task's
@@ -599,15 +628,14 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
                 else:
                     Ar, br, Ab, Ar_j = A_tasks, b_tasks, A_tasks_base, A_tasks_joints
                 if rt >= 0:
-                    Aj = Ar_j + Ab.dot(T)
-                    bj = br - Ab.dot(t0)
-                    H = Aj.T.dot(Aj)
-                    H.ravel()[::n + 1] += reg_j
-                    g = Aj.T.dot(bj) + post
-                    dqj, active_j, solves = qp(H, g, lo_j, hi_j, active[6:], qp_arg)
+                    if compiled_step is not None:
+                        dq, active_j, solves = compiled_step(Ar, br, T, t0, reg_j, post, lo_j,
+                                                             hi_j, active[6:], qp_arg)
+                    else:
+                        dq, active_j, solves = rooted_step(Ar, br, T, t0, reg_j, post, lo_j,
+                                                           hi_j, active[6:], qp, qp_arg)
                     active[6:] = active_j
                     active[:6] = 0
-                    dq = np.concatenate([t0 + T.dot(dqj), dqj])
                 else:
                     H = Ar.T.dot(Ar)
                     H.ravel()[::nv + 1] += reg
