@@ -13,6 +13,8 @@ $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[test]'
+	@# the retargeting IK's compiled steps into numba's cache now, not on first use (~10 s)
+	$(PY) -c "from stylemotion.retarget import compiled; compiled.kernel()"
 	touch $(STAMP)
 
 run: $(STAMP)
