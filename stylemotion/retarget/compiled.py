@@ -185,6 +185,46 @@ def ata_c(blas, A, C, args, doubles):
 
 
 @jit
+def gesv(blas, a, b, n, nrhs, piv, args):
+    """LAPACK dgesv on a (n x n, column order) and b (n x nrhs, column order), both
+    overwritten (b with the solution); returns info (> 0: singular)."""
+    args[S0], args[S0 + 1], args[INFO] = n, nrhs, 0
+    p = args.ctypes.data
+    call8(blas[0], p + 8 * S0, p + 8 * (S0 + 1), a.ctypes.data, p + 8 * S0, piv.ctypes.data,
+          b.ctypes.data, p + 8 * S0, p + 8 * INFO)
+    return args[INFO]
+
+
+@jit
+def eliminate_base(blas, Jc, ec, piv, args, doubles):
+    """The root foot's pin as an equality: dq_base = t0 + T dq_joints, with
+    P = numpy.linalg.inv(Jc[:, :6]) (dgesv against the identity, column order, as
+    numpy's inv), T = (-P).dot(Jc[:, 6:]) and t0 = P.dot(ec), as ik.solve computes them.
+    Returns (T, t0, info) (info > 0: Jc's base block is singular)."""
+    nv = Jc.shape[1]
+    a = np.empty(36)
+    inv = np.zeros(36)
+    for c in range(6):
+        inv[c * 7] = 1.0
+        for r in range(6):
+            a[c * 6 + r] = Jc[r, c]
+    T = np.empty((6, nv - 6))
+    t0 = np.empty(6)
+    info = gesv(blas, a, inv, 6, 6, piv, args)
+    if info != 0:
+        return T, t0, info
+    P = np.empty((6, 6))
+    negP = np.empty((6, 6))
+    for r in range(6):
+        for c in range(6):
+            P[r, c] = inv[c * 6 + r]
+            negP[r, c] = -inv[c * 6 + r]
+    gemm_c(blas, negP, np.ascontiguousarray(Jc[:, 6:]), T, args, doubles)
+    gemv_c(blas, P, ec, t0, args, doubles)
+    return T, t0, 0
+
+
+@jit
 def free_minimiser(blas, H, g, x, state, out, lu, piv, rhs_buf, args, doubles):
     """out[free] = numpy.linalg.solve(H_FF, g_F - H_FB.dot(x_B)); returns the number
     of free variables and LAPACK's info (> 0: a singular block)."""
@@ -224,11 +264,7 @@ def free_minimiser(blas, H, g, x, state, out, lu, piv, rhs_buf, args, doubles):
     for c in range(nf):
         for r in range(nf):
             lu[c * nf + r] = H[fi[r], fi[c]]
-    args[S0], args[INFO] = nf, 0
-    p = args.ctypes.data
-    call8(blas[0], p + 8 * S0, p + 8 * ONE, lu.ctypes.data, p + 8 * S0, piv.ctypes.data,
-          rhs.ctypes.data, p + 8 * S0, p + 8 * INFO)
-    info = args[INFO]
+    info = gesv(blas, lu, rhs, nf, 1, piv, args)
     for r in range(nf):
         out[fi[r]] = rhs[r]
     return nf, info
@@ -399,6 +435,13 @@ class _Kernel:
         return hybrid(self.blas, H, g, lo, hi, state, pivots, max_iter, tol,
                       *self._work(g.shape[0]), self.args, self.doubles)
 
+    def eliminate_base(self, Jc, ec):
+        """(T, t0) of ik.solve's root-foot equality, bit for bit its numpy calls'; None
+        where the base block is singular (numpy's inv then raises, as before)."""
+        T, t0, info = eliminate_base(self.blas, Jc, ec, self._work(6)[1], self.args,
+                                     self.doubles)
+        return None if info else (T, t0)
+
     def rooted_step(self, Ar, br, T, t0, reg, post, lo, hi, active, pivots,
                     max_iter=200, tol=1e-12):
         """ik.solve's rooted step (see rooted_step): (dq, joints' active set, solves),
@@ -458,8 +501,9 @@ def _agrees(k) -> bool:
 
 
 def rooted_step_agrees(k, rng, trials: int) -> bool:
-    """The compiled rooted step against ik.rooted_step with the numpy box QP, on random
-    task rows of the IK's sizes (r rows, 6 + n columns)."""
+    """The compiled base elimination and rooted step against ik.solve's numpy calls and
+    ik.rooted_step with the numpy box QP, on random problems of the IK's sizes (r task
+    rows, 6 + n columns)."""
     from stylemotion.retarget import boxqp, ik
     for trial in range(trials):
         n = int(rng.integers(2, 40))
@@ -474,6 +518,13 @@ def rooted_step_agrees(k, rng, trials: int) -> bool:
         lo, hi = -rng.uniform(0.0, 0.05, n), rng.uniform(0.0, 0.05, n)
         active = rng.integers(-1, 2, n).astype(np.int8)
         pivots = int(rng.integers(1, 5))
+        Jc = rng.standard_normal((6, 6 + n))
+        ec = rng.standard_normal(6) * 0.003
+        P = np.linalg.inv(Jc[:, :6])
+        T_ref, t0_ref = (-P).dot(Jc[:, 6:]), P.dot(ec)
+        T_got, t0_got = k.eliminate_base(Jc, ec)
+        if not (np.array_equal(T_ref, T_got) and np.array_equal(t0_ref, t0_got)):
+            return False
         ref = ik.rooted_step(Ar, br, T, t0, reg, post, lo, hi, active,
                              boxqp._solve_box_qp_hybrid_numpy, pivots)
         got = k.rooted_step(Ar, br, T, t0, reg, post, lo, hi, active, pivots)

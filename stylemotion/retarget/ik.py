@@ -342,12 +342,12 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
         qp, qp_arg = solve_box_qp_hybrid, settings.qp_pivots
     else:
         qp, qp_arg = solve_box_qp, settings.qp_max_iter
-    # The rooted step compiled (retarget/compiled.py: bit for bit rooted_step's answer)
+    # The IK's steps compiled (retarget/compiled.py: bit for bit the numpy calls'
+    # answers): the root foot's base elimination, and with the hybrid QP the rooted step
+    compiled = boxqp_compiled_kernel()
     compiled_step = None
-    if settings.qp_solver == "hybrid":
-        kernel = boxqp_compiled_kernel()
-        if kernel is not None:
-            compiled_step = kernel.rooted_step
+    if settings.qp_solver == "hybrid" and compiled is not None:
+        compiled_step = compiled.rooted_step
 
     # Gathering the task rows: one slot per frame whose Jacobian or placement a step
     # uses (plus a zero slot for tasks not relative to another frame); each task's
@@ -606,9 +606,13 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
                 root_off = float(np.abs(ec[:3]).max()) if not strict or first else None
                 np.minimum(np.maximum(ec, neg_corr, out=ec), corr, out=ec)   # np.clip, fewer calls
                 # dq_base = t0 + T dq_joints keeps the root foot on its pin (to first order).
-                P = _inv(Jc[:, :6])
-                T = (-P).dot(Jc[:, 6:])
-                t0 = P.dot(ec)
+                elim = None if compiled is None else compiled.eliminate_base(Jc, ec)
+                if elim is not None:
+                    T, t0 = elim
+                else:
+                    P = _inv(Jc[:, :6])
+                    T = (-P).dot(Jc[:, 6:])
+                    t0 = P.dot(ec)
             else:
                 if first:
                     lo[:6], hi[:6] = -0.2, 0.2
