@@ -304,6 +304,9 @@ _COMPILED = [False]   # compiled.kernel() once looked for (None: not available)
 
 
 def _compiled():
+    import os
+    if os.environ.get("STYLEMOTION_COMPILED_IK", "1") == "0":
+        return None     # (before importing numba)
     try:
         from stylemotion.retarget import compiled
     except ImportError:   # pragma: no cover - no numba: the numpy version
