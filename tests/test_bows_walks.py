@@ -75,6 +75,43 @@ def test_feet_together_are_retargeted_apart(name, style, robots):
     assert SpeedLimit().ratio(motion, robot).max() <= 0.65 + 1e-6
 
 
+def test_heels_together_toes_out_keep_the_foot_capsules_apart():
+    # Feet at the robot's stance width but turned out 20 degrees each, heels nearly
+    # together: parallel legs would clear at this width, the foot capsules do not.
+    from stylemotion.retarget import targets as T
+    robot = load_robot("talos")
+    capsules = T.foot_capsules_in_sole(robot)
+    width = T.min_stance_width(robot)
+    n = 50
+    yaw = np.radians(20.0)
+    values = {"left": np.tile([0.0, 0.5 * width, 0.0, yaw], (n, 1)),
+              "right": np.tile([0.0, -0.5 * width, 0.0, -yaw], (n, 1))}
+    contacts = {s: np.ones(n, bool) for s in ("left", "right")}
+    pin_at = {s: {0: 0} for s in ("left", "right")}
+
+    def gap(offsets):
+        pos = {s: values[s][0, :2] + offsets[s][0] for s in values}
+        return T._feet_gap(capsules, pos, {"left": yaw, "right": -yaw})
+
+    without = T._stance_width_offsets(values, contacts, width, 120.0, pin_at)
+    assert gap(without) < 0.0           # the sideways width alone leaves them touching
+    moved = T._stance_width_offsets(values, contacts, width, 120.0, pin_at, capsules)
+    assert gap(moved) == pytest.approx(T.STANCE_WIDTH_CLEARANCE_M, abs=1e-4)
+    # both start together: each foot moves half, sideways, for the whole contact
+    np.testing.assert_allclose(moved["left"], -moved["right"], atol=1e-12)
+    assert np.all(moved["left"][:, 1] > 0) and np.ptp(moved["left"], axis=0).max() == 0
+
+
+def test_a_bow_with_heels_together_keeps_its_feet_apart():
+    # bow_normal: heels together, toes 38 degrees apart; the feet's capsules touched
+    # (-0.04 mm after temporal scaling) at the stance width that keeps parallel legs apart
+    robot = load_robot("talos")
+    motion, details = retarget_with_details(_capture("bow", "normal"), robot)
+    d, pairs = CollisionLimit().distances(motion, robot)
+    feet = d[:, pairs.index(("right_foot", "left_foot"))]
+    assert feet.min() >= 0.02 - 1e-3, feet.min()
+
+
 @pytest.mark.parametrize("style", ["active", "happy"])
 def test_a_brisk_walk_is_retargeted_walking_on_g1(style, robots):
     # G1's fast legs, turning the base through its root leg with no bound on the base,

@@ -248,10 +248,10 @@ def test_proportional_baseline_exceeds_speed_bound_on_talos(setup, tempo):
 BANDAI_TEMPI = (1.2,)
 BANDAI_OPEN = ("issue 5 open: the Bandai dance is a floor/breakdance routine (pelvis tilted "
                "60-130 deg, base down to 0.2 m, 31 unsupported intervals held as STANDs); "
-               "measured at 1.2: the legs now clear (+0.032 m; -0.039 m before crossed feet "
-               "were uncrossed), 176 unfixed faults, the ZMP up to metres outside (deep "
+               "measured at 1.2: the legs now clear (+0.046 m; -0.039 m before crossed feet "
+               "were uncrossed), 187 unfixed faults, the ZMP up to metres outside (deep "
                "SQUATs of 0.4-0.6 m and the 16-22 s crouch the legs cannot reach: feet up "
-               "to 0.66 m off their plans, the loop ends on its 12-pass budget); "
+               "to 0.96 m off their plans, the loop ends on its 12-pass budget); "
                "every such fault is in the report, unfixed; strict, so it is promoted when it "
                "passes")
 
@@ -314,7 +314,7 @@ def test_bandai_report_lists_what_had_to_give(bandai):
 def test_bandai_legs_do_not_collide(bandai):
     # since crossed feet pointing the same way are uncrossed by the retargeting and a
     # shrunk landing keeps the stance width: +0.065 m at 1.2 (-0.039 m before); +0.032 m
-    # since Phase 3a's swing floor
+    # since Phase 3a's swing floor; +0.046 m since standing feet keep their capsules apart
     tempo, gen, back = bandai
     assert CollisionLimit().min_distance(back, gen.robot) > 0.0
 

@@ -245,6 +245,66 @@ def min_stance_width(robot) -> float:
                          default_width))
 
 
+def foot_capsules_in_sole(robot) -> dict | None:
+    """side -> (a, b, radius) of the foot's capsule in its sole frame, horizontal
+    coordinates (the feet stand flat: a pair's distance is then a 2D one), or None if
+    the robot has no foot capsules."""
+    names = {c.name for c in robot.capsules}
+    if not {"left_foot", "right_foot"} <= names:
+        return None
+    qfull = robot.default_configuration()
+    robot.kinematics(qfull)
+    out = {}
+    for side in SIDES:
+        cap = robot.capsule(f"{side}_foot")
+        sole = robot.data.oMf[robot.frame_id(robot.role_frame(f"{side}_foot"))]
+        link = robot.data.oMf[robot.frame_id(cap.link)]
+        rel = sole.inverse() * link
+        a, b = (rel.rotation @ np.asarray(p, float) + rel.translation for p in (cap.a, cap.b))
+        out[side] = (a[:2], b[:2], float(cap.radius))
+    return out
+
+
+def _segment_distance_2d(p1, q1, p2, q2) -> float:
+    """Closest distance between segments p1-q1 and p2-q2 in the plane."""
+    from stylemotion.temporal.kinematics import segment_distances
+    pad = lambda v: np.array([[v[0], v[1], 0.0]])   # noqa: E731
+    return float(segment_distances(pad(p1), pad(q1), pad(p2), pad(q2))[0])
+
+
+def _feet_gap(capsules, pos: dict, yaw: dict) -> float:
+    """Distance between the foot capsules of feet at pos (xy) and yaw."""
+    ends = {}
+    for side in SIDES:
+        a, b, _ = capsules[side]
+        c, s = np.cos(yaw[side]), np.sin(yaw[side])
+        R = np.array([[c, -s], [s, c]])
+        ends[side] = (pos[side] + R @ a, pos[side] + R @ b)
+    d = _segment_distance_2d(*ends["left"], *ends["right"])
+    return d - capsules["left"][2] - capsules["right"][2]
+
+
+def _capsule_deficit(capsules, p: dict, yaw: dict, side: str, shift_dir, clearance: float
+                     ) -> float:
+    """How much further ``side``'s foot must move along ``shift_dir`` (a unit xy
+    vector) for the feet's capsules to keep ``clearance``: 0 if they do (feet turned
+    out with their heels together, or in with their toes, can touch at a stance width
+    that keeps parallel legs apart)."""
+    def gap(extra):
+        moved = dict(p)
+        moved[side] = p[side] + extra * shift_dir
+        return _feet_gap(capsules, moved, yaw)
+    if gap(0.0) >= clearance:
+        return 0.0
+    lo, hi = 0.0, 0.05
+    while gap(hi) < clearance and hi < 0.4:
+        hi *= 2.0
+    for _ in range(30):     # bisection (the gap grows as the feet move apart)
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if gap(mid) < clearance else (lo, mid)
+    return hi
+
+
 def _left_axis(yaw):
     return np.stack([-np.sin(yaw), np.cos(yaw)], axis=-1)
 
@@ -260,12 +320,13 @@ def _pin_frames(contact: np.ndarray, observed: np.ndarray) -> dict:
 
 
 def _stance_width_offsets(values: dict, contacts: dict, width: float, rate: float,
-                          pin_at: dict) -> dict:
+                          pin_at: dict, capsules: dict | None = None) -> dict:
     """side -> (F, 2) horizontal shifts that keep each foot at least ``width`` sideways
-    (in the standing foot's frame) from the other: a contact that starts too near the
-    other, standing foot is shifted out as a whole (its pin moves, it never slides);
-    both starting together share the shift; a swing passing too near the standing foot
-    bulges out smoothly, and vanishes at lift-off and landing."""
+    (in the standing foot's frame) from the other, and a standing pair's foot
+    ``capsules`` (foot_capsules_in_sole) STANCE_WIDTH_CLEARANCE_M apart: a contact that
+    starts too near the other, standing foot is shifted out as a whole (its pin moves,
+    it never slides); both starting together share the shift; a swing passing too near
+    the standing foot bulges out smoothly, and vanishes at lift-off and landing."""
     n = len(contacts["left"])
     offsets = {side: np.zeros((n, 2)) for side in SIDES}
     if width <= 0:
@@ -294,7 +355,13 @@ def _stance_width_offsets(values: dict, contacts: dict, width: float, rate: floa
         # round the other would take it out of the legs' reach.
         turned = abs(float(np.angle(np.exp(1j * (values[side][s, 3] - values[o][s, 3])))))
         side_of = 1.0 if sep >= 0 or turned < UNCROSS_MAX_TURN_RAD else -1.0
-        deficit = width - side_of * sep
+        deficit = max(width - side_of * sep, 0.0)
+        if capsules is not None:
+            direction = side_of * sign[side] * axis
+            p_now = {side: p[side] + deficit * direction, o: p[o]}
+            pinned_yaw = {k: values[k][pin_at[k][a], 3] for k, a in ((side, s), (o, o_run[0]))}
+            deficit += _capsule_deficit(capsules, p_now, pinned_yaw, side, direction,
+                                        STANCE_WIDTH_CLEARANCE_M)
         if deficit <= 0:
             continue
         if together:        # both feet start down here: each moves half
@@ -432,8 +499,8 @@ def build(capture, robot, settings=contact_mod.ContactSettings()) -> Targets:
                                       leg_scale, measures) for side in SIDES}
     width = min_stance_width(robot)
     measures["min_stance_width_m"] = width
-    for side, offset in _stance_width_offsets(foot_values, contacts, width, rate,
-                                              pin_at).items():
+    for side, offset in _stance_width_offsets(foot_values, contacts, width, rate, pin_at,
+                                              foot_capsules_in_sole(robot)).items():
         foot_values[side][:, :2] += offset
     tasks: list[Target] = []
     for entry in rcfg.get("targets", []):
