@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import BANDAI_DANCE, need_shared
+from conftest import BANDAI, BANDAI_DANCE, need_shared
 from stylemotion import beats as B
 from stylemotion.samples import folk_dance
 from stylemotion.tasks import keyposes as K
@@ -48,6 +48,37 @@ def test_tempo_from_motion_on_sample(results):
     for (bpm, _), (_, _, _, motion) in results.items():
         assert abs(motion.tempo_bpm - bpm) / bpm < 0.01
         assert motion.source == "motion"
+
+
+def test_a_beat_inside_a_held_pose_is_a_keypose():
+    # A hold whose jitter puts its local minima at its two ends, none near the beat:
+    # moving, held 1.8-2.6 s (a small hump of speed mid-hold), moving again.
+    from types import SimpleNamespace
+    rate, bpm = 120.0, 90.0
+    t = np.arange(0, 4.0, 1 / rate)
+    speed = 0.4 + 0.2 * np.sin(2 * np.pi * t / 0.9)
+    hold = (t > 1.8) & (t < 2.6)
+    speed[hold] = 0.006 + 0.006 * np.exp(-((t[hold] - 2.2) / 0.12) ** 2)
+    ramp = (t > 1.6) & (t <= 1.8) | (t >= 2.6) & (t < 2.8)
+    edge = np.where(t[ramp] <= 1.8, 1.8 - t[ramp], t[ramp] - 2.6) / 0.2
+    speed[ramp] = 0.006 + edge * (0.4 + 0.2 * np.sin(2 * np.pi * t[ramp] / 0.9) - 0.006)
+    beats = B.from_tempo(bpm, 2.2 % (60 / bpm), t[-1])
+    clip = SimpleNamespace(rate_hz=rate, duration_s=float(t[-1]))
+    ks = K.detect_keyposes(clip, beats, speed=speed, fine_speed=speed)
+    held = [k.time_s for k in ks if 1.8 < k.time_s < 2.6]
+    assert len(held) == 1
+    # on the beat's window (0.15 beat), where the body is stopped
+    assert abs(held[0] - 2.2) <= 0.15 * 60 / bpm + 0.5 / rate
+    assert speed[int(round(held[0] * rate))] < 0.02
+
+
+def test_a_bows_bottom_is_a_keypose():
+    from stylemotion.capture import load
+    from stylemotion.tasks import analyse
+    cap = load(need_shared(BANDAI / "dataset-1_bow_normal_001.bvh"))
+    times = [k.time_s for k in analyse(cap).keyposes]
+    # the performer holds the bow's bottom from about 1.9 to 2.5 s (body speed < 2 cm/s)
+    assert any(1.9 <= t <= 2.5 for t in times), times
 
 
 def test_redetection_keeps_the_users_keyposes():

@@ -162,8 +162,17 @@ def detect_keyposes(capture, beats, params: KeyposeParams | None = None,
     for tb, period in zip(t_beats, local_period):
         half = p.window_beats * period
         cand = minima[np.abs(minima / rate - tb) <= half + 0.5 / rate]
-        if len(cand) == 0:
-            continue
+        held = len(cand) == 0
+        if held:
+            # A held pose (a bow's bottom, a tableau) is a long stop whose jitter puts
+            # its local minima anywhere in the hold, maybe none near the beat: a beat
+            # whose whole window is a stop (tested below) has its keypose at the
+            # window's slowest frame (not a local minimum: no parabola to refine it on).
+            a = max(0, int(np.ceil((tb - half) * rate)))
+            b = min(len(speed) - 1, int(np.floor((tb + half) * rate)))
+            if a > b:
+                continue
+            cand = np.array([a + int(np.argmin(speed[a:b + 1]))])
         k = int(cand[np.argmin(speed[cand])])
         lw = int(round(p.local_window_beats * period * rate))
         lo, hi = max(0, k - lw), min(len(speed), k + lw + 1)
@@ -173,13 +182,15 @@ def detect_keyposes(capture, beats, params: KeyposeParams | None = None,
         # a brief stop: much slower than its surroundings, and a real dip
         if speed[k] > p.stop_fraction * local_mean:
             continue
+        if held and speed[a:b + 1].max() > p.stop_fraction * local_mean:
+            continue
         if max(speed[lo:k + 1].max(), 0) - speed[k] < p.min_prominence_fraction * local_mean:
             continue
         if speed[k:hi].max() - speed[k] < p.min_prominence_fraction * local_mean:
             continue
         if out and out[-1][0] == k:
             continue
-        w = max(2, int(round(p.refine_window_beats * period * rate)))
+        w = 0 if held else max(2, int(round(p.refine_window_beats * period * rate)))
         out.append((k, w))
     times = sorted({_parabola_vertex(fine_speed, k, w) / rate for k, w in out})
     return [Keypose(time_s=t, source="detected", locked=False) for t in times]
