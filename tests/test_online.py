@@ -262,13 +262,14 @@ def test_a_window_lowers_the_arms_as_the_whole_dance_does(chor):
 
 
 def test_cli_live_plays_a_capture_without_keyposes_as_one_segment(tmp_path):
-    # bow_normal's one slow bow has no stop the analysis takes for a keypose: keypose 0
-    # (the schedule's start) is the whole dance; it said "keyposes 0..-1" and exited
+    # a walk never stops: the analysis finds no keypose, and keypose 0 (the schedule's
+    # start) is the whole dance; it said "keyposes 0..-1" and exited (found on
+    # bow_normal, which since has the keyposes of its held poses)
     from conftest import BANDAI, need_shared
     from stylemotion.cli import main
 
-    path = need_shared(BANDAI / "dataset-1_bow_normal_001.bvh")
-    out, rep = tmp_path / "bow.csv", tmp_path / "bow.json"
+    path = need_shared(BANDAI / "dataset-1_walk_active_001.bvh")
+    out, rep = tmp_path / "walk.csv", tmp_path / "walk.json"
     assert main(["live", str(path), "--robot", "talos", "--schedule", "0:1.2",
                  "-o", str(out), "--report", str(rep)]) == 0
     report = json.loads(rep.read_text())
