@@ -4,9 +4,10 @@ Why: per frame the IK (ik.solve) takes a few Gauss-Newton steps, each a box QP o
 32-38 variables (boxqp.solve_box_qp_hybrid) on normal equations assembled from the
 task rows; 7,600 frames a dance, some 26,000 steps and 80,000 linear solves. In numpy
 each step is dozens of calls on small arrays, and the call overhead, not arithmetic,
-was most of the time. Compiled here: the box QP (``hybrid``) and the step with a root
-foot (``rooted_step``: the base eliminated, the normal equations, the QP, the step),
-which is nearly every step.
+was most of the time. Compiled here: the task rows and the floor rows of a step
+(``task_rows``, ``floor_rows``), the root foot's base elimination
+(``eliminate_base``), the box QP (``hybrid``) and the step with a root foot
+(``rooted_step``: the normal equations, the QP, the step), which is nearly every step.
 
 Why bit for bit, and how: the IK's result is chaotic in rounding (see
 solve_box_qp_hybrid), so a faster version must not change a single bit. Elementwise
@@ -182,6 +183,38 @@ def ata_c(blas, A, C, args, doubles):
     for i in range(n):
         for j in range(i + 1, n):
             C[j, i] = C[i, j]
+
+
+@jit
+def task_rows(Jflat, plus, minus, wvec, A_out, GP, Tall, pos_slot, pos_rel, pos_rows, ebuf):
+    """ik.solve's task rows: A_out[r] = (Jflat[plus[r]] - Jflat[minus[r]]) * wvec[r],
+    and the position errors GP - (Tall[pos_slot] - Tall[pos_rel]) put at pos_rows of
+    ebuf (elementwise, the same operations as its numpy calls)."""
+    rows, cols = A_out.shape
+    for r in range(rows):
+        a, b, w = plus[r], minus[r], wvec[r]
+        for c in range(cols):
+            A_out[r, c] = (Jflat[a, c] - Jflat[b, c]) * w
+    for i in range(pos_rows.shape[0]):
+        for j in range(3):
+            ebuf[pos_rows[i, j]] = GP[i, j] - (Tall[pos_slot[i], j] - Tall[pos_rel[i], j])
+
+
+@jit
+def floor_rows(blas, corners, rotT, trans, J, watch, floor_a, floor_z, m, world, args,
+               doubles):
+    """ik.solve's floor rows of one foot: the sole corners below ``watch`` get the row
+    J[2] + y J[3] - x J[4] and their height, from row m on; returns the next row.
+    (world = corners.dot(rotT), numpy's dgemm.)"""
+    gemm_c(blas, corners, rotT, world, args, doubles)
+    for i in range(corners.shape[0]):
+        z = world[i, 2] + trans[2]
+        if z < watch:
+            for c in range(J.shape[1]):
+                floor_a[m, c] = (J[2, c] + world[i, 1] * J[3, c]) - world[i, 0] * J[4, c]
+            floor_z[m] = z
+            m += 1
+    return m
 
 
 @jit
@@ -434,6 +467,20 @@ class _Kernel:
         (status not 0: run the numpy version instead)."""
         return hybrid(self.blas, H, g, lo, hi, state, pivots, max_iter, tol,
                       *self._work(g.shape[0]), self.args, self.doubles)
+
+    def task_rows(self, Jflat, plus, minus, wvec, A_out, GP, Tall, pos_slot, pos_rel,
+                  pos_rows, ebuf):
+        task_rows(Jflat, plus, minus, wvec, A_out, GP, Tall, pos_slot, pos_rel, pos_rows,
+                  ebuf)
+
+    def floor_rows(self, corners, rotT, trans, J, watch, floor_a, floor_z, m) -> int:
+        """ik.solve's floor rows of one foot from row m on (rotT C-ordered, as
+        pinocchio's rotation.T is); returns the next row."""
+        world = self.work.get("world")
+        if world is None or world.shape != corners.shape:
+            world = self.work["world"] = np.empty(corners.shape)
+        return floor_rows(self.blas, corners, rotT, trans, J, watch, floor_a, floor_z, m,
+                          world, self.args, self.doubles)
 
     def eliminate_base(self, Jc, ec):
         """(T, t0) of ik.solve's root-foot equality, bit for bit its numpy calls'; None

@@ -348,6 +348,11 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
     compiled_step = None
     if settings.qp_solver == "hybrid" and compiled is not None:
         compiled_step = compiled.rooted_step
+    # (the floor rows' product reads the rotations' transposes as C-ordered arrays)
+    compiled_floor = compiled is not None and all(
+        v.flags.c_contiguous for v in _placement_views(data, feet)[1]) and \
+        corners.flags.c_contiguous and len(corners) > 1
+    no_pos = np.zeros((0, 3))
 
     # Gathering the task rows: one slot per frame whose Jacobian or placement a step
     # uses (plus a zero slot for tasks not relative to another frame); each task's
@@ -549,10 +554,16 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
             # without its Python wrappers.)
             Jflat = np.concatenate(Jall + [zero_jac])
             Tall = np.array(trans_v)
-            np.multiply(np.subtract(Jflat.take(plus_rows, 0), Jflat.take(minus_rows, 0)), wcol,
-                        out=A_tasks)
-            if pos_tasks:   # (take and put: fancy indexing in fewer calls)
-                ebuf.put(pos_rows_flat, GP - (Tall.take(pos_slot, 0) - Tall.take(pos_rel, 0)))
+            if compiled is not None:
+                compiled.task_rows(Jflat, plus_rows, minus_rows, wvec, A_tasks,
+                                   GP if pos_tasks else no_pos, Tall, pos_slot, pos_rel,
+                                   pos_rows, ebuf)
+            else:
+                np.multiply(np.subtract(Jflat.take(plus_rows, 0), Jflat.take(minus_rows, 0)),
+                            wcol, out=A_tasks)
+                if pos_tasks:   # (take and put: fancy indexing in fewer calls)
+                    ebuf.put(pos_rows_flat,
+                             GP - (Tall.take(pos_slot, 0) - Tall.take(pos_rel, 0)))
             for rr, G, RT in rot_goals:
                 ebuf[rr:rr + 3] = log3(G.dot(RT))
             np.multiply(ebuf, wvec, out=b_tasks)
@@ -564,6 +575,10 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
             m = 0
             for s_ in feet_slots:
                 if s_ == root_slot:
+                    continue
+                if compiled_floor:
+                    m = compiled.floor_rows(corners, rotT_v[s_], trans_v[s_], Jall[s_], watch,
+                                            floor_a, floor_z, m)
                     continue
                 world = corners.dot(rotT_v[s_])
                 z = world[:, 2] + trans_v[s_][2]
