@@ -484,7 +484,11 @@ class _Kernel:
 
     def eliminate_base(self, Jc, ec):
         """(T, t0) of ik.solve's root-foot equality, bit for bit its numpy calls'; None
-        where the base block is singular (numpy's inv then raises, as before)."""
+        where the base block is singular (numpy's inv then raises, as before) or Jc is
+        not C-ordered (numpy would multiply an F-ordered Jc[:, 6:] transposed, uncopied:
+        pinocchio's Jacobians are C-ordered)."""
+        if not Jc.flags.c_contiguous:
+            return None
         T, t0, info = eliminate_base(self.blas, Jc, ec, self._work(6)[1], self.args,
                                      self.doubles)
         return None if info else (T, t0)

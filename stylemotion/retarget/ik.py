@@ -343,7 +343,8 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
     else:
         qp, qp_arg = solve_box_qp, settings.qp_max_iter
     # The IK's steps compiled (retarget/compiled.py: bit for bit the numpy calls'
-    # answers): the root foot's base elimination, and with the hybrid QP the rooted step
+    # answers): the task and floor rows, the root foot's base elimination, and with the
+    # hybrid QP the rooted step
     compiled = boxqp_compiled_kernel()
     compiled_step = None
     if settings.qp_solver == "hybrid" and compiled is not None:
