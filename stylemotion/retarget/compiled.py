@@ -112,15 +112,21 @@ def _new_args():
 
 
 @jit
+def _dgemv(blas, trans, rows, cols, A, x, y, args, doubles):
+    """The Fortran dgemv(trans, rows, cols, 1, A, rows, x, 1, 0, y, 1) (column order)."""
+    args[S0], args[S0 + 1] = rows, cols
+    p, d = args.ctypes.data, doubles.ctypes.data
+    call11(blas[1], p + 8 * trans, p + 8 * S0, p + 8 * (S0 + 1), d, A.ctypes.data,
+           p + 8 * S0, x.ctypes.data, p + 8 * ONE, d + 8, y.ctypes.data, p + 8 * ONE)
+
+
+@jit
 def gemv_c(blas, A, x, y, args, doubles):
     """y = A x for a C-ordered A (m x k), as numpy's dot does it: cblas_dgemv(RowMajor,
     NoTrans), i.e. the Fortran dgemv('T', k, m, 1, A, k, x, 1, 0, y, 1)."""
     m, k = A.shape
     y[:m] = 0.0
-    args[S0], args[S0 + 1] = k, m
-    p, d = args.ctypes.data, doubles.ctypes.data
-    call11(blas[1], p + 8 * CHAR_T, p + 8 * S0, p + 8 * (S0 + 1), d, A.ctypes.data,
-           p + 8 * S0, x.ctypes.data, p + 8 * ONE, d + 8, y.ctypes.data, p + 8 * ONE)
+    _dgemv(blas, CHAR_T, k, m, A, x, y, args, doubles)
 
 
 @jit
@@ -130,10 +136,7 @@ def gemv_ct(blas, A, x, y, args, doubles):
     dgemv('N', m, k, 1, A, m, x, 1, 0, y, 1)."""
     k, m = A.shape
     y[:m] = 0.0
-    args[S0], args[S0 + 1] = m, k
-    p, d = args.ctypes.data, doubles.ctypes.data
-    call11(blas[1], p + 8 * CHAR_N, p + 8 * S0, p + 8 * (S0 + 1), d, A.ctypes.data,
-           p + 8 * S0, x.ctypes.data, p + 8 * ONE, d + 8, y.ctypes.data, p + 8 * ONE)
+    _dgemv(blas, CHAR_N, m, k, A, x, y, args, doubles)
 
 
 @jit
