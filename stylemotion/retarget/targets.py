@@ -20,6 +20,7 @@ from scipy.spatial.transform import Rotation
 from stylemotion.easing import minimum_jerk
 from stylemotion.errors import StylemotionError
 from stylemotion.retarget import contacts as contact_mod
+from stylemotion.robot.capsules import segment_distance
 
 KINDS = ("foot", "pelvis", "chest", "hand", "elbow", "forearm", "head")
 SIDES = ("left", "right")
@@ -265,13 +266,6 @@ def foot_capsules_in_sole(robot) -> dict | None:
     return out
 
 
-def _segment_distance_2d(p1, q1, p2, q2) -> float:
-    """Closest distance between segments p1-q1 and p2-q2 in the plane."""
-    from stylemotion.temporal.kinematics import segment_distances
-    pad = lambda v: np.array([[v[0], v[1], 0.0]])   # noqa: E731
-    return float(segment_distances(pad(p1), pad(q1), pad(p2), pad(q2))[0])
-
-
 def _feet_gap(capsules, pos: dict, yaw: dict) -> float:
     """Distance between the foot capsules of feet at pos (xy) and yaw."""
     ends = {}
@@ -280,7 +274,7 @@ def _feet_gap(capsules, pos: dict, yaw: dict) -> float:
         c, s = np.cos(yaw[side]), np.sin(yaw[side])
         R = np.array([[c, -s], [s, c]])
         ends[side] = (pos[side] + R @ a, pos[side] + R @ b)
-    d = _segment_distance_2d(*ends["left"], *ends["right"])
+    d = segment_distance(*ends["left"], *ends["right"])
     return d - capsules["left"][2] - capsules["right"][2]
 
 
