@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[test]'
 	@# the retargeting IK's compiled steps into numba's cache now, not on first use (~10 s)
-	$(PY) -c "from stylemotion.retarget import compiled; compiled.kernel()"
+	$(PY) -c "from stylemotion.retarget import boxqp; boxqp.compiled_kernel()"
 	touch $(STAMP)
 
 run: $(STAMP)

@@ -45,13 +45,11 @@ def main() -> None:
     from stylemotion.retarget import retarget_with_details
     from stylemotion.robot import load_robot
 
-    import numpy as np
     from stylemotion.retarget import boxqp
     if args.numpy:
         boxqp._COMPILED[0] = None
     else:   # compiled (or loaded from numba's cache) before timing
-        boxqp.solve_box_qp_hybrid(np.eye(2), np.ones(2), -np.ones(2), np.ones(2))
-        print("IK steps:", "compiled" if boxqp._COMPILED[0] else "numpy (compiled unavailable)")
+        print("IK steps:", "compiled" if boxqp.compiled_kernel() else "numpy (compiled unavailable)")
     capture = load(args.capture)
     robot = load_robot(args.robot)
     n = capture.n_frames

@@ -291,7 +291,7 @@ def solve_box_qp_hybrid(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.nda
     the compiled one hands back."""
     compiled = _COMPILED[0]
     if compiled is False:
-        compiled = _COMPILED[0] = _compiled()
+        compiled = compiled_kernel()
     if compiled is not None and H.flags.c_contiguous:
         state = np.zeros(g.shape[0], dtype=np.int8) if active is None else active.astype(np.int8)
         x, solves, status = compiled(H, g, lo, hi, state, pivots, max_iter, tol)
@@ -303,15 +303,20 @@ def solve_box_qp_hybrid(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.nda
 _COMPILED = [False]   # compiled.kernel() once looked for (None: not available)
 
 
-def _compiled():
-    import os
-    if os.environ.get("STYLEMOTION_COMPILED_IK", "1") == "0":
-        return None     # (before importing numba)
-    try:
-        from stylemotion.retarget import compiled
-    except ImportError:   # pragma: no cover - no numba: the numpy version
-        return None
-    return compiled.kernel()
+def compiled_kernel():
+    """The IK's compiled steps (retarget/compiled.py), looked for once per process;
+    None where they cannot be used or STYLEMOTION_COMPILED_IK=0 (read before numba is
+    imported)."""
+    if _COMPILED[0] is False:
+        import os
+        _COMPILED[0] = None
+        if os.environ.get("STYLEMOTION_COMPILED_IK", "1") != "0":
+            try:
+                from stylemotion.retarget import compiled
+                _COMPILED[0] = compiled.kernel()
+            except ImportError:   # pragma: no cover - no numba: the numpy version
+                pass
+    return _COMPILED[0]
 
 
 def _solve_box_qp_hybrid_numpy(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,

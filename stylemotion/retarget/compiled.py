@@ -23,7 +23,7 @@ the numpy versions on random problems runs before first use; if anything is miss
 or differs (another numpy build), the numpy versions run.
 
 Compiled once per machine into numba's cache (~10 s), loaded in ~1 s after.
-STYLEMOTION_COMPILED_IK=0 turns it off (the numpy versions, for comparison).
+STYLEMOTION_COMPILED_IK=0 turns it off (boxqp.compiled_kernel: the numpy versions).
 """
 from __future__ import annotations
 
@@ -518,8 +518,6 @@ def kernel():
     if _state["tried"]:
         return _state["kernel"]
     _state["tried"] = True
-    if os.environ.get("STYLEMOTION_COMPILED_IK", "1") == "0":
-        return None
     try:
         blas = _openblas_functions()
         if blas is None:

@@ -34,7 +34,8 @@ from stylemotion.errors import Cancelled
 import pinocchio as pin
 
 from stylemotion.retarget import contacts as contact_mod
-from stylemotion.retarget.boxqp import _lapack_failed, solve_box_qp, solve_box_qp_hybrid
+from stylemotion.retarget.boxqp import (_lapack_failed, compiled_kernel, solve_box_qp,
+                                        solve_box_qp_hybrid)
 from stylemotion.retarget.targets import rot_z, yaw_of
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -217,14 +218,6 @@ def rooted_step(Ar, br, T, t0, reg, post, lo, hi, active, qp, qp_arg):
     return np.concatenate([t0 + T.dot(dqj), dqj]), active_j, solves
 
 
-def boxqp_compiled_kernel():
-    """boxqp's compiled pieces, or None (see boxqp._compiled)."""
-    from stylemotion.retarget import boxqp
-    if boxqp._COMPILED[0] is False:
-        boxqp._COMPILED[0] = boxqp._compiled()
-    return boxqp._COMPILED[0]
-
-
 class _Task:
     __slots__ = ("kind", "fid", "rel_fid", "pos", "rot", "wp", "wr", "name", "scale")
 
@@ -345,7 +338,7 @@ def solve(robot, targets, settings: SolverSettings = SolverSettings(), progress=
     # The IK's steps compiled (retarget/compiled.py: bit for bit the numpy calls'
     # answers): the task and floor rows, the root foot's base elimination, and with the
     # hybrid QP the rooted step
-    compiled = boxqp_compiled_kernel()
+    compiled = compiled_kernel()
     compiled_step = None
     if settings.qp_solver == "hybrid" and compiled is not None:
         compiled_step = compiled.rooted_step
