@@ -31,6 +31,20 @@ _AXES = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2}
 # exactly at its bound with a zero multiplier) may the last bits differ from a cold
 # start (6.7e-16 rad on the Bandai dance, the report unchanged). False: cold starts.
 QP_WARM_START = True
+# A frame's Gauss-Newton solve can leave its basin and end in a far corner of the band
+# (seen on the Bandai dance: a reached foot, then the next frame, same targets, 0.83 m
+# off with the hip yaw at the other band edge, and the next passes warm-started there).
+# LegIK.solve(rescue=True) solves such a frame again from the nearest frame either side
+# that reaches its foot: a leg missing by more than RESCUE_MISS_M whose joints are more
+# than RESCUE_LOST_RAD from that frame's (a leg stretched towards a foot out of reach
+# stays near its neighbours) and whose foot is inside RESCUE_REACH of the leg's longest
+# reach; kept where it misses by RESCUE_GAIN_M less; RESCUE_SWEEPS times, the rescued
+# frames lending their legs in turn.
+RESCUE_MISS_M = 0.01
+RESCUE_LOST_RAD = 1.0
+RESCUE_REACH = 0.98
+RESCUE_GAIN_M = 0.001
+RESCUE_SWEEPS = 3
 
 
 def axis_rotation(axis: int, angle: np.ndarray) -> np.ndarray:
@@ -423,13 +437,14 @@ class LegIK:
                 cat([np.stack(ol), np.stack(orr)], axis=-1))
 
     def solve(self, base_pos, base_rot, foot_pos, foot_rot, q0, iterations: int = 8,
-              tol: float = 1e-7, rot_weight=None):
+              tol: float = 1e-7, rot_weight=None, rescue: bool = False):
         """q (F, N) with both legs' columns solved (others copied from q0); returns
         (q, residual (F, 2) per leg position error in metres). ``self.too_far`` (F, 2)
         is then +1 where a missed foot is beyond the leg's reach, -1 where it is too
         close (the leg cannot fold enough), 0 where it is reached. ``rot_weight``
         (F, 2), default 1: the weight of each foot's orientation against its position
-        (radians count as metres at 1).
+        (radians count as metres at 1). ``rescue``: the frames are consecutive in time,
+        and a frame lost in another basin is solved again from a neighbour (LegIK._rescue).
 
         Both legs iterate together, their frames stacked (each frame of each leg is
         its own damped Gauss-Newton problem: one pass of numpy calls serves both)."""
@@ -535,6 +550,67 @@ class LegIK:
         resid[:, 0], resid[:, 1] = r[:F], r[F:]
         self.too_far[:, 0], self.too_far[:, 1] = tf[:F], tf[F:]
         q[:, colsL], q[:, colsR] = qleg[:F], qleg[F:]
+        if rescue:
+            q, resid = self._rescue(base_pos, base_rot, foot_pos, foot_rot, q, resid,
+                                    rot_weight, iterations)
+        return q, resid
+
+    def _rescue(self, base_pos, base_rot, foot_pos, foot_rot, q, resid, rot_weight,
+                iterations):
+        """Lost frames solved again from a neighbour's leg (see RESCUE_MISS_M): the
+        frames are consecutive in time. Only a rescued leg's columns, residual and
+        reach sign change."""
+        F = len(q)
+        idx = np.arange(F)
+        too_far = self.too_far
+        # hopeless frames are not tried: a foot beyond the leg's longest reach from
+        # the hip (the leg is stretched towards it, not lost)
+        within = np.empty((F, 2), bool)
+        base_pos, base_rot = np.asarray(base_pos), np.asarray(base_rot)
+        for s, (side, (hip_b, ankle_f, length)) in enumerate(self._reach_geometry().items()):
+            hip = base_pos + np.einsum("fij,j->fi", base_rot, hip_b)
+            ankle = foot_pos[side] + np.einsum("fij,j->fi", foot_rot[side], ankle_f)
+            within[:, s] = np.linalg.norm(ankle - hip, axis=1) < RESCUE_REACH * length
+        for _ in range(RESCUE_SWEEPS):
+            changed = False
+            for s, side in enumerate(("left", "right")):
+                cols = self.legs[side][1]
+                bad = resid[:, s] > RESCUE_MISS_M
+                good = ~bad
+                bad &= within[:, s]
+                if not bad.any() or not good.any():
+                    continue
+                before = np.maximum.accumulate(np.where(good, idx, -1))
+                after = np.minimum.accumulate(np.where(good, idx, F)[::-1])[::-1]
+                frames = np.flatnonzero(bad)
+                for donor in (before[frames], after[frames]):
+                    ok = (donor >= 0) & (donor < F)
+                    fr, dn = frames[ok], donor[ok]
+                    # only a leg lost in another basin: its joints this far from the
+                    # donor's (a leg stretched towards a foot out of reach stays near)
+                    lost = (np.abs(q[np.ix_(fr, cols)] - q[np.ix_(dn, cols)]).max(axis=1)
+                            > RESCUE_LOST_RAD)
+                    fr, dn = fr[lost], dn[lost]
+                    if not len(fr):
+                        continue
+                    q0 = q[fr].copy()
+                    q0[:, cols] = q[dn][:, cols]
+                    rw = None if rot_weight is None else np.asarray(rot_weight, float)[fr]
+                    q_r, r_r = self.solve(base_pos[fr], base_rot[fr],
+                                          {k: v[fr] for k, v in foot_pos.items()},
+                                          {k: v[fr] for k, v in foot_rot.items()}, q0,
+                                          iterations=max(iterations, 20), rot_weight=rw,
+                                          rescue=False)
+                    win = r_r[:, s] < resid[fr, s] - RESCUE_GAIN_M
+                    if win.any():
+                        w = fr[win]
+                        q[np.ix_(w, cols)] = q_r[np.ix_(np.flatnonzero(win), cols)]
+                        resid[w, s] = r_r[win, s]
+                        too_far[w, s] = self.too_far[win, s]
+                        changed = True
+            if not changed:
+                break
+        self.too_far = too_far
         return q, resid
 
 
