@@ -259,13 +259,16 @@ def test_zmp_faults_the_filter_left_are_retried_and_only_a_better_result_kept(na
     # following the last lifted foot to the end (a pelvis spin); since the swing floor
     # and the held heading TALOS's walk_normal has no ZMP fault left to retry
     # (the pelvis-roll retries are off in both runs: with them the two runs' bests can
-    # be different kinds of retry, each better than the loop's result)
+    # be different kinds of retry, each better than the loop's result); and the pelvis
+    # yaw free to turn faster than the hip yaws (since it may not, that spin leaves no
+    # ZMP fault either)
     from stylemotion.defaults import LEG_CLEARANCE_M
     from stylemotion.temporal import scaling
     from stylemotion.temporal import choreography
     monkeypatch.setattr(scaling, "SWING_ACCEL_MAX", np.inf)
     monkeypatch.setattr(choreography, "_held_yaw", lambda yaw, *_: yaw)
     monkeypatch.setattr(scaling, "ROLL_RETRIES", 0)
+    monkeypatch.setattr(scaling, "YAW_RATE_LIMIT", False)
     path = need_shared(BANDAI / "dataset-1_walk_normal_001.bvh")
 
     fresh = pipeline.Pipeline()     # the choreography built under the patch, not cached
@@ -288,6 +291,26 @@ def test_zmp_faults_the_filter_left_are_retried_and_only_a_better_result_kept(na
     if name == "talos":
         assert retried and before["zmp"][1] > 0.9 and after["zmp"][1] < 0.08   # 0.98 -> 0.05 m
 
+
+
+def test_a_walks_pelvis_spin_turns_no_faster_than_the_hips_and_keeps_the_zmp(monkeypatch):
+    # The walk of the retry test above, with the feet's heading following the last
+    # lifted foot to the end (a pelvis spin on planted feet) and no retry: the pelvis
+    # turned at the performer's speed put TALOS's ZMP 0.98 m out in 9 frames; turned
+    # no faster than its hip yaw joints may turn, the ZMP stays inside
+    from stylemotion.temporal import choreography, scaling
+    monkeypatch.setattr(scaling, "SWING_ACCEL_MAX", np.inf)
+    monkeypatch.setattr(choreography, "_held_yaw", lambda yaw, *_: yaw)
+    monkeypatch.setattr(scaling, "ROLL_RETRIES", 0)
+    monkeypatch.setattr(scaling, "ZMP_RETRIES", 0)
+    path = need_shared(BANDAI / "dataset-1_walk_normal_001.bvh")
+    walk = pipeline.Pipeline().generate(pipeline.project_from_input(path, robot="talos"),
+                                        tempo=1.0, robot="talos")
+    figures = scaling._fault_figures(walk.report)
+    assert figures["zmp"] == (0, 0.0, 0), figures
+    assert figures["legs"] > 0.0 and figures["bounds"] == 0
+    assert any("hip yaw joints' speed bound" in m["what"]
+               for m in walk.report["modifications"])
 
 def _roll(base_quat):
     R = quat_to_matrix(base_quat)
@@ -327,9 +350,9 @@ def test_g1_levels_its_pelvis_where_a_hip_roll_band_holds_a_foot(style, monkeypa
     pytest.param("g1", marks=pytest.mark.xfail(
         strict=True, reason="issue 5: a human walk's pace (1.2 m/s) is past both robots' "
         "leg speeds; its shrunk, re-timed steps still leave G1's ZMP outside the soles on "
-        "walk_normal: up to 1.4 m out in 16 runs (0.72 m before the capture's last "
-        "lifted foot stopped turning the waist: G1's walks change chaotically with any "
-        "change of plan), its feet missing their plans in 13 runs; strict, so it is "
+        "walk_normal: 1.3 cm out in 1 run (1.4 m in 16 runs before the leg IK's frames "
+        "lost in another basin were solved again: G1's walks change chaotically with any "
+        "change of plan), its feet missing their plans in 10 runs; strict, so it is "
         "promoted when it passes"))])
 def test_a_walks_zmp_stays_inside_the_support_polygon(name):
     # TALOS: 0.98 m out at first, 4.9 cm with the ZMP retries, inside since Phase 3a's

@@ -247,13 +247,13 @@ def test_proportional_baseline_exceeds_speed_bound_on_talos(setup, tempo):
 # minute; the figures of all three are in BANDAI_OPEN.
 BANDAI_TEMPI = (1.2,)
 BANDAI_OPEN = ("issue 5 open: the Bandai dance is a floor/breakdance routine (pelvis tilted "
-               "60-130 deg, base down to 0.2 m, 31 unsupported intervals held as STANDs); "
-               "measured at 1.2: the legs now clear (+0.046 m; -0.039 m before crossed feet "
-               "were uncrossed), 187 unfixed faults, the ZMP up to metres outside (deep "
-               "SQUATs of 0.4-0.6 m and the 16-22 s crouch the legs cannot reach: feet up "
-               "to 0.96 m off their plans, the loop ends on its 12-pass budget); "
-               "every such fault is in the report, unfixed; strict, so it is promoted when it "
-               "passes")
+               "60-130 deg, spins at 600 deg/s, base down to 0.2 m, 31 unsupported "
+               "intervals held as STANDs); measured at 1.2: the legs clear (+0.0006 m), 121 "
+               "unfixed faults, the ZMP up to 1.8 m outside (198 m before the pelvis turned "
+               "no faster than its hip yaws and lost leg-IK frames were solved again) where "
+               "deep SQUATs and crouches put the feet beyond the legs' reach (feet up to "
+               "0.42 m off their plans; the loop ends on its 12-pass budget); every such "
+               "fault is in the report, unfixed; strict, so it is promoted when it passes")
 
 
 @pytest.fixture(scope="module", params=BANDAI_TEMPI)
@@ -314,7 +314,10 @@ def test_bandai_report_lists_what_had_to_give(bandai):
 def test_bandai_legs_do_not_collide(bandai):
     # since crossed feet pointing the same way are uncrossed by the retargeting and a
     # shrunk landing keeps the stance width: +0.065 m at 1.2 (-0.039 m before); +0.032 m
-    # since Phase 3a's swing floor; +0.046 m since standing feet keep their capsules apart
+    # since Phase 3a's swing floor; +0.046 m since standing feet keep their capsules apart;
+    # +0.0006 m since the pelvis turns no faster than its hip yaws and lost leg-IK frames
+    # are solved again (the dance changes chaotically; at 0.85 the thighs then cross by
+    # 1.8 cm in a split the legs cannot reach, reported as a collision fault)
     tempo, gen, back = bandai
     assert CollisionLimit().min_distance(back, gen.robot) > 0.0
 
@@ -416,3 +419,70 @@ def test_inspector_loop_ends_on_its_budget_with_an_honest_report(setup, monkeypa
     assert res.report["zmp_filter_rms_m"][-1] < res.report["zmp_filter_rms_m"][0]
     assert "budget" in res.report["loop_stopped"]
     assert any(m["phase"] == "loop" for m in res.report["modifications"])
+
+
+def test_leg_ik_solves_a_frame_lost_in_another_basin_again_from_its_neighbour():
+    # Seen on the Bandai dance: a leg reaching its foot, then the next frame (the same
+    # targets) 0.83 m off with every joint at a band edge. Gauss-Newton started there
+    # stays; the rescue starts it from the neighbour that reaches its foot.
+    from stylemotion.temporal.kinematics import axis_rotation
+    robot = load_robot("talos")
+    kin = BatchKinematics(robot)
+    ik = LegIK(robot, kin)
+    F = 7
+    q = np.tile(robot.default_q, (F, 1))
+    base_pos, base_rot = np.tile([0.0, 0.0, 1.0], (F, 1)), np.tile(np.eye(3), (F, 1, 1))
+    R, p = kin.joint_poses(base_pos, base_rot, q)
+    feet = {s: kin.frame_poses(R, p, robot.role_frame(f"{s}_foot")) for s in ("left", "right")}
+    # toes turned in beyond the hip yaw band: the feet's orientation cannot be met
+    rot = {s: feet[s][0] @ axis_rotation(2, np.full(F, -0.3)) for s in feet}
+    pos = {s: feet[s][1] for s in feet}
+    cols = ik.legs["left"][1]
+    q[3, cols] = ik.lo[cols] + 0.999 * (ik.hi[cols] - ik.lo[cols]) * (
+        np.array([1.0, 1.0, 1.0, 1.0, 1.0, 0.0]))       # a far corner of the band
+    lost, r_lost = ik.solve(base_pos, base_rot, pos, rot, q, iterations=8)
+    found, r_found = ik.solve(base_pos, base_rot, pos, rot, q, iterations=8, rescue=True)
+    assert r_lost[3, 0] > 0.1                      # the plain solve stays lost
+    assert r_found[3, 0] <= r_found[2, 0] + 1e-6 and r_found[3, 0] < 1e-3
+    assert np.abs(found[3, cols] - found[2, cols]).max() < 1e-3
+    # the frames that were not lost, and the other leg, are exactly as before
+    keep = np.arange(F) != 3
+    assert np.array_equal(found[keep], lost[keep]) and np.array_equal(r_found[:, 1], r_lost[:, 1])
+
+
+def test_a_pelvis_spinning_on_planted_feet_turns_no_faster_than_its_hip_yaw_joints(
+        monkeypatch):
+    # A performer spinning on the spot (the Bandai dance, 600 deg/s) takes the pelvis
+    # past 180 degrees against the planted feet, where the hip yaw bands' clamp once
+    # jumped from one edge to the other in a frame (TALOS: 50-90 degrees).
+    import dataclasses
+    from stylemotion.temporal import scaling
+    from stylemotion.temporal.kinematics import axis_rotation
+    robot = load_robot("talos")
+    sample = folk_dance(bpm=100, cycles=1, seed=0)
+    motion = retarget(sample.capture, robot)
+    chor = build_choreography(analyse(sample.capture, None, motion), motion, robot)
+    t = np.arange(chor.n_frames) / chor.rate_hz
+    a, b = chor.stands[0]
+    spin = np.clip((t - a) / max(b - a, 1e-9), 0.0, 1.0) * 2 * np.pi     # one turn
+    spun = dataclasses.replace(chor, base_rot=axis_rotation(2, spin) @ chor.base_rot)
+    bound = robot.safe_velocity[ik_yaw_columns(robot)].min()
+
+    def yaw_rate(res):
+        R = quat_to_matrix(res.motion.base_quat)
+        yaw = np.unwrap(np.arctan2(R[:, 1, 0], R[:, 0, 0]))
+        return np.abs(np.diff(yaw)) * res.motion.rate_hz
+    assert b - a > 0.5
+    limited = yaw_rate(scale(spun, robot, 1.0))
+    monkeypatch.setattr(scaling, "YAW_RATE_LIMIT", False)
+    clamped = yaw_rate(scale(spun, robot, 1.0))
+    assert clamped.max() > 10 * bound               # the jump across the band
+    assert limited.max() <= bound * 1.001, limited.max() / bound
+
+
+def ik_yaw_columns(robot):
+    """The legs' hip yaw joint columns (vertical-axis joints of the leg chains)."""
+    kin = BatchKinematics(robot)
+    ik = LegIK(robot, kin)
+    return [c for side in ("left", "right")
+            for j, c in zip(ik.legs[side][0], ik.legs[side][1]) if kin.axis[j] == 2]

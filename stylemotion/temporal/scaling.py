@@ -72,6 +72,9 @@ RETRY_SLACK_M = 0.001
 # seconds, so that the same inputs give the same motion on any machine and under any
 # load (the CLI, the app and batch workers must write identical files).
 LOOP_BUDGET_PASSES = 12
+# The pelvis yaw no faster than the hip yaw joints turn (_Plan._limit_yaw_rate);
+# False: the clamp alone (the tests compare the two)
+YAW_RATE_LIMIT = True
 MAX_TILT_RAD = 0.35       # pelvis tilt off vertical a standing robot may take (20 deg)
 TILT_EASE = True          # False: the plain clip (the tests compare the two)
 TILT_ACCEL = 10.0         # rad/s^2: the eased tilt limit's angular acceleration
@@ -450,15 +453,42 @@ class _Plan:
         up, down = psi > top, psi < bottom
         lim[up] = top[up] + w[up] * np.tanh((psi[up] - top[up]) / w[up])
         lim[down] = bottom[down] - w[down] * np.tanh((bottom[down] - psi[down]) / w[down])
-        if not (up | down).any():
-            return R
-        if not getattr(self, "_twist_logged", False):
+        if (up | down).any() and not getattr(self, "_twist_logged", False):
             self._twist_logged = True
             self.mods.append({"task": "waist orientation", "phase": "middle",
                               "what": "pelvis turn against the feet kept inside the hip "
                                       "yaw bands", "by": round(float(np.abs(psi - lim).max()), 4),
                               "frames": int((up | down).sum())})
+        if YAW_RATE_LIMIT:
+            lim = self._limit_yaw_rate(lim)
+        if np.array_equal(lim, psi):
+            return R
         return rot_z(lim - psi) @ R
+
+    def _limit_yaw_rate(self, yaw):
+        """The pelvis yaw track no faster than the legs' hip yaw joints may turn
+        (SPEED_PLAN_MARGIN of their speed bound): against a planted foot the pelvis
+        turns only by turning that hip yaw. Why: a performer spinning on the spot (the
+        Bandai dance, 600-700 deg/s) turns the pelvis far faster, and past 180 degrees
+        against the planted feet the hip yaw bands' clamp jumps from one edge to the
+        other (50 degrees in a frame on TALOS); the time-local attenuation
+        (upper.rate_limit) leaves every track within the bound exactly as it was."""
+        cols = []
+        for side in ("left", "right"):
+            chain, leg_cols, _, _ = self.ik.legs[side]
+            cols += [c for j, c in zip(chain, leg_cols) if self.kin.axis[j] == 2]
+        if not cols or len(yaw) < 2:
+            return yaw
+        v = float(self.robot.safe_velocity[cols].min()) * defaults.SPEED_PLAN_MARGIN / self.rate
+        out = upper.rate_limit(yaw[:, None], np.array([v]))[:, 0]
+        if not np.array_equal(out, yaw) and not getattr(self, "_yaw_rate_logged", False):
+            self._yaw_rate_logged = True
+            turned = np.abs(out - yaw)
+            self.mods.append({"task": "waist orientation", "phase": "middle",
+                              "what": "pelvis turn slowed to the hip yaw joints' speed bound",
+                              "by": round(float(turned.max()), 4),
+                              "frames": int((turned > 0).sum())})
+        return out
 
     def _source_roll(self) -> np.ndarray:
         """(F,) the planned pelvis roll about its forward axis (ZYX Euler)."""
@@ -573,8 +603,10 @@ class _Plan:
             foot_pos = {s: v[window] for s, v in foot_pos.items()}
             foot_rot = {s: v[window] for s, v in foot_rot.items()}
             contact = contact[window]
+        # a whole timeline's lost frames are solved again from their neighbours
+        # (LegIK._rescue); a window's frames start from the last whole solve's
         q, resid = self.ik.solve(base_pos, base_rot, foot_pos, foot_rot, q0,
-                                 iterations=iterations)
+                                 iterations=iterations, rescue=window is None)
         q, resid = self._relax_swing(feet, base_pos, base_rot, foot_pos, foot_rot, contact,
                                      q, resid)
         if window is None:
