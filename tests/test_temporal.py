@@ -322,6 +322,17 @@ def test_bandai_legs_do_not_collide(bandai):
     assert CollisionLimit().min_distance(back, gen.robot) > 0.0
 
 
+
+def test_bandai_pelvis_turns_no_faster_than_its_hip_yaw_joints(bandai):
+    # the dance's spins on planted feet once turned the exported base 50 degrees in a
+    # frame where the hip yaw bands' clamp jumped from one edge to the other
+    tempo, gen, back = bandai
+    R = quat_to_matrix(back.base_quat)
+    yaw = np.unwrap(np.arctan2(R[:, 1, 0], R[:, 0, 0]))
+    rate = np.abs(np.diff(yaw)) * back.rate_hz
+    bound = gen.robot.safe_velocity[ik_yaw_columns(gen.robot)].min()
+    assert rate.max() <= bound * 1.001, rate.max() / bound
+
 @pytest.mark.xfail(strict=True, reason=BANDAI_OPEN)
 def test_bandai_zmp_inside_the_support_polygon(bandai):
     tempo, gen, back = bandai
