@@ -330,7 +330,7 @@ def test_bandai_pelvis_turns_no_faster_than_its_hip_yaw_joints(bandai):
     R = quat_to_matrix(back.base_quat)
     yaw = np.unwrap(np.arctan2(R[:, 1, 0], R[:, 0, 0]))
     rate = np.abs(np.diff(yaw)) * back.rate_hz
-    bound = gen.robot.safe_velocity[ik_yaw_columns(gen.robot)].min()
+    bound = gen.robot.safe_velocity[_hip_yaw_columns(gen.robot)].min()
     assert rate.max() <= bound * 1.001, rate.max() / bound
 
 @pytest.mark.xfail(strict=True, reason=BANDAI_OPEN)
@@ -477,7 +477,7 @@ def test_a_pelvis_spinning_on_planted_feet_turns_no_faster_than_its_hip_yaw_join
     a, b = chor.stands[0]
     spin = np.clip((t - a) / max(b - a, 1e-9), 0.0, 1.0) * 2 * np.pi     # one turn
     spun = dataclasses.replace(chor, base_rot=axis_rotation(2, spin) @ chor.base_rot)
-    bound = robot.safe_velocity[ik_yaw_columns(robot)].min()
+    bound = robot.safe_velocity[_hip_yaw_columns(robot)].min()
 
     def yaw_rate(res):
         R = quat_to_matrix(res.motion.base_quat)
@@ -491,7 +491,7 @@ def test_a_pelvis_spinning_on_planted_feet_turns_no_faster_than_its_hip_yaw_join
     assert limited.max() <= bound * 1.001, limited.max() / bound
 
 
-def ik_yaw_columns(robot):
+def _hip_yaw_columns(robot):
     """The legs' hip yaw joint columns (vertical-axis joints of the leg chains)."""
     kin = BatchKinematics(robot)
     ik = LegIK(robot, kin)
