@@ -473,11 +473,8 @@ class _Plan:
         against the planted feet the hip yaw bands' clamp jumps from one edge to the
         other (50 degrees in a frame on TALOS); the time-local attenuation
         (upper.rate_limit) leaves every track within the bound exactly as it was."""
-        cols = []
-        for side in ("left", "right"):
-            chain, leg_cols, _, _ = self.ik.legs[side]
-            cols += [c for j, c in zip(chain, leg_cols) if self.kin.axis[j] == 2]
-        if not cols or len(yaw) < 2:
+        cols = [self._hip_joint(side, 2) for side in ("left", "right")]
+        if None in cols or len(yaw) < 2:
             return yaw
         v = float(self.robot.safe_velocity[cols].min()) * defaults.SPEED_PLAN_MARGIN / self.rate
         out = upper.rate_limit(yaw[:, None], np.array([v]))[:, 0]
@@ -507,11 +504,9 @@ class _Plan:
         helped = np.zeros(len(self.times), bool)
         roll = self._source_roll()
         for s, side in enumerate(("left", "right")):
-            chain, cols, _, _ = self.ik.legs[side]
-            k = next((i for i, j in enumerate(chain) if self.kin.axis[j] == 0), None)
-            if k is None:
+            c = self._hip_joint(side, 0)
+            if c is None:
                 continue
-            c = cols[k]
             lo, hi = self.ik.lo[c], self.ik.hi[c]
             at_lo, at_hi = q[:, c] <= lo + 1e-3, q[:, c] >= hi - 1e-3
             helped |= (frames & (resid[:, s] > REACH_TOL_M)
@@ -534,16 +529,20 @@ class _Plan:
                           "frames": [int(on[0]), int(on[-1])]})
         return helped
 
+    def _hip_joint(self, side, axis: int) -> int | None:
+        """The column of the first joint of ``side``'s leg turning about ``axis`` (0:
+        the hip roll, 2: the hip yaw), or None."""
+        chain, cols, _, _ = self.ik.legs[side]
+        return next((c for j, c in zip(chain, cols) if self.kin.axis[j] == axis), None)
+
     def _pelvis_yaw_band(self, feet, heading):
         """(lo, hi) (F,) pelvis yaw the two legs' hip-yaw bands allow (near ``heading``),
         or (None, None) for a leg without a vertical-axis joint."""
         lo, hi = np.full(len(heading), -np.inf), np.full(len(heading), np.inf)
         for side in ("left", "right"):
-            chain, cols, _, _ = self.ik.legs[side]
-            k = next((i for i, j in enumerate(chain) if self.kin.axis[j] == 2), None)
-            if k is None:
+            c = self._hip_joint(side, 2)
+            if c is None:
                 return None, None
-            c = cols[k]
             yaw = heading + np.angle(np.exp(1j * (feet.yaw[side] - heading)))
             lo = np.maximum(lo, yaw - self.robot.safe_upper[c])
             hi = np.minimum(hi, yaw - self.robot.safe_lower[c])
