@@ -33,7 +33,9 @@ def main() -> None:
     ap.add_argument("--robot", default="talos,g1")
     ap.add_argument("--tempo", type=float, default=1.0)
     args = ap.parse_args()
-    from stylemotion import pipeline
+    import numpy as np
+
+    from stylemotion import balance, pipeline
     from stylemotion.errors import StylemotionError
     files = sorted({f for g in args.globs for f in glob.glob(g)})
     if not files:
@@ -51,12 +53,24 @@ def main() -> None:
                 print(f"  {Path(f).name:42s} refused: {e}")
                 continue
             r = gen.report
+            # on the exported motion as an outside check would see it: the ZMP against
+            # the soles where the motion puts them (the report's against the planned
+            # feet), and the deepest sole corner below the floor
+            support = balance.support_track(gen.motion, gen.robot,
+                                            contact=gen.motion.metadata["contact"])
+            zmp = gen.motion.metadata.get("zmp_measured")
+            zmp = balance.zmp_from_motion(gen.motion, gen.robot) if zmp is None else zmp
+            down = support.contact.any(axis=1)
+            soles = (balance.zmp_margins(np.asarray(zmp)[:, :2], support)[down].min()
+                     if down.any() else float("nan"))
+            depth = float(support.corners[..., 2].min())
             left = Counter(x["kind"] for x in r["faults"] if not x["fixed"])
             clean += not left
             removed = sum("step removed" in str(m.get("what")) for m in r["modifications"])
             print(f"  {Path(f).name:42s} {r['duration_s']:5.1f} s  angle {r['max_angle_ratio']:.3f}"
                   f"  speed {r['max_velocity_ratio']:.3f}  ZMP margin {r['zmp_min_margin_m']:+8.3f} m"
-                  f"  legs {r['min_leg_distance_m']:+.3f} m  unfixed "
+                  f" (soles {soles:+8.3f})  legs {r['min_leg_distance_m']:+.3f} m"
+                  f"  sole {100 * depth:+5.1f} cm  unfixed "
                   f"{dict(left) or 'none'}, steps removed {removed}"
                   f"  ({time.perf_counter() - t:.1f} s)")
         print(f"  {clean} of {len(files)} without an unfixed fault")

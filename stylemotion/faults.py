@@ -2,7 +2,8 @@
 its own faults in a RobotMotion; the inspector runs them.
 
 Limits: stylemotion.robot.limits.AngleLimit and SpeedLimit (joint band and speed
-bound), CollisionLimit below (the seven leg capsule pairs of §D), and
+bound), CollisionLimit below (the seven leg capsule pairs of §D), FloorLimit (no
+sole below the floor), and
 stylemotion.balance.ZmpLimit (ZMP inside the support polygon). The temporal scaling
 (stylemotion.temporal.scaling) loops reconstruct -> IK -> ``inspect`` -> refine.
 """
@@ -78,9 +79,61 @@ class CollisionLimit:
         return faults
 
 
+def lowest_sole_corner(robot, Rf, pf) -> np.ndarray:
+    """(F,) the height of a foot's lowest sole corner, from its frame's poses
+    Rf (F, 3, 3), pf (F, 3)."""
+    return (pf[:, 2, None] + Rf[:, 2] @ robot.sole_corners_local.T).min(axis=1)
+
+
+class FloorLimit:
+    """No point of a sole more than ``tolerance_m`` below the floor (z = 0): a leg that
+    cannot place its foot (an ankle at its band, a foot beyond reach) must not push it
+    into the ground, which a real robot answers by tipping over. 5 mm, the retargeting
+    issue's figure. Sole corners from the foot frames (robot.toml's sole rectangle)."""
+
+    kind = "floor"
+
+    def __init__(self, tolerance_m: float = defaults.FLOOR_TOLERANCE_M):
+        self.tolerance_m = tolerance_m
+        self._cache = {}
+
+    def sole_heights(self, motion: RobotMotion, robot) -> np.ndarray:
+        """(F, 2) the lowest sole corner of the left and right foot, metres above z = 0."""
+        from stylemotion.temporal.kinematics import BatchKinematics, quat_to_matrix
+        key = id(robot)
+        if key not in self._cache:
+            self._cache[key] = BatchKinematics(robot)
+        kin = self._cache[key]
+        robot.check_joint_names(motion.joint_names)
+        frames = [robot.role_frame(f"{side}_foot") for side in ("left", "right")]
+        joints = [kin.frame(f)[0] for f in frames]
+        R, p = kin.joint_poses(motion.base_pos, quat_to_matrix(motion.base_quat), motion.q,
+                               joints=joints)
+        out = np.empty((motion.n_frames, 2))
+        for k, frame in enumerate(frames):
+            out[:, k] = lowest_sole_corner(robot, *kin.frame_poses(R, p, frame))
+        return out
+
+    def find_faults(self, motion: RobotMotion, robot, heights=None) -> list[Fault]:
+        if heights is None:
+            heights = self.sole_heights(motion, robot)
+        faults = []
+        for k, side in enumerate(("left", "right")):
+            for start, end in _runs(heights[:, k] < -self.tolerance_m):
+                f = start + int(np.argmin(heights[start:end, k]))
+                value = float(heights[f, k])
+                faults.append(Fault(kind="floor", start_frame=int(start), end_frame=int(end - 1),
+                                    subject=f"{side} foot", value=value,
+                                    bound=-self.tolerance_m, fixed=False,
+                                    note=f"the {side} sole {abs(value) * 100:.1f} cm below the "
+                                         f"floor at {f / motion.rate_hz:.2f} s (the leg cannot "
+                                         "place the foot there)"))
+        return faults
+
+
 def default_limits():
     from stylemotion.balance import ZmpLimit
-    return [AngleLimit(), SpeedLimit(), CollisionLimit(), ZmpLimit()]
+    return [AngleLimit(), SpeedLimit(), CollisionLimit(), ZmpLimit(), FloorLimit()]
 
 
 def inspect(motion: RobotMotion, robot, limits=None) -> list[Fault]:
@@ -91,5 +144,5 @@ def inspect(motion: RobotMotion, robot, limits=None) -> list[Fault]:
     return sorted(faults, key=lambda f: (f.start_frame, f.kind, f.subject))
 
 
-__all__ = ["AngleLimit", "SpeedLimit", "CollisionLimit", "default_limits", "inspect",
+__all__ = ["AngleLimit", "SpeedLimit", "CollisionLimit", "FloorLimit", "default_limits", "inspect",
            "defaults"]

@@ -521,3 +521,34 @@ def test_a_captures_last_lifted_foot_does_not_turn_the_waist():
     np.testing.assert_array_equal(out[:81], track[:81])
     assert np.all(out[80:] == track[80])
     np.testing.assert_array_equal(_held_yaw(track, gaps[:1], 100.0), track)
+
+
+@pytest.mark.parametrize("name", ["talos", "g1"])
+def test_a_walks_report_measures_the_zmp_and_the_floor_where_the_csv_puts_the_feet(name):
+    # G1's walk_normal: its left foot misses its plan by up to 8 cm, pushed into the
+    # floor; the report measured the ZMP against the planned soles (1.3 cm out in one
+    # frame) where a check of the exported motion finds 2.1 cm over 30 frames
+    walk = _walk_normal(name)
+    motion, robot, report = walk.motion, walk.robot, walk.report
+    support = balance.support_track(motion, robot, contact=motion.metadata["contact"])
+    zmp = balance.zmp_from_motion(motion, robot)
+    down = support.contact.any(axis=1)
+    outside = -balance.zmp_margins(zmp, support)
+    zmp_faults = [f for f in report["faults"]
+                  if f["kind"] == "zmp" and f["subject"] == "support polygon"]
+    worst = max([f["value"] for f in zmp_faults], default=0.0)
+    checked = outside[down & np.isfinite(outside)]
+    if checked.max() > 0.01:
+        assert worst == pytest.approx(checked.max(), abs=1e-3)
+    else:
+        assert not zmp_faults
+    for f in np.flatnonzero(down & (outside > 0.01 + 1e-3)):
+        assert any(z["start_frame"] <= f <= z["end_frame"] for z in zmp_faults), f
+    # the floor: every frame with a sole corner more than 5 mm below z = 0 is in a fault
+    lowest = support.corners[..., 2].min(axis=2)
+    assert report["min_sole_height_m"] == pytest.approx(lowest.min(), abs=1e-6)
+    floor = [f for f in report["faults"] if f["kind"] == "floor"]
+    for k, side in enumerate(("left", "right")):
+        for f in np.flatnonzero(lowest[:, k] < -0.005):
+            assert any(z["subject"] == f"{side} foot" and z["start_frame"] <= f <= z["end_frame"]
+                       for z in floor), (side, f)

@@ -155,3 +155,28 @@ def test_limits_find_no_fault_on_the_default_and_faults_on_violations(robot):
     faults = speed.find_faults(_motion(robot, q2), robot)
     assert [(f.subject, f.start_frame, f.end_frame) for f in faults] == [(knee, 5, 5)]
     assert speed.max_ratio(_motion(robot, q2), robot) == pytest.approx(1.0)
+
+
+def test_floor_limit_finds_a_sole_pushed_into_the_floor(robot):
+    from stylemotion.faults import FloorLimit
+    # the default standing posture (soles on the floor), the base lowered 3 cm over
+    # frames 10-19 (both soles 3 cm into the floor) and 4 mm over 30-39 (within 5 mm)
+    n = 50
+    base = np.tile([0.2, -0.1, robot.standing_base_height], (n, 1))
+    base[10:20, 2] -= 0.03
+    base[30:40, 2] -= 0.004
+    motion = RobotMotion(120.0, base, np.tile([1.0, 0, 0, 0], (n, 1)), robot.joint_names,
+                         np.tile(robot.default_q, (n, 1)))
+    limit = FloorLimit()
+    heights = limit.sole_heights(motion, robot)
+    for f in (0, 15, 35):
+        qfull = robot.configuration(motion.base_pos[f], motion.base_quat[f], motion.q[f])
+        for k, side in enumerate(("left", "right")):
+            assert heights[f, k] == pytest.approx(robot.sole_corners(qfull, side)[:, 2].min(),
+                                                  abs=1e-9)
+    assert heights[15].max() == pytest.approx(-0.03, abs=2e-4)
+    faults = limit.find_faults(motion, robot)
+    assert sorted((f.subject, f.start_frame, f.end_frame) for f in faults) == [
+        ("left foot", 10, 19), ("right foot", 10, 19)]
+    assert all(f.kind == "floor" and f.value == pytest.approx(-0.03, abs=2e-4)
+               and f.bound == -0.005 for f in faults)

@@ -1245,6 +1245,29 @@ def _finish(plan, feet, base_pos, base_rot, q, ins, tempo, started, iterations, 
     return ScalingResult(motion=motion, report=report)
 
 
+class _Soles(NamedTuple):
+    """The feet as the exported motion places them, in support_margins' terms (pos,
+    yaw, the planned contact), and each sole's lowest corner (F, 2) above the floor."""
+    pos: dict
+    yaw: dict
+    contact: np.ndarray
+    lowest: np.ndarray
+
+
+def _exported_soles(kin, robot, motion, feet) -> _Soles:
+    from stylemotion.faults import lowest_sole_corner
+    frames = {side: robot.role_frame(f"{side}_foot") for side in ("left", "right")}
+    R, p = kin.joint_poses(motion.base_pos, quat_to_matrix(motion.base_quat), motion.q,
+                           joints=[kin.frame(f)[0] for f in frames.values()])
+    pos, yaw = {}, {}
+    lowest = np.empty((motion.n_frames, 2))
+    for k, (side, frame) in enumerate(frames.items()):
+        Rf, pos[side] = kin.frame_poses(R, p, frame)
+        yaw[side] = yaw_of(Rf)
+        lowest[:, k] = lowest_sole_corner(robot, Rf, pos[side])
+    return _Soles(pos, yaw, feet.contact, lowest)
+
+
 def _report(chor, robot, motion, feet, warp, tempo, method, mods, iterations, started,
             resid=None) -> dict:
     zmp = balance.zmp_from_motion(motion, robot)
@@ -1255,11 +1278,17 @@ def _report(chor, robot, motion, feet, warp, tempo, method, mods, iterations, st
     # the floor would have to pull), reported as such, not folded into the margin.
     finite = np.isfinite(zmp).all(axis=1)
     supported = feet.contact.any(axis=1)
-    margins = support_margins(np.where(finite[:, None], zmp, 0.0), feet, robot)
+    from stylemotion.faults import CollisionLimit, FloorLimit
+    kin, _, caps = tools(robot)
+    soles = _exported_soles(kin, robot, motion, feet)
+    # the support polygon of the soles where the exported motion puts them (a foot
+    # that misses its plan moves its polygon), as any check of the CSV sees it
+    margins = support_margins(np.where(finite[:, None], zmp, 0.0), soles, robot)
     margins[~(finite & supported)] = np.nan
     zlimit = balance.ZmpLimit()
     faults = (AngleLimit().find_faults(motion, robot) + SpeedLimit().find_faults(motion, robot)
-              + zlimit.find_faults(motion, robot, margins=margins))
+              + zlimit.find_faults(motion, robot, margins=margins)
+              + FloorLimit().find_faults(motion, robot, heights=soles.lowest))
     for a, b in balance._runs(~finite & supported):
         faults.append(Fault(kind="zmp", start_frame=int(a), end_frame=int(b - 1),
                             subject="floor force", value=0.0,
@@ -1268,9 +1297,7 @@ def _report(chor, robot, motion, feet, warp, tempo, method, mods, iterations, st
                                  f"{balance.FLIGHT_FORCE_FRACTION:.0%} of the weight (the "
                                  "waist falls faster than gravity)"))
     checked = margins[np.isfinite(margins)]
-    from stylemotion.faults import CollisionLimit
     climit = CollisionLimit()
-    kin, _, caps = tools(robot)
     R, p, _ = kin.joint_poses_cl(motion.base_pos, quat_to_matrix(motion.base_quat), motion.q,
                                  joints=caps.joints)
     d = caps.distances_cl(R, p)
@@ -1305,6 +1332,7 @@ def _report(chor, robot, motion, feet, warp, tempo, method, mods, iterations, st
         "zmp_min_margin_m": round(float(checked.min()), 6) if len(checked) else float("nan"),
         "zmp_frames_without_zmp": int((~finite).sum()),
         "min_leg_distance_m": round(min_dist, 6),
+        "min_sole_height_m": round(float(soles.lowest.min()), 6),
         "modifications": mods,
         "faults": [x.to_dict(motion.rate_hz) for x in motion.faults],
         "compute_s": round(time.perf_counter() - started, 4),
