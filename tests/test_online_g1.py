@@ -115,7 +115,11 @@ def test_g1_window_planning_keeps_bounds_grafts_and_balance(windowed):
 
     gen, m, plans = windowed
     robot = gen.robot
-    assert sum(p.startswith("window") for p in plans) >= len(plans) - 1
+    # every segment from a window, the first one too (it used to plan the whole dance:
+    # the show's first segment waited 40-66 % of its duration)
+    assert all(p.startswith("window") for p in plans), plans
+    first_end = int(plans[0].split("-")[-1])
+    assert first_end < gen.n_keyposes + 1
     assert AngleLimit().max_ratio(m, robot) <= 0.8 + 1e-6
     assert SpeedLimit().max_ratio(m, robot) <= 0.65 + 1e-6
     worst = {f: round(r, 3) for f, r in graft_speed_ratios(m, gen.segments).items()}

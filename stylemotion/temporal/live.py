@@ -50,11 +50,13 @@ The API a robot bridge uses
 loop). A segment is generated ``lead_s`` before it plays when the session is paced
 (``realtime=True``: it sleeps until ``start_s - lead_s - compute margin``); the default
 (unpaced) generates as fast as it can, which is what tests and offline runs want. A
-segment that re-plans currently takes up to about 60 % of its duration on TALOS and
-up to about 125 % on G1 (a segment at an unchanged tempo: under 1 %;
-benchmarks/bench_online.py, see online.py), so on a robot use ``lead_s`` of at least one segment's compute time
-(two segments is safe) and start the session that long before the music. On G1 use
-full planning (the default): window planning does not hold there yet.
+segment that re-plans the whole dance (full planning, the default: the first segment
+and each tempo change) takes about 30-60 % of its duration on TALOS and 50-66 % on
+G1; with window planning (``OnlineGenerator(window=True)``, every segment from a
+window of about four keyposes, the first one too) 10-18 % on TALOS and 12-39 % on G1;
+a segment whose plan is already made, under 1 % (benchmarks/bench_online.py,
+2026-12-21). So on a robot use ``lead_s`` of at least one segment's compute time (two
+segments is safe) and start the session that long before the music.
 """
 from __future__ import annotations
 

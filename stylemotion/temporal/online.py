@@ -290,7 +290,7 @@ class OnlineGenerator:
                     f"is more than the ±{self.max_change:.0%} a graft allows: change the "
                     "tempo in smaller steps over several keyposes")
         j = len(self.segments)
-        sub = self._window_choreography(j, tempo) if self.window and j else None
+        sub = self._window_choreography(j, tempo) if self.window else None
         if sub is not None:
             chor, tmap, local, window = sub
             # the window's plan depends on its tempo map and on where the feet were at
@@ -416,8 +416,10 @@ class OnlineGenerator:
         segment ahead (look-ahead for the ZMP filter); a clean anchor has no STEP or
         SQUAT across it. The window starts one frame before its first anchor so that
         anchor is a keypose of the window and takes its own tempo; the feet start where
-        the grafted motion had them there (the last STAND state, §E). None when the
-        window would be the whole dance (the full plan is used)."""
+        the grafted motion had them there (the last STAND state, §E); the first
+        segment's window starts at the dance's start, its feet where the choreography
+        starts them. None when the window would be the whole dance (the full plan is
+        used)."""
         from stylemotion.temporal.kinematics import BatchKinematics, quat_to_matrix, yaw_of
         from stylemotion.temporal.scaling import source_effort_weights
 
@@ -446,18 +448,19 @@ class OnlineGenerator:
         def inside(t0, t1):
             return t0 >= lo - tol and t1 <= hi + tol
 
-        kin = BatchKinematics(self.robot)
-        whole = self.motion()
-        f = int(np.clip(round((self.segments[w].start_s - (anchors[w] - lo)) * rate), 0,
-                        whole.n_frames - 1)) if w else 0
-        R, p = kin.joint_poses(whole.base_pos[f:f + 1], quat_to_matrix(whole.base_quat[f:f + 1]),
-                               whole.q[f:f + 1])
-        start_feet = {}
-        for side in ("left", "right"):
-            Rf, pf = kin.frame_poses(R, p, self.robot.role_frame(f"{side}_foot"))
-            start_feet[side] = (np.array([pf[0, 0], pf[0, 1], 0.0]), float(yaw_of(Rf)[0]))
         if w == 0:
             start_feet = chor.start_feet
+        else:
+            kin = BatchKinematics(self.robot)
+            whole = self.motion()
+            f = int(np.clip(round((self.segments[w].start_s - (anchors[w] - lo)) * rate), 0,
+                            whole.n_frames - 1))
+            R, p = kin.joint_poses(whole.base_pos[f:f + 1],
+                                   quat_to_matrix(whole.base_quat[f:f + 1]), whole.q[f:f + 1])
+            start_feet = {}
+            for side in ("left", "right"):
+                Rf, pf = kin.frame_poses(R, p, self.robot.role_frame(f"{side}_foot"))
+                start_feet[side] = (np.array([pf[0, 0], pf[0, 1], 0.0]), float(yaw_of(Rf)[0]))
         steps = [replace(st, t0=shift(st.t0), tf=shift(st.tf), t1=shift(st.t1))
                  for st in chor.steps if inside(st.t0, st.tf)]
         squats = [replace(q, time_s=shift(q.time_s), start_s=shift(q.start_s),
