@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import BANDAI, need_shared
-from stylemotion import balance, pipeline
+from stylemotion import balance, defaults, pipeline
 from stylemotion.capture import load
 from stylemotion.easing import minimum_jerk
 from stylemotion.export import read_csv, write_csv
@@ -262,7 +262,7 @@ def test_zmp_faults_the_filter_left_are_retried_and_only_a_better_result_kept(na
     # be different kinds of retry, each better than the loop's result); and the pelvis
     # yaw free to turn faster than the hip yaws (since it may not, that spin leaves no
     # ZMP fault either)
-    from stylemotion.defaults import LEG_CLEARANCE_M
+    from stylemotion.defaults import FLOOR_TOLERANCE_M, LEG_CLEARANCE_M
     from stylemotion.temporal import scaling
     from stylemotion.temporal import choreography
     monkeypatch.setattr(scaling, "SWING_ACCEL_MAX", np.inf)
@@ -285,6 +285,7 @@ def test_zmp_faults_the_filter_left_are_retried_and_only_a_better_result_kept(na
     assert after["legs"] >= min(before["legs"], LEG_CLEARANCE_M) - slack
     assert after["legs"] >= min(before["legs"], 0.0)
     assert after["reach"] <= max(before["reach"], scaling.ZMP_RETRY_REACH_M) + slack
+    assert after["floor"] >= min(before["floor"], -FLOOR_TOLERANCE_M) - slack
     assert after["bounds"] <= before["bounds"]
     retried = [m for m in walk.report["modifications"] if "cart-table feasible" in m["what"]]
     assert bool(retried) == (after != before)
@@ -336,6 +337,7 @@ def test_g1_levels_its_pelvis_where_a_hip_roll_band_holds_a_foot(style, monkeypa
     assert after["zmp"][1] <= before["zmp"][1] / 2, after
     assert after["zmp"][2] <= before["zmp"][2] / 3, after
     assert after["reach"] <= max(before["reach"], scaling.ZMP_RETRY_REACH_M)
+    assert after["floor"] >= min(before["floor"], -defaults.FLOOR_TOLERANCE_M) - 1e-3
     assert after["legs"] >= min(before["legs"], 0.0) and after["bounds"] <= before["bounds"]
     levelled = [m for m in gen.report["modifications"] if "pelvis roll" in m["what"]]
     assert levelled

@@ -989,8 +989,9 @@ def _finish_best(plan, candidates, tempo, started, iterations, stopped):
     distance outside the polygon, the frames outside), its legs come no
     closer than the loop's result's (or the clearance), no foot misses its plan by
     more than the loop's result's worst miss or ZMP_RETRY_REACH_M (both within
-    RETRY_SLACK_M, and legs never into each other that were not), and it has no more
-    angle or speed faults. (A foot a few millimetres off its plan is a far smaller
+    RETRY_SLACK_M, and legs never into each other that were not), no sole goes deeper
+    under the floor than the loop's result's or the floor bound (within RETRY_SLACK_M),
+    and it has no more angle or speed faults. (A foot a few millimetres off its plan is a far smaller
     fault than a robot whose ZMP leaves its feet.)"""
     mods = list(plan.mods)
     best = None
@@ -1023,6 +1024,8 @@ def _finish_best(plan, candidates, tempo, started, iterations, stopped):
         if (all(a <= b for a, b in zip(zmp, held)) and zmp != held
                 and figures["legs"] >= legs_floor
                 and figures["reach"] <= max(first["reach"], ZMP_RETRY_REACH_M) + RETRY_SLACK_M
+                and figures["floor"] >= (min(first["floor"], -defaults.FLOOR_TOLERANCE_M)
+                                         - RETRY_SLACK_M)
                 and figures["bounds"] <= first["bounds"]):
             best = (figures, result, plan.mods)
     plan.mods = best[2]
@@ -1034,7 +1037,8 @@ def _finish_best(plan, candidates, tempo, started, iterations, stopped):
 def _fault_figures(report) -> dict:
     """What _finish_best compares: the ZMP's frames without a ZMP where a foot is
     down, its worst distance outside the polygon and its frames outside, the closest
-    leg capsules, the worst foot miss, the number of angle and speed faults."""
+    leg capsules, the worst foot miss, the lowest sole corner, the number of angle and
+    speed faults."""
     faults = [f for f in report["faults"] if not f["fixed"]]
     zmp = [f for f in faults if f["kind"] == "zmp"]
 
@@ -1046,6 +1050,7 @@ def _fault_figures(report) -> dict:
     return {"zmp": (frames(no_zmp), worst, frames(outside)),
             "legs": float(report["min_leg_distance_m"]),
             "reach": max([float(f["value"]) for f in faults if f["kind"] == "reach"] + [0.0]),
+            "floor": float(report.get("min_sole_height_m", 0.0)),
             "bounds": sum(f["kind"] in ("angle", "speed") for f in faults)}
 
 
