@@ -548,7 +548,7 @@ def test_a_walks_report_measures_the_zmp_and_the_floor_where_the_csv_puts_the_fe
         assert any(z["start_frame"] <= f <= z["end_frame"] for z in zmp_faults), f
     # the floor: every frame with a sole corner more than 5 mm below z = 0 is in a fault
     lowest = support.corners[..., 2].min(axis=2)
-    assert report["min_sole_height_m"] == pytest.approx(lowest.min(), abs=1e-6)
+    assert report["lowest_sole_point_m"] == pytest.approx(lowest.min(), abs=1e-6)
     floor = [f for f in report["faults"] if f["kind"] == "floor"]
     for k, side in enumerate(("left", "right")):
         for f in np.flatnonzero(lowest[:, k] < -0.005):

@@ -1050,7 +1050,7 @@ def _fault_figures(report) -> dict:
     return {"zmp": (frames(no_zmp), worst, frames(outside)),
             "legs": float(report["min_leg_distance_m"]),
             "reach": max([float(f["value"]) for f in faults if f["kind"] == "reach"] + [0.0]),
-            "floor": float(report.get("min_sole_height_m", 0.0)),
+            "floor": float(report.get("lowest_sole_point_m", 0.0)),
             "bounds": sum(f["kind"] in ("angle", "speed") for f in faults)}
 
 
@@ -1337,7 +1337,7 @@ def _report(chor, robot, motion, feet, warp, tempo, method, mods, iterations, st
         "zmp_min_margin_m": round(float(checked.min()), 6) if len(checked) else float("nan"),
         "zmp_frames_without_zmp": int((~finite).sum()),
         "min_leg_distance_m": round(min_dist, 6),
-        "min_sole_height_m": round(float(soles.lowest.min()), 6),
+        "lowest_sole_point_m": round(float(soles.lowest.min()), 6),
         "modifications": mods,
         "faults": [x.to_dict(motion.rate_hz) for x in motion.faults],
         "compute_s": round(time.perf_counter() - started, 4),
