@@ -375,7 +375,9 @@ class FaultPanel(QWidget):
             f"(band {report.get('angle_bound', float('nan')):.2f}), max speed ratio "
             f"{report.get('max_velocity_ratio', float('nan')):.3f} (bound "
             f"{report.get('velocity_bound', float('nan')):.2f}), ZMP margin "
-            f"{100 * report.get('zmp_min_margin_m', float('nan')):.1f} cm. "
+            f"{100 * report.get('zmp_min_margin_m', float('nan')):.1f} cm, closest legs "
+            f"{100 * report.get('min_leg_distance_m', float('nan')):.1f} cm, lowest sole "
+            f"{100 * report.get('lowest_sole_point_m', float('nan')):+.1f} cm. "
             + (f"<b>{remaining} fault(s) remain</b>" if remaining else "no fault remains")
             + f"; {len(report.get('modifications', []))} change(s) made.")
 

@@ -163,3 +163,21 @@ def test_the_timer_autosave_writes_in_the_background_and_a_save_removes_it(doc, 
     doc.save()
     qtbot.wait(300)
     assert not target.exists() and load_project(path) == doc.project
+
+
+def test_the_fault_panel_summary_gives_the_legs_and_the_floor(qtbot):
+    from app.docks import FaultPanel
+    from app.models import FaultModel
+    panel = FaultPanel(FaultModel())
+    qtbot.addWidget(panel)
+    panel.set_report({"tempo": 1.0, "robot": "g1", "method": "styles",
+                      "max_angle_ratio": 0.8, "max_velocity_ratio": 0.6, "angle_bound": 0.8,
+                      "velocity_bound": 0.65, "zmp_min_margin_m": -0.021,
+                      "min_leg_distance_m": 0.057, "lowest_sole_point_m": -0.085,
+                      "faults": [{"kind": "floor", "subject": "left foot", "start_frame": 133,
+                                  "end_frame": 271, "value": -0.085, "bound": -0.005,
+                                  "fixed": False, "note": "the left sole 8.5 cm below"}],
+                      "modifications": []})
+    text = panel.summary.text()
+    assert "ZMP margin -2.1 cm" in text and "closest legs 5.7 cm" in text
+    assert "lowest sole -8.5 cm" in text and "1 fault(s) remain" in text
