@@ -88,6 +88,72 @@ def test_csv_round_trip(written):
     assert same_rotation(back.base_quat, motion.base_quat) < TOL
 
 
+def _rewrite_csv(src, dst, edit):
+    """src's CSV with edit(header list, rows list of lists) applied, written to dst."""
+    lines = open(src).read().splitlines()
+    header, rows = lines[0].split(","), [line.split(",") for line in lines[1:]]
+    header, rows = edit(header, rows)
+    with open(dst, "w") as handle:
+        handle.write("\n".join([",".join(header)] + [",".join(r) for r in rows]) + "\n")
+    return dst
+
+
+def test_a_csv_with_its_joint_columns_in_another_order_reads_by_name(written, robot, tmp_path):
+    motion, stem, _ = written
+
+    def reverse(header, rows):
+        order = list(range(8)) + list(range(len(header) - 1, 7, -1))
+        return [header[k] for k in order], [[r[k] for k in order] for r in rows]
+    back = read_csv(_rewrite_csv(str(stem) + ".csv", tmp_path / "reversed.csv", reverse))
+    assert back.joint_names == tuple(reversed(motion.joint_names))
+    with pytest.raises(StylemotionError, match="another order"):
+        robot.check_joint_names(back.joint_names)
+    ordered = robot.in_joint_order(back)
+    assert ordered.joint_names == robot.joint_names
+    assert np.max(np.abs(ordered.q - motion.q)) < TOL
+
+    def rename(header, rows):
+        return header[:8] + ["foo_joint"] + header[9:], rows
+    odd = read_csv(_rewrite_csv(str(stem) + ".csv", tmp_path / "odd.csv", rename))
+    with pytest.raises(StylemotionError, match=f"missing {robot.joint_names[0]}.*not joints "
+                                               "of talos: foo_joint"):
+        robot.in_joint_order(odd)
+
+
+@pytest.mark.parametrize("case, message", [
+    ("header only", "0 frame"),
+    ("a joint named twice", "named twice"),
+    ("a quaternion of norm 2", "not a unit quaternion"),
+])
+def test_a_broken_csv_is_refused_with_what_is_wrong(written, tmp_path, case, message):
+    motion, stem, _ = written
+
+    def edit(header, rows):
+        if case == "header only":
+            return header, []
+        if case == "a joint named twice":
+            return header[:9] + [header[8]] + header[10:], rows
+        rows = [list(r) for r in rows]
+        rows[3][4] = str(2 * float(rows[3][4]))
+        return header, rows
+    path = _rewrite_csv(str(stem) + ".csv", tmp_path / "broken.csv", edit)
+    with pytest.raises(StylemotionError, match=message):
+        read_csv(path)
+
+
+def test_simulate_and_render_refuse_a_broken_csv_with_exit_status_2(written, tmp_path):
+    from stylemotion.cli import main
+    motion, stem, _ = written
+
+    def edit(header, rows):
+        return header[:-1], [r[:-1] for r in rows]
+    path = _rewrite_csv(str(stem) + ".csv", tmp_path / "short.csv", edit)
+    for args in (["simulate", str(path), "--robot", "talos"],
+                 ["render", str(path), "--robot", "talos", "-o", str(tmp_path / "x.png")]):
+        assert main(args) == 2
+    assert not (tmp_path / "x.png").exists()
+
+
 def test_choreonoid_seq_round_trip_and_schema(written, robot):
     motion, stem, _ = written
     path = str(stem) + ".seq"

@@ -44,7 +44,7 @@ def run(args) -> int:
     size = parse_size(args.size)
     motion = read_csv(args.motion)
     robot = load_robot(args.robot)
-    robot.check_joint_names(motion.joint_names)
+    motion = robot.in_joint_order(motion)
     options = dict(size=size, camera=args.camera, fixed_base=args.fixed_base,
                    show_zmp=args.zmp, show_support=args.support)
     if args.video:

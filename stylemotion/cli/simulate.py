@@ -49,7 +49,7 @@ def run(args) -> int:
         raise StylemotionError(f"--fall-height must be between 0 and 1, not {fraction}")
     motion = read_csv(args.motion)
     robot = load_robot(args.robot)
-    robot.check_joint_names(motion.joint_names)
+    motion = robot.in_joint_order(motion)
     report = rollout(motion, robot, feedforward=args.feedforward, fixed_base=args.fixed_base,
                      stabilizer=args.stabilizer,
                      torque_limits=not args.no_torque_limits, fall_height_fraction=fraction)

@@ -6,6 +6,7 @@ uniform time step (default 120 Hz).
 """
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,9 @@ from stylemotion.export.atomic import atomic_write
 from stylemotion.motion import RobotMotion
 
 BASE_COLUMNS = ("time", "base_x", "base_y", "base_z", "base_qw", "base_qx", "base_qy", "base_qz")
+# a base quaternion further than this from unit norm is refused, not normalised: it is a
+# column mix-up or another convention, not rounding (float32 writers stay within 1e-6)
+QUAT_NORM_TOLERANCE = 1e-3
 
 
 def resample(motion: RobotMotion, rate_hz: float) -> RobotMotion:
@@ -68,17 +72,34 @@ def read_csv(path) -> RobotMotion:
         raise StylemotionError(
             "not a Stylemotion motion CSV: the header must start with " + ",".join(BASE_COLUMNS),
             path=path, where="line 1")
+    names = header[len(BASE_COLUMNS):]
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise StylemotionError(f"joint column(s) named twice: {', '.join(repeated[:5])}",
+                               path=path, where="line 1")
     try:
-        table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        with warnings.catch_warnings():
+            # a header with no rows: said below, not as numpy's warning
+            warnings.simplefilter("ignore", UserWarning)
+            table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
     except ValueError as error:
         raise StylemotionError(f"a row is not a list of numbers ({error})", path=path) from error
-    if table.shape[1] != len(header):
-        raise StylemotionError("rows and header have different column counts", path=path)
     if len(table) < 2:
-        raise StylemotionError("the motion has fewer than two frames", path=path)
+        raise StylemotionError(f"the motion has {len(table)} frame(s); it needs at least two",
+                               path=path)
+    if table.shape[1] != len(header):
+        raise StylemotionError(f"the rows have {table.shape[1]} columns, the header "
+                               f"{len(header)}", path=path)
     if not np.all(np.isfinite(table)):
         bad = int(np.argwhere(~np.isfinite(table))[0, 0])
         raise StylemotionError("non-finite value", path=path, where=f"line {bad + 2}")
+    norm = np.linalg.norm(table[:, 4:8], axis=1)
+    off = np.flatnonzero(np.abs(norm - 1.0) > QUAT_NORM_TOLERANCE)
+    if len(off):
+        raise StylemotionError(
+            f"the base quaternion (base_qw..base_qz) is not a unit quaternion (norm "
+            f"{norm[off[0]]:.4g}; {len(off)} row(s)): write w, x, y, z of a rotation",
+            path=path, where=f"line {off[0] + 2}")
     dt = np.diff(table[:, 0])
     if np.any(dt <= 0) or np.ptp(dt) > 1e-6 * max(1.0, np.mean(dt)) + 1e-7:
         raise StylemotionError("the time column is not a uniform increasing time base",

@@ -234,10 +234,29 @@ class RobotModel:
 
     def check_joint_names(self, names) -> None:
         if tuple(names) != self.joint_names:
-            missing = sorted(set(self.joint_names) - set(names))
+            missing = [n for n in self.joint_names if n not in set(names)]
+            unknown = [n for n in names if n not in set(self.joint_names)]
+            what = ([f"missing {', '.join(missing[:5])}"
+                     + (f" and {len(missing) - 5} more" if len(missing) > 5 else "")]
+                    if missing else [])
+            what += [f"not joints of {self.name}: {', '.join(unknown[:5])}"] if unknown else []
             raise StylemotionError(
-                f"the motion's joints do not match robot {self.name}"
-                + (f" (missing {', '.join(missing[:5])})" if missing else " (order differs)"))
+                f"the motion's joints do not match robot {self.name} ("
+                + ("; ".join(what) if what else "another order: RobotModel.in_joint_order "
+                   "reorders by name") + ")")
+
+    def in_joint_order(self, motion):
+        """``motion`` with its joint columns in this robot's order (the CSV names every
+        column, so a file from a tool that orders joints otherwise reads as it means);
+        StylemotionError naming any joint missing or unknown."""
+        if tuple(motion.joint_names) == self.joint_names:
+            return motion
+        if sorted(motion.joint_names) != sorted(self.joint_names):
+            self.check_joint_names(motion.joint_names)
+        from dataclasses import replace
+        order = [motion.joint_names.index(n) for n in self.joint_names]
+        return replace(motion, joint_names=self.joint_names, q=motion.q[:, order],
+                       faults=list(motion.faults), metadata=dict(motion.metadata))
 
     def __repr__(self) -> str:
         return f"RobotModel({self.name!r}, {self.n_joints} joints, {self.urdf_path.name})"
