@@ -540,6 +540,9 @@ def test_a_walks_report_measures_the_zmp_and_the_floor_where_the_csv_puts_the_fe
                   if f["kind"] == "zmp" and f["subject"] == "support polygon"]
     worst = max([f["value"] for f in zmp_faults], default=0.0)
     checked = outside[down & np.isfinite(outside)]
+    # the report's margin is the polygon's, the convex hull of both soles in double
+    # support (it took the nearer sole's edge when the ZMP was inside one)
+    assert report["zmp_min_margin_m"] == pytest.approx(-checked.max(), abs=2e-3)
     if checked.max() > 0.01:
         assert worst == pytest.approx(checked.max(), abs=1e-3)
     else:

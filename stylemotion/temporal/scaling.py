@@ -687,10 +687,12 @@ def _speed_ratio(q: np.ndarray, rate: float, bound: np.ndarray) -> np.ndarray:
     return r
 
 
-def support_margins(zmp, feet, robot) -> np.ndarray:
+def support_margins(zmp, feet, robot, hull_inside: bool = False) -> np.ndarray:
     """(F,) signed distance of the ZMP to the support polygon (> 0 inside): exact per
     rectangle in single support; in double support the larger rectangle margin, and
-    the convex hull (balance.polygon_margin) where the ZMP is outside both soles."""
+    the convex hull (balance.polygon_margin) where the ZMP is outside both soles, or
+    everywhere with ``hull_inside`` (the same faults: inside a sole, the hull's margin
+    is only larger; the report's figure, as a check of the CSV measures it)."""
     sole = robot.sole
     n = len(zmp)
     rect = np.full((n, 2), -np.inf)
@@ -711,7 +713,7 @@ def support_margins(zmp, feet, robot) -> np.ndarray:
                                      s[:, None] * loc[None, :, 0] + c[:, None] * loc[None, :, 1]],
                                     axis=-1))
     out = rect.max(axis=1)
-    both = np.flatnonzero(feet.contact.all(axis=1) & (out < 0))
+    both = np.flatnonzero(feet.contact.all(axis=1) & ((out < 0) | hull_inside))
     if len(both):
         out[both] = balance.hull_margins(
             np.concatenate([corners["left"][both], corners["right"][both]], axis=1), zmp[both])
@@ -1288,7 +1290,8 @@ def _report(chor, robot, motion, feet, warp, tempo, method, mods, iterations, st
     soles = _exported_soles(kin, robot, motion, feet)
     # the support polygon of the soles where the exported motion puts them (a foot
     # that misses its plan moves its polygon), as any check of the CSV sees it
-    margins = support_margins(np.where(finite[:, None], zmp, 0.0), soles, robot)
+    margins = support_margins(np.where(finite[:, None], zmp, 0.0), soles, robot,
+                              hull_inside=True)
     margins[~(finite & supported)] = np.nan
     zlimit = balance.ZmpLimit()
     faults = (AngleLimit().find_faults(motion, robot) + SpeedLimit().find_faults(motion, robot)
