@@ -352,7 +352,9 @@ def test_g1_levels_its_pelvis_where_a_hip_roll_band_holds_a_foot(style, monkeypa
     pytest.param("g1", marks=pytest.mark.xfail(
         strict=True, reason="issue 5: a human walk's pace (1.2 m/s) is past both robots' "
         "leg speeds; its shrunk, re-timed steps still leave G1's ZMP outside the soles on "
-        "walk_normal: 1.3 cm out in 1 run (1.4 m in 16 runs before the leg IK's frames "
+        "walk_normal: 2.1 cm out over 30 frames, measured against the soles where the "
+        "motion puts them (its left foot, its ankle pitch at the band, is pushed 8.5 cm "
+        "into the floor; 1.4 m in 16 runs before the leg IK's frames "
         "lost in another basin were solved again: G1's walks change chaotically with any "
         "change of plan), its feet missing their plans in 10 runs; strict, so it is "
         "promoted when it passes"))])
