@@ -559,3 +559,33 @@ def test_a_walks_report_measures_the_zmp_and_the_floor_where_the_csv_puts_the_fe
         for f in np.flatnonzero(lowest[:, k] < -0.005):
             assert any(z["subject"] == f"{side} foot" and z["start_frame"] <= f <= z["end_frame"]
                        for z in floor), (side, f)
+
+
+def test_a_floor_retry_lifts_a_stance_foot_out_of_the_floor_and_keeps_the_zmp(monkeypatch):
+    # TALOS's walk_proud: the loop's last, balanced pass pushes a stance foot 4.7 cm
+    # under the floor (its ZMP 10.3 cm out); a floor retry raises the waist there and
+    # shrinks the STEP under way, the balance recomputed: the sole within the floor
+    # bound, the ZMP inside, no figure worse
+    from stylemotion.temporal import scaling
+    path = need_shared(BANDAI / "dataset-1_walk_proud_001.bvh")
+
+    def run():
+        return pipeline.Pipeline().generate(pipeline.project_from_input(path, robot="talos"),
+                                            tempo=1.0, robot="talos")
+    retried = run()
+    monkeypatch.setattr(scaling, "FLOOR_RETRIES", 0)
+    plain = run()
+    before, after = scaling._fault_figures(plain.report), scaling._fault_figures(retried.report)
+    slack = scaling.RETRY_SLACK_M
+    assert before["floor"] < -0.03 and before["zmp"][1] > 0.05, before
+    assert after["floor"] >= -defaults.FLOOR_TOLERANCE_M, after
+    assert all(a <= b for a, b in zip(after["zmp"], before["zmp"])) and after["zmp"][1] <= 0.01
+    assert after["legs"] >= min(before["legs"], defaults.LEG_CLEARANCE_M) - slack
+    assert after["reach"] <= max(before["reach"], scaling.ZMP_RETRY_REACH_M) + slack
+    assert after["bounds"] <= before["bounds"]
+    assert any("pushed under the floor" in str(m["what"])
+               for m in retried.report["modifications"])
+    # the exported soles as an outside check sees them
+    support = balance.support_track(retried.motion, retried.robot,
+                                    contact=retried.motion.metadata["contact"])
+    assert support.corners[..., 2].min() >= -defaults.FLOOR_TOLERANCE_M

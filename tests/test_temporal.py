@@ -244,17 +244,17 @@ def test_proportional_baseline_exceeds_speed_bound_on_talos(setup, tempo):
 
 # The done-when item names 0.85, 1.0 and 1.2; each generation costs ~20-25 s on top of
 # the ~17 s retargeting, so the suite runs 1.2 (the benchmark's tempo) to stay near a
-# minute; the figures of all three are in BANDAI_OPEN.
+# minute; the figures of all three are in the README.
 BANDAI_TEMPI = (1.2,)
 BANDAI_OPEN = ("issue 5 open: the Bandai dance is a floor/breakdance routine (pelvis tilted "
                "60-130 deg, spins at 600 deg/s, base down to 0.2 m, 31 unsupported "
-               "intervals held as STANDs); measured at 1.2: the legs clear (+0.0006 m), 189 "
-               "unfixed faults, the ZMP up to 1.8 m outside (198 m before the pelvis turned "
-               "no faster than its hip yaws and lost leg-IK frames were solved again) where "
-               "deep SQUATs and crouches put the feet beyond the legs' reach (feet up to "
-               "0.42 m off their plans, soles up to 13 cm under the floor in 63 runs; the loop "
-               "ends on its 12-pass budget); every such fault is in the report, unfixed; "
-               "strict, so it is promoted when it passes")
+               "intervals held as STANDs); measured at 1.2: the legs clear (+7.3 cm), 113 "
+               "unfixed faults, the ZMP up to 0.91 m outside (1.8 m before the floor "
+               "retries, 198 m before the pelvis turned no faster than its hip yaws and lost "
+               "leg-IK frames were solved again) where deep SQUATs and crouches put the feet "
+               "beyond the legs' reach (feet up to 0.35 m off their plans, soles up to 7.6 cm "
+               "under the floor in 41 runs; the loop ends on its 12-pass budget); every such "
+               "fault is in the report, unfixed; strict, so it is promoted when it passes")
 
 
 @pytest.fixture(scope="module", params=BANDAI_TEMPI)

@@ -68,6 +68,9 @@ ZMP_RETRY_REACH_M = 0.01   # a retry may leave a foot this far off its plan (or 
 # ... and its legs this much closer (not into each other), a foot this much further:
 # a millimetre is nothing against a ZMP that leaves the feet
 RETRY_SLACK_M = 0.001
+# passes of a floor retry (_floor_retries) from the loop's result and from the last
+# other retry; 1 kept half of what 2 bought on the Bandai walks, 0 turns them off
+FLOOR_RETRIES = 2
 # Refinement passes before the ZMP filter is forced on: a budget counted in passes, not
 # seconds, so that the same inputs give the same motion on any machine and under any
 # load (the CLI, the app and batch workers must write identical files).
@@ -966,6 +969,10 @@ def scale(choreography, robot, tempo, method: str = "styles", progress=None,
         if planned.any():    # a retry is kept only for a better ZMP (_finish_best)
             candidates += _zmp_retries(plan, c, zmp_delta, planned)
             candidates += _roll_retries(plan, c, zmp_delta)
+        # from the loop's result and from the last ZMP or roll retry (its cart-feasible
+        # waist or levelled pelvis kept): what that retry bought the ZMP stays
+        for start in [c] + candidates[1:][-1:]:
+            candidates += _floor_retries(plan, start, zmp_delta)
     return _finish_best(plan, candidates, tempo, started, iterations, stopped)
 
 
@@ -981,6 +988,7 @@ class _Candidate(NamedTuple):
     mask: np.ndarray | None = None
     mods: tuple | list = ()
     reach_lowering_m: float = 0.0   # the waist lowered under the legs' reach (base_height)
+    roll: np.ndarray | None = None  # a roll retry's pelvis roll scale (_Plan.ease_roll)
 
 
 def _finish_best(plan, candidates, tempo, started, iterations, stopped):
@@ -988,11 +996,12 @@ def _finish_best(plan, candidates, tempo, started, iterations, stopped):
     loop (the waist lowered for reach, an early stop); with ZMP retries (_zmp_retries),
     each one finished too and the best report kept: a retry wins if its exported motion's
     ZMP is better in one figure and worse in none (frames without a ZMP, the worst
-    distance outside the polygon, the frames outside), its legs come no
+    distance outside the polygon, the frames outside) or, the ZMP no worse, its lowest
+    sole is higher (a floor retry, _floor_retries), its legs come no
     closer than the loop's result's (or the clearance), no foot misses its plan by
     more than the loop's result's worst miss or ZMP_RETRY_REACH_M (both within
     RETRY_SLACK_M, and legs never into each other that were not), no sole goes deeper
-    under the floor than the loop's result's or the floor bound (within RETRY_SLACK_M),
+    under the floor than the best so far's or the floor bound (within RETRY_SLACK_M),
     and it has no more angle or speed faults. (A foot a few millimetres off its plan is a far smaller
     fault than a robot whose ZMP leaves its feet.)"""
     mods = list(plan.mods)
@@ -1023,10 +1032,11 @@ def _finish_best(plan, candidates, tempo, started, iterations, stopped):
         legs_floor = min(first["legs"], defaults.LEG_CLEARANCE_M) - RETRY_SLACK_M
         if first["legs"] >= 0.0:
             legs_floor = max(legs_floor, 0.0)     # never into a collision
-        if (all(a <= b for a, b in zip(zmp, held)) and zmp != held
+        higher = figures["floor"] > best[0]["floor"] + RETRY_SLACK_M
+        if (all(a <= b for a, b in zip(zmp, held)) and (zmp != held or higher)
                 and figures["legs"] >= legs_floor
                 and figures["reach"] <= max(first["reach"], ZMP_RETRY_REACH_M) + RETRY_SLACK_M
-                and figures["floor"] >= (min(first["floor"], -defaults.FLOOR_TOLERANCE_M)
+                and figures["floor"] >= (min(best[0]["floor"], -defaults.FLOOR_TOLERANCE_M)
                                          - RETRY_SLACK_M)
                 and figures["bounds"] <= first["bounds"]):
             best = (figures, result, plan.mods)
@@ -1150,10 +1160,64 @@ def _roll_retries(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
         plan.mods = list(c.mods) if c is not result else []
         if not plan.ease_roll(c.ins.reach_frames, c.ins.resid, c.q).any():
             break
-        c = _balanced_pass(plan, zmp_delta)
+        c = _balanced_pass(plan, zmp_delta)._replace(roll=plan.roll_scale.copy())
         out.append(c)
     plan.roll_scale = np.ones(len(plan.times))
     plan.mods = mods
+    return out
+
+
+def _floor_retries(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
+    """A stance foot the legs push under the floor (the leg cannot fold enough or reach
+    where the balancing waist left it: G1's trailing foot in a walk, its ankle pitch at
+    the band, 8.5 cm down): up to FLOOR_RETRIES more passes with the waist raised there
+    (_Plan.lower_waist) and the STEP then under way (or the one that landed last)
+    shrunk (_shrink_for_reach), the balance recomputed: the loop refines under
+    Algorithm 3.1's waist, and these misses appear under the balanced one, in its last
+    pass. Candidates for _finish_best (kept only if no figure gets worse and the floor
+    or the ZMP gets better); plan.mods, the waist dips and the STEP plans are left as
+    they were."""
+    out = []
+    saved = (plan.mods, plan.dip.copy(),
+             [(sp.alpha, sp.removed) for sp in plan.steps])
+    kin, rate = plan.kin, plan.rate
+    n = len(plan.times)
+    c = result
+    plan.cart_mask = None if result.mask is None else result.mask.copy()
+    if result.roll is not None:
+        plan.roll_scale = result.roll.copy()
+    for _ in range(FLOOR_RETRIES):
+        low = _exported_soles(kin, plan.robot, RobotMotion(
+            rate_hz=rate, base_pos=c.base_pos, base_quat=matrix_to_quat(c.base_rot),
+            joint_names=plan.robot.joint_names, q=c.q), c.feet).lowest
+        deep = (low < -defaults.FLOOR_TOLERANCE_M) & c.feet.contact
+        if not deep.any():
+            break
+        plan.mods = list(c.mods)
+        depth = np.where(deep, -low, 0.0).max(axis=1)
+        frames = deep.any(axis=1)
+        plan.lower_waist(frames, depth, np.where(deep, -1.0, 0.0))
+        shrunk = set()
+        for f in np.flatnonzero(frames):
+            t = f / rate
+            live = [j for j, sp in enumerate(plan.steps)
+                    if not sp.removed and sp.t0 - 1e-9 <= t <= sp.tf + 1e-9]
+            done = [j for j, sp in enumerate(plan.steps) if not sp.removed and sp.tf <= t]
+            j = live[0] if live else (max(done, key=lambda j: plan.steps[j].tf)
+                                      if done else None)
+            if j is not None and j not in shrunk:
+                shrunk.add(j)
+                a, b = max(int(np.floor(plan.steps[j].t0 * rate)), 0), min(
+                    int(np.ceil(plan.steps[j].tf * rate)) + 1, n)
+                _shrink_for_reach(plan, plan.steps[j], float(depth[a:b].max(initial=0.0)),
+                                  "a stance foot pushed under the floor")
+        c = _balanced_pass(plan, zmp_delta,
+                           None if plan.cart_mask is None else plan.cart_mask.copy())
+        out.append(c)
+    plan.mods, plan.dip, plan.cart_mask = saved[0], saved[1], None
+    plan.roll_scale = np.ones(len(plan.times))
+    for sp, (alpha, removed) in zip(plan.steps, saved[2]):
+        sp.alpha, sp.removed = alpha, removed
     return out
 
 
