@@ -258,8 +258,9 @@ def test_zmp_faults_the_filter_left_are_retried_and_only_a_better_result_kept(na
     # free to shrink to their speed bound (violent swings) and the feet's heading
     # following the last lifted foot to the end (a pelvis spin); since the swing floor
     # and the held heading TALOS's walk_normal has no ZMP fault left to retry
-    # (the pelvis-roll retries are off in both runs: with them the two runs' bests can
-    # be different kinds of retry, each better than the loop's result); and the pelvis
+    # (the pelvis-roll and floor retries are off in both runs: with them the two runs'
+    # bests can be different kinds of retry, each better than the loop's result and
+    # neither better than the other in every figure); and the pelvis
     # yaw free to turn faster than the hip yaws (since it may not, that spin leaves no
     # ZMP fault either)
     from stylemotion.defaults import FLOOR_TOLERANCE_M, LEG_CLEARANCE_M
@@ -268,6 +269,7 @@ def test_zmp_faults_the_filter_left_are_retried_and_only_a_better_result_kept(na
     monkeypatch.setattr(scaling, "SWING_ACCEL_MAX", np.inf)
     monkeypatch.setattr(choreography, "_held_yaw", lambda yaw, *_: yaw)
     monkeypatch.setattr(scaling, "ROLL_RETRIES", 0)
+    monkeypatch.setattr(scaling, "FLOOR_RETRIES", 0)    # the ZMP retries on their own
     monkeypatch.setattr(scaling, "YAW_RATE_LIMIT", False)
     path = need_shared(BANDAI / "dataset-1_walk_normal_001.bvh")
 
