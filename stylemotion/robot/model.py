@@ -1,6 +1,7 @@
 """RobotModel: a humanoid on pinocchio (free-flyer root) built from robot.toml."""
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -253,10 +254,10 @@ class RobotModel:
             return motion
         if sorted(motion.joint_names) != sorted(self.joint_names):
             self.check_joint_names(motion.joint_names)
-        from dataclasses import replace
         order = [motion.joint_names.index(n) for n in self.joint_names]
-        return replace(motion, joint_names=self.joint_names, q=motion.q[:, order],
-                       faults=list(motion.faults), metadata=dict(motion.metadata))
+        return dataclasses.replace(motion, joint_names=self.joint_names,
+                                   q=motion.q[:, order], faults=list(motion.faults),
+                                   metadata=dict(motion.metadata))
 
     def __repr__(self) -> str:
         return f"RobotModel({self.name!r}, {self.n_joints} joints, {self.urdf_path.name})"

@@ -1002,8 +1002,8 @@ def _finish_best(plan, candidates, tempo, started, iterations, stopped):
     more than the loop's result's worst miss or ZMP_RETRY_REACH_M (both within
     RETRY_SLACK_M, and legs never into each other that were not), no sole goes deeper
     under the floor than the best so far's or the floor bound (within RETRY_SLACK_M),
-    and it has no more angle or speed faults. (A foot a few millimetres off its plan is a far smaller
-    fault than a robot whose ZMP leaves its feet.)"""
+    and it has no more angle or speed faults. (A foot a few millimetres off its plan is
+    a far smaller fault than a robot whose ZMP leaves its feet.)"""
     mods = list(plan.mods)
     best = None
     for c in candidates:
