@@ -85,6 +85,17 @@ def lowest_sole_corner(robot, Rf, pf) -> np.ndarray:
     return (pf[:, 2, None] + Rf[:, 2] @ robot.sole_corners_local.T).min(axis=1)
 
 
+def foot_poses(kin, robot, motion: RobotMotion) -> dict:
+    """{"left" | "right": (Rf (F, 3, 3), pf (F, 3))} of the foot frames over the motion
+    (``kin`` a temporal.kinematics.BatchKinematics of the robot)."""
+    from stylemotion.temporal.kinematics import quat_to_matrix
+    robot.check_joint_names(motion.joint_names)
+    frames = {side: robot.role_frame(f"{side}_foot") for side in ("left", "right")}
+    R, p = kin.joint_poses(motion.base_pos, quat_to_matrix(motion.base_quat), motion.q,
+                           joints=[kin.frame(f)[0] for f in frames.values()])
+    return {side: kin.frame_poses(R, p, frame) for side, frame in frames.items()}
+
+
 class FloorLimit:
     """No point of a sole more than ``tolerance_m`` below the floor (z = 0): a leg that
     cannot place its foot (an ankle at its band, a foot beyond reach) must not push it
@@ -99,20 +110,13 @@ class FloorLimit:
 
     def sole_heights(self, motion: RobotMotion, robot) -> np.ndarray:
         """(F, 2) the lowest sole corner of the left and right foot, metres above z = 0."""
-        from stylemotion.temporal.kinematics import BatchKinematics, quat_to_matrix
+        from stylemotion.temporal.kinematics import BatchKinematics
         key = id(robot)
         if key not in self._cache:
             self._cache[key] = BatchKinematics(robot)
-        kin = self._cache[key]
-        robot.check_joint_names(motion.joint_names)
-        frames = [robot.role_frame(f"{side}_foot") for side in ("left", "right")]
-        joints = [kin.frame(f)[0] for f in frames]
-        R, p = kin.joint_poses(motion.base_pos, quat_to_matrix(motion.base_quat), motion.q,
-                               joints=joints)
-        out = np.empty((motion.n_frames, 2))
-        for k, frame in enumerate(frames):
-            out[:, k] = lowest_sole_corner(robot, *kin.frame_poses(R, p, frame))
-        return out
+        poses = foot_poses(self._cache[key], robot, motion)
+        return np.column_stack([lowest_sole_corner(robot, *poses[side])
+                                for side in ("left", "right")])
 
     def find_faults(self, motion: RobotMotion, robot, heights=None) -> list[Fault]:
         if heights is None:

@@ -1326,17 +1326,12 @@ class _Soles(NamedTuple):
 
 
 def _exported_soles(kin, robot, motion, feet) -> _Soles:
-    from stylemotion.faults import lowest_sole_corner
-    frames = {side: robot.role_frame(f"{side}_foot") for side in ("left", "right")}
-    R, p = kin.joint_poses(motion.base_pos, quat_to_matrix(motion.base_quat), motion.q,
-                           joints=[kin.frame(f)[0] for f in frames.values()])
-    pos, yaw = {}, {}
-    lowest = np.empty((motion.n_frames, 2))
-    for k, (side, frame) in enumerate(frames.items()):
-        Rf, pos[side] = kin.frame_poses(R, p, frame)
-        yaw[side] = yaw_of(Rf)
-        lowest[:, k] = lowest_sole_corner(robot, Rf, pos[side])
-    return _Soles(pos, yaw, feet.contact, lowest)
+    from stylemotion.faults import foot_poses, lowest_sole_corner
+    poses = foot_poses(kin, robot, motion)
+    return _Soles({side: pf for side, (_, pf) in poses.items()},
+                  {side: yaw_of(Rf) for side, (Rf, _) in poses.items()}, feet.contact,
+                  np.column_stack([lowest_sole_corner(robot, *poses[side])
+                                   for side in ("left", "right")]))
 
 
 def _report(chor, robot, motion, feet, warp, tempo, method, mods, iterations, started,
