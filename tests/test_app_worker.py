@@ -76,12 +76,15 @@ def test_the_server_stops_a_superseded_run(qtbot, project):
     slow.method = "styles"          # seconds of temporal scaling: time to supersede it
     slow.tempo = 1.3
     old, old_replies = srv.submit(slow, {}, channel="edits")
-    time.sleep(0.3)
+    # superseded once it is under way (its first progress report), not after a fixed
+    # sleep: the sample's scaling takes 0.3 s on a fast day, and a sleep of that much
+    # let it finish first
+    replies = [old_replies.get(timeout=120)]
+    assert replies[0][0] == "progress", replies
     newer = project.copy()
     newer.tempo = 0.8
     new, new_replies = srv.submit(newer, {}, channel="edits")
-    replies = []
-    while not replies or replies[-1][0] == "progress":
+    while replies[-1][0] == "progress":
         replies.append(old_replies.get(timeout=120))
     assert replies[-1] == ("cancelled", old)
     while True:
