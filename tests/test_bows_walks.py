@@ -591,3 +591,32 @@ def test_a_floor_retry_lifts_a_stance_foot_out_of_the_floor_and_keeps_the_zmp(mo
     support = balance.support_track(retried.motion, retried.robot,
                                     contact=retried.motion.metadata["contact"])
     assert support.corners[..., 2].min() >= -defaults.FLOOR_TOLERANCE_M
+
+
+def test_a_cancel_is_heard_in_the_floor_retries(monkeypatch):
+    # the floor retries run after the loop (seconds on a long dance): a newer edit in
+    # the app cancels them, pass by pass, as it cancels the loop's passes
+    from stylemotion.errors import Cancelled
+    from stylemotion.temporal import scale, scaling
+    path = need_shared(BANDAI / "dataset-1_walk_proud_001.bvh")
+    project = pipeline.project_from_input(path, robot="talos")
+    pipe = pipeline.Pipeline()
+    ck, capture = pipe.capture(project)
+    rk, robot = pipe.robot(project, "talos")
+    sk, source = pipe.retargeted(ck, capture, rk, robot)
+    qk, seq = pipe.sequence(project, ck, capture, sk, source)
+    chor = pipe.choreography(qk, seq, source, robot)
+    calls = []
+
+    def cancel():            # set once the loop's own checks are all done
+        calls.append(1)
+        return len(calls) > in_loop
+    in_loop = np.inf
+    with monkeypatch.context() as m:
+        m.setattr(scaling, "FLOOR_RETRIES", 0)
+        scale(chor, robot, 1.0, cancel=cancel)
+    in_loop = len(calls)
+    calls.clear()
+    with pytest.raises(Cancelled):
+        scale(chor, robot, 1.0, cancel=cancel)
+    assert len(calls) == in_loop + 1

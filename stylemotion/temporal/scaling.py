@@ -972,7 +972,9 @@ def scale(choreography, robot, tempo, method: str = "styles", progress=None,
         # from the loop's result and from the last ZMP or roll retry (its cart-feasible
         # waist or levelled pelvis kept): what that retry bought the ZMP stays
         for start in [c] + candidates[1:][-1:]:
-            candidates += _floor_retries(plan, start, zmp_delta)
+            # seconds on a long dance: a cancel (the app's newer edit) is heard per pass
+            candidates += _floor_retries(plan, start, zmp_delta, check=lambda: _check_cancel(
+                None, cancel, iterations, cap))
     return _finish_best(plan, candidates, tempo, started, iterations, stopped)
 
 
@@ -1167,7 +1169,7 @@ def _roll_retries(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
     return out
 
 
-def _floor_retries(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
+def _floor_retries(plan, result: _Candidate, zmp_delta, check=None) -> list[_Candidate]:
     """A stance foot the legs push under the floor (the leg cannot fold enough or reach
     where the balancing waist left it: G1's trailing foot in a walk, its ankle pitch at
     the band, 8.5 cm down): up to FLOOR_RETRIES more passes with the waist raised there
@@ -1176,7 +1178,7 @@ def _floor_retries(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
     Algorithm 3.1's waist, and these misses appear under the balanced one, in its last
     pass. Candidates for _finish_best (kept only if no figure gets worse and the floor
     or the ZMP gets better); plan.mods, the waist dips and the STEP plans are left as
-    they were."""
+    they were. ``check()`` runs before each pass (it raises Cancelled to stop)."""
     out = []
     saved = (plan.mods, plan.dip.copy(),
              [(sp.alpha, sp.removed) for sp in plan.steps])
@@ -1193,6 +1195,8 @@ def _floor_retries(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
         deep = (low < -defaults.FLOOR_TOLERANCE_M) & c.feet.contact
         if not deep.any():
             break
+        if check is not None:
+            check()
         plan.mods = list(c.mods)
         depth = np.where(deep, -low, 0.0).max(axis=1)
         frames = deep.any(axis=1)
