@@ -593,9 +593,10 @@ def test_a_floor_retry_lifts_a_stance_foot_out_of_the_floor_and_keeps_the_zmp(mo
     assert support.corners[..., 2].min() >= -defaults.FLOOR_TOLERANCE_M
 
 
-def test_a_cancel_is_heard_in_the_floor_retries(monkeypatch):
-    # the floor retries run after the loop (seconds on a long dance): a newer edit in
-    # the app cancels them, pass by pass, as it cancels the loop's passes
+def test_a_cancel_is_heard_in_the_retries_after_the_loop(monkeypatch):
+    # the retries run after the loop's last check (the floor retries: seconds on a long
+    # dance): a newer edit in the app cancels them, pass by pass, as it cancels the
+    # loop's passes; here the first floor-retry pass hears it
     from stylemotion.errors import Cancelled
     from stylemotion.temporal import scale, scaling
     path = need_shared(BANDAI / "dataset-1_walk_proud_001.bvh")

@@ -910,6 +910,7 @@ def scale(choreography, robot, tempo, method: str = "styles", progress=None,
     if method == "proportional":
         return _proportional(choreography, robot, warp, tempo, started)
     plan = _Plan(choreography, robot, warp)
+    plan.cancel = cancel       # heard by the retries' passes too (_balanced_pass)
     cap = defaults.INSPECTOR_ITERATIONS
     zmp_on = False
     waist = None
@@ -972,9 +973,7 @@ def scale(choreography, robot, tempo, method: str = "styles", progress=None,
         # from the loop's result and from the last ZMP or roll retry (its cart-feasible
         # waist or levelled pelvis kept): what that retry bought the ZMP stays
         for start in [c] + candidates[1:][-1:]:
-            # seconds on a long dance: a cancel (the app's newer edit) is heard per pass
-            candidates += _floor_retries(plan, start, zmp_delta, check=lambda: _check_cancel(
-                None, cancel, iterations, cap))
+            candidates += _floor_retries(plan, start, zmp_delta)
     return _finish_best(plan, candidates, tempo, started, iterations, stopped)
 
 
@@ -1099,7 +1098,9 @@ def _zmp_faults(plan, feet, base_pos, base_rot, q) -> np.ndarray:
 
 def _balanced_pass(plan, zmp_delta, mask=None) -> _Candidate:
     """One pass of a retry: the feet rebuilt, the balanced waist, the legs, inspected;
-    the candidate carries plan.mods as the pass left them."""
+    the candidate carries plan.mods as the pass left them. The retries run after the
+    loop's last check, seconds on a long dance: a cancel is heard before each pass."""
+    _check_cancel(None, getattr(plan, "cancel", None), 0, 1)
     feet = plan.feet()
     waist, history, _ = _balanced_waist(plan, feet, zmp_delta)
     base_pos, base_rot, q, resid = plan.solve(feet, waist)
@@ -1169,7 +1170,7 @@ def _roll_retries(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
     return out
 
 
-def _floor_retries(plan, result: _Candidate, zmp_delta, check=None) -> list[_Candidate]:
+def _floor_retries(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
     """A stance foot the legs push under the floor (the leg cannot fold enough or reach
     where the balancing waist left it: G1's trailing foot in a walk, its ankle pitch at
     the band, 8.5 cm down): up to FLOOR_RETRIES more passes with the waist raised there
@@ -1178,7 +1179,7 @@ def _floor_retries(plan, result: _Candidate, zmp_delta, check=None) -> list[_Can
     Algorithm 3.1's waist, and these misses appear under the balanced one, in its last
     pass. Candidates for _finish_best (kept only if no figure gets worse and the floor
     or the ZMP gets better); plan.mods, the waist dips and the STEP plans are left as
-    they were. ``check()`` runs before each pass (it raises Cancelled to stop)."""
+    they were."""
     out = []
     saved = (plan.mods, plan.dip.copy(),
              [(sp.alpha, sp.removed) for sp in plan.steps])
@@ -1195,8 +1196,6 @@ def _floor_retries(plan, result: _Candidate, zmp_delta, check=None) -> list[_Can
         deep = (low < -defaults.FLOOR_TOLERANCE_M) & c.feet.contact
         if not deep.any():
             break
-        if check is not None:
-            check()
         plan.mods = list(c.mods)
         depth = np.where(deep, -low, 0.0).max(axis=1)
         frames = deep.any(axis=1)
