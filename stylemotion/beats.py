@@ -758,12 +758,19 @@ def from_audio(path, bpm_hint: float | None = None, beats_per_bar: int = 4,
     ``bpm_hint`` or 120 BPM); dynamic-programming beat tracking that follows that
     time-varying tempo (librosa.beat.beat_track with a per-frame ``bpm`` array); a
     second pass with the tempo map measured from the first pass's beats, which locates
-    a tempo step sharply; finally each beat is moved to the onset peak nearest it on a
-    fine (2.9 ms) onset envelope. The bar's first beat is the beat phase with the
+    a tempo step sharply; each beat is moved to the onset peak nearest it on a
+    fine (2.9 ms) onset envelope. Then what the DP tracker gets wrong on fast or
+    changing music is repaired: runs tracked at half tempo (the off-beats between
+    the beats as strong as the beats) are doubled and tracked again along the doubled
+    grid (_double_half_tempo); at a large tempo change, a beat left on no onset is
+    dropped and skipped beats put back (_repair_grid); a beat on no onset (a rest)
+    sits evenly between the beats heard around it, and a rest one beat from either
+    end does not end the grid (_trim_and_extend). The bar's first beat is the beat phase with the
     strongest low-frequency onsets (kick / accent). ``progress(fraction)`` is called
     between stages.
     """
     import librosa
+    from scipy import ndimage
 
     def report(f):
         if progress is not None:
@@ -799,21 +806,36 @@ def from_audio(path, bpm_hint: float | None = None, beats_per_bar: int = 4,
     times = _refine_to_onsets(librosa.frames_to_time(frames, sr=sr, hop_length=hop),
                               fine, sr / fine_hop)
     times = _trim_and_extend(times, fine, sr / fine_hop, duration_s)
+    frame_t = librosa.frames_to_time(np.arange(len(oenv)), sr=sr, hop_length=hop)
+
+    def track_along(grid, robust=False):
+        """Pass 2: the DP tracker again with the tempo map of ``grid`` as the per-frame
+        tempo (None when too few beats come out). ``robust``: the tempo a running median
+        of its intervals (over HALF_TEMPO_RUN), which a stray beat does not move."""
+        if robust:
+            ibi = ndimage.median_filter(np.diff(grid), size=HALF_TEMPO_RUN, mode="nearest")
+            bpm = np.interp(frame_t, 0.5 * (grid[1:] + grid[:-1]), 60.0 / ibi)
+        else:
+            bpm = np.asarray(Beats(grid, "audio").tempo_at(frame_t), float)
+        _, found = librosa.beat.beat_track(onset_envelope=oenv, sr=sr, hop_length=hop,
+                                           bpm=bpm, tightness=400, trim=False,
+                                           units="frames")
+        out = _refine_to_onsets(librosa.frames_to_time(found, sr=sr, hop_length=hop),
+                                fine, sr / fine_hop)
+        out = _trim_and_extend(out, fine, sr / fine_hop, duration_s)
+        return out if len(out) >= 4 else None
+
     passes = 1
-    if len(times) >= 4:
-        # Pass 2: the tempo map measured from pass 1 as the per-frame tempo.
-        first = Beats(times, "audio")
-        frame_t = librosa.frames_to_time(np.arange(len(oenv)), sr=sr, hop_length=hop)
-        bpm2 = np.asarray(first.tempo_at(frame_t), float)
-        _, frames2 = librosa.beat.beat_track(onset_envelope=oenv, sr=sr, hop_length=hop,
-                                             bpm=bpm2, tightness=400, trim=False,
-                                             units="frames")
-        times2 = _refine_to_onsets(librosa.frames_to_time(frames2, sr=sr, hop_length=hop),
-                                   fine, sr / fine_hop)
-        times2 = _trim_and_extend(times2, fine, sr / fine_hop, duration_s)
-        if len(times2) >= 4:
-            times = times2
-            passes = 2
+    if len(times) >= 4 and (second := track_along(times)) is not None:
+        times, passes = second, 2
+    times, doubled = _double_half_tempo(times, fine, sr / fine_hop, bpm_hint)
+    if doubled:
+        # tracked again along the doubled grid: where the tracker itself switched
+        # between half and full tempo, the beat at the switch was neither
+        third = track_along(np.unique(times), robust=True)
+        if third is not None:
+            times, passes = third, passes + 1
+    times = _repair_grid(np.unique(times), fine, sr / fine_hop)
     report(0.9)
     times = np.unique(np.round(times, 6))
     if len(times) < 2:
@@ -822,7 +844,8 @@ def from_audio(path, bpm_hint: float | None = None, beats_per_bar: int = 4,
     report(1.0)
     return Beats(times, "audio", beats_per_bar=beats_per_bar, first_downbeat=downbeat,
                  metadata={"path": str(path), "duration_s": duration_s, "sr": sr,
-                           "passes": passes, "bpm_hint": bpm_hint})
+                           "passes": passes, "bpm_hint": bpm_hint,
+                           "half_tempo_doubled": doubled})
 
 
 def _median_smooth(x: np.ndarray, width: int) -> np.ndarray:
@@ -853,6 +876,124 @@ def _refine_to_onsets(times: np.ndarray, fine: np.ndarray, fine_rate: float) -> 
     return out
 
 
+# A fast beat (above ~170 BPM) is often tracked at half tempo: every second beat is
+# then heard as an off-beat. Off-beats between the tracked beats as strong as the beats
+# themselves mean the true beat is twice as fast (measured on clicks and drum kits
+# 60-200 BPM: tracked at the right tempo the eighths between beats reach at most 0.3 of
+# the beats' onset strength, tracked at half tempo 0.9-1.1).
+HALF_TEMPO_RATIO = 0.6
+HALF_TEMPO_RUN = 9        # intervals: the decision is a median over about two bars
+MAX_DOUBLED_BPM = 240.0
+
+
+def _double_half_tempo(times: np.ndarray, fine: np.ndarray, fine_rate: float,
+                       bpm_hint: float | None) -> tuple[np.ndarray, bool]:
+    """The beat grid with a beat inserted between each pair of beats that were tracked
+    at half tempo (see HALF_TEMPO_RATIO), decided per interval over a run of about two
+    bars, so a dance whose music speeds up past the tracker's range keeps both parts.
+    With a tempo hint, only towards it. Returns (times, whether any was inserted)."""
+    if len(times) < HALF_TEMPO_RUN:
+        return times, False
+    ibi = np.diff(times)
+    mids = 0.5 * (times[1:] + times[:-1])
+    merged = np.empty(2 * len(times) - 1)
+    merged[0::2], merged[1::2] = times, mids
+    found = _refine_to_onsets(merged, fine, fine_rate)[1::2]
+    beat = _onset_strength_at(times, fine, fine_rate)
+    mid = _onset_strength_at(found, fine, fine_rate)
+    from scipy import ndimage
+    local = ndimage.median_filter(0.5 * (beat[1:] + beat[:-1]), size=HALF_TEMPO_RUN,
+                                  mode="nearest")
+    # an off-beat found away from the midpoint is no beat (syncopation, a flam)
+    ratio = np.where(np.abs(found - mids) < 0.1 * ibi,
+                     np.minimum(mid / np.maximum(local, 1e-12), 2.0), 0.0)
+    # the mean over a run: a pattern whose every second off-beat is the strong one
+    # (kick on 1, a quiet 3) is doubled throughout, not every other interval
+    score = ndimage.uniform_filter1d(ratio, size=HALF_TEMPO_RUN, mode="nearest")
+    # and a few beats missed inside a run tracked at the right tempo: an interval
+    # twice its neighbours' with a beat-strong onset at its middle
+    gap = (ibi > 1.7 * ndimage.median_filter(ibi, size=HALF_TEMPO_RUN, mode="nearest")) \
+        & (ratio >= HALF_TEMPO_RATIO)
+    half = ((score >= HALF_TEMPO_RATIO) | gap) & (60.0 / ibi * 2.0 <= MAX_DOUBLED_BPM)
+    if bpm_hint is not None:
+        bpm = 60.0 / ibi
+        half &= np.abs(np.log2(2.0 * bpm / bpm_hint)) < np.abs(np.log2(bpm / bpm_hint))
+    if not half.any():
+        return times, False
+    return np.sort(np.concatenate([times, found[half]])), True
+
+
+def _repair_grid(times: np.ndarray, fine: np.ndarray, fine_rate: float) -> np.ndarray:
+    """Where the tracker crossed a large tempo change it may leave a beat on no onset
+    between the two tempi, and skip beats of the new tempo: such a beat is dropped
+    (no onset of beat strength, an interval unlike its neighbour's, and the two
+    intervals' sum a whole number of one neighbour's interval), and an interval that is 2-4 times a
+    neighbour's is subdivided where beat-strong onsets sit at the subdivisions."""
+    if len(times) < 6:
+        return times
+    out = list(times)
+    strength = _onset_strength_at(times, fine, fine_rate)
+    level = float(np.median(strength))
+
+    def whole(span, ref):
+        k = int(round(span / ref))
+        return k if k >= 1 and abs(span / ref - k) < 0.12 * k else 0
+
+    i = 2
+    while i < len(out) - 2:
+        a, b = out[i] - out[i - 1], out[i + 1] - out[i]
+        left, right = out[i - 1] - out[i - 2], out[i + 2] - out[i + 1]
+        weak = _onset_strength_at(np.array([out[i]]), fine, fine_rate)[0] < 0.3 * level
+        # (a rest on a regular grid is weak too, but its intervals are its neighbours')
+        odd = abs(math.log(a / left)) > 0.2 or abs(math.log(b / right)) > 0.2
+        if weak and odd and (whole(a + b, left) or whole(a + b, right)):
+            del out[i]
+            continue
+        i += 1
+    times = np.asarray(out)
+    filled = [times[0]]
+    for i in range(1, len(times)):
+        span = times[i] - times[i - 1]
+        refs = [times[i - 1] - times[i - 2]] if i >= 2 else []
+        refs += [times[i + 1] - times[i]] if i + 1 < len(times) else []
+        for ref in refs:
+            k = whole(span, ref)
+            if not 2 <= k <= 4:
+                continue
+            spots = times[i - 1] + span * np.arange(1, k) / k
+            grid = np.sort(np.concatenate([[times[i - 1]], spots, [times[i]]]))
+            found = _refine_to_onsets(grid, fine, fine_rate)[1:-1]
+            ok = (np.abs(found - spots) < 0.1 * span / k) & (
+                _onset_strength_at(found, fine, fine_rate) >= HALF_TEMPO_RATIO * level)
+            if ok.all():
+                filled.extend(found)
+                break
+        filled.append(times[i])
+    return _space_rests(np.asarray(filled), fine, fine_rate, level)
+
+
+def _space_rests(times: np.ndarray, fine: np.ndarray, fine_rate: float,
+                 level: float) -> np.ndarray:
+    """Beats on no onset (a rest in the music) evenly spaced between the beats heard
+    around them: the onset refinement would pull them to whatever noise peak lies
+    within its window (up to 80 ms off on a drum track with a silent beat)."""
+    weak = _onset_strength_at(times, fine, fine_rate) < 0.3 * level
+    out = times.copy()
+    i = 1
+    while i < len(times) - 1:
+        if not weak[i]:
+            i += 1
+            continue
+        j = i
+        while j + 1 < len(times) - 1 and weak[j + 1]:
+            j += 1
+        a, b = i - 1, j + 1                       # the heard beats around the run
+        if not weak[a] and not weak[b]:
+            out[i:j + 1] = times[a] + (times[b] - times[a]) * np.arange(1, j - i + 2) / (b - a)
+        i = j + 1
+    return out
+
+
 def _onset_strength_at(times: np.ndarray, fine: np.ndarray, fine_rate: float) -> np.ndarray:
     idx = np.clip(np.round(np.asarray(times) * fine_rate).astype(int), 0, len(fine) - 1)
     return np.array([fine[max(0, i - 2): i + 3].max() for i in idx])
@@ -879,27 +1020,36 @@ def _trim_and_extend(times: np.ndarray, fine: np.ndarray, fine_rate: float,
     while len(times) >= 4 and abs(math.log((times[-1] - times[-2]) / (times[-2] - times[-3]))) > 0.15:
         times = times[:-1]
     out = list(times)
+    def heard(guess, step):
+        """The onset of beat strength within 10 % of a beat of ``guess``, or None."""
+        t = _refine_to_onsets(np.array([guess - step, guess, guess + step]), fine,
+                              fine_rate)[1]
+        if _onset_strength_at(np.array([t]), fine, fine_rate)[0] <= level \
+                or abs(t - guess) > 0.1 * step:
+            return None
+        return float(t)
+
     for direction in (1, -1):
         for _ in range(8):
             if len(out) < 3:
                 break
-            if direction == 1:
-                step = out[-1] - out[-2]
-                guess = out[-1] + step
-            else:
-                step = out[1] - out[0]
-                guess = out[0] - step
-            if guess < 0 or guess > duration_s - 0.02:
+            edge, step = (out[-1], out[-1] - out[-2]) if direction == 1 else \
+                (out[0], out[0] - out[1])
+            new = []
+            t = heard(edge + step, abs(step)) if 0 <= edge + step <= duration_s - 0.02 else None
+            if t is not None:
+                new = [t]
+            elif 0 <= edge + 2 * step <= duration_s - 0.02:
+                # a rest one beat out: kept if the beat after it is heard
+                t2 = heard(edge + 2 * step, abs(step))
+                if t2 is not None:
+                    new = [0.5 * (edge + t2), t2]
+            if not new:
                 break
-            t = _refine_to_onsets(np.array([guess - step, guess, guess + step]), fine,
-                                  fine_rate)[1]
-            if _onset_strength_at(np.array([t]), fine, fine_rate)[0] <= level \
-                    or abs(t - guess) > 0.1 * step:
-                break
             if direction == 1:
-                out.append(float(t))
+                out.extend(new)
             else:
-                out.insert(0, float(t))
+                out[:0] = new[::-1]
     return np.asarray(out)
 
 

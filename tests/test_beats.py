@@ -380,6 +380,81 @@ def test_from_audio_bpm_hint_fast_drums(audio_dir):
     assert recall >= 0.95 and precision >= 0.95
 
 
+# A fast beat is tracked at half tempo by the DP tracker (every second beat heard as an
+# off-beat): clicks at 176 BPM came out at 88, drums at 196 at 98 (recall 0.5), and a
+# step from 100 to 180 BPM left the new tempo at 90 for seconds. The off-beats as strong
+# as the beats are put back (beats._double_half_tempo), and a beat the tracker left on no
+# onset at a large tempo change is dropped (beats._repair_grid).
+FAST = [
+    ("click", [(0.0, 176.0)]),
+    ("drums", [(0.0, 196.0)]),
+    ("click", [(0.0, 100.0), (14.2, 180.0)]),
+    ("drums", [(0.0, 100.0), (14.2, 180.0)]),
+    ("drums", [(0.0, 184.0), (13.0, 120.0)]),
+    ("click", [(0.0, 150.0), (12.0, 185.0)]),
+]
+
+
+@pytest.mark.parametrize("kind,segments", FAST)
+def test_from_audio_fast_tempi_without_a_hint(audio_dir, kind, segments):
+    path = audio_dir / f"fast_{kind}_{segments[0][1]:g}_{len(segments)}.wav"
+    truth = B.synth_clicks(path, segments, 28.0, kind=kind, offset_s=0.45)
+    det = B.from_audio(path)
+    tm = det.tempo_map()
+    assert len(tm) == len(segments), tm
+    for (t_true, bpm_true), (t_det, _), prev in zip(segments[1:], tm[1:], segments):
+        assert abs(t_det - t_true) < 60.0 / max(bpm_true, prev[1])      # within one beat
+    for (_, bpm_true), (_, bpm_det) in zip(segments, tm):
+        assert bpm_det == pytest.approx(bpm_true, rel=0.02)
+    recall, precision = _beat_figures(det, truth)
+    assert recall >= 0.95 and precision >= 0.95
+
+
+def test_from_audio_keeps_clicks_at_normal_tempi_undoubled(audio_dir):
+    # the off-beat eighths of the drum kit are a quarter of a beat's onset strength
+    for kind, bpm in (("drums", 90.0), ("click", 120.0), ("drums", 150.0)):
+        path = audio_dir / f"undoubled_{kind}_{bpm:g}.wav"
+        B.synth_clicks(path, [(0.0, bpm)], 20.0, kind=kind, offset_s=0.4)
+        det = B.from_audio(path)
+        assert not det.metadata["half_tempo_doubled"]
+        assert det.tempo_bpm == pytest.approx(bpm, rel=0.02)
+
+
+def _woodblock_track(path, beats, sr=44100, silent_every=0):
+    """Audio not from the project's synthesiser: band-passed noise bursts on the beats
+    (louder on beat 1 of 4), every ``silent_every``-th beat left out (a rest)."""
+    from scipy import signal
+    rng = np.random.default_rng(11)
+    y = np.zeros(int((beats[-1] + 1.0) * sr))
+    t = np.arange(int(0.04 * sr)) / sr
+    sos = signal.butter(2, [2000.0, 4000.0], "band", fs=sr, output="sos")
+    for k, b in enumerate(beats):
+        if silent_every and k % silent_every == silent_every - 1:
+            continue
+        burst = signal.sosfilt(sos, rng.normal(size=len(t))) * np.exp(-t / 0.008)
+        i = int(round(b * sr))
+        y[i:i + len(t)] += (1.0 if k % 4 == 0 else 0.7) * burst / np.abs(burst).max()
+    y += rng.normal(0.0, 3e-3, len(y))
+    sf.write(str(path), (0.8 * y / np.abs(y).max()).astype(np.float32), sr)
+
+
+@pytest.mark.parametrize("segments", [[(0.0, 110.0)], [(0.0, 90.0), (14.0, 150.0)]])
+def test_from_audio_a_rest_keeps_its_place_in_the_grid(audio_dir, segments):
+    # every eighth beat silent: the tracker keeps a beat there and the onset refinement
+    # pulled it to the nearest noise peak, up to 83 ms off; it sits between its
+    # neighbours now
+    truth = B.from_tempo_map(segments, 30.0, 0.5).times_s
+    truth = truth[truth < 29.0]
+    path = audio_dir / f"rests_{len(segments)}.wav"
+    _woodblock_track(path, truth, silent_every=8)
+    det = B.from_audio(path)
+    idx, near = det.nearest(truth[2:-2])
+    assert np.abs(near - truth[2:-2]).max() <= 0.030
+    assert len(det.tempo_map()) == len(segments)
+    for (_, bpm_true), (_, bpm_det) in zip(segments, det.tempo_map()):
+        assert bpm_det == pytest.approx(bpm_true, rel=0.02)
+
+
 # ------------------------------------------------------------------ CLI
 
 @pytest.fixture
