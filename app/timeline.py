@@ -130,6 +130,7 @@ class TimelineWidget(pg.GraphicsLayoutWidget):
         self.is_draft = False
         self._view = None                  # the ViewData the tracks show
         self.beats_out = np.zeros(0)
+        self.downbeats_out = np.zeros(0)
         self.duration_s = 0.0
         self.markers: list[pg.InfiniteLine] = []
         self._marker_times: list[float] = []
@@ -318,6 +319,7 @@ class TimelineWidget(pg.GraphicsLayoutWidget):
 
     def set_beats(self, beats_s, downbeats_s) -> None:
         self.beats_out = np.asarray(beats_s, float)
+        self.downbeats_out = np.asarray(downbeats_s, float)
         top, bottom = len(TRACKS) - 0.4, -0.6
 
         def pairs(times):

@@ -33,6 +33,7 @@ from app.document import Document, autosave_path
 from app.export_dialog import ExportDialog, ExportSettings, export_job
 from app.models import FaultModel, KeyposeModel, TempoMapModel
 from app.preview import PreviewWidget, RenderService
+from app.sound import SoundPlayer, load_music
 from app.timeline import TimelineWidget
 from app.worker import JobRunner, generation_job, project_tempo, zmp_job
 from stylemotion.errors import StylemotionError
@@ -110,6 +111,10 @@ class MainWindow(QMainWindow):
         self.style_runner = JobRunner(self)
         self.imitation = None       # the last style imitation (ImitationResult)
         self.render = RenderService()
+        self.sound = SoundPlayer()
+        self.music_runner = JobRunner(self)
+        self._music_path = None         # the music file loaded (or loading) for playback
+        self._sound_note = None         # why the preview plays silent, said once
 
         # views
         self.preview = PreviewWidget(self.render)
@@ -158,6 +163,9 @@ class MainWindow(QMainWindow):
         self.zmp_runner.finished.connect(self._zmp_ready)
         self.audio_runner.finished.connect(self._audio_beats)
         self.audio_runner.failed.connect(self.show_error)
+        self.music_runner.finished.connect(self._music_loaded)
+        self.music_runner.failed.connect(
+            lambda m: self.status_label.setText(f"playing without the music: {m}"))
         self.style_runner.finished.connect(self._imitated)
         self.style_runner.failed.connect(lambda m: (self._set_busy(False), self.show_error(m)))
         self.render.bridge.failed.connect(lambda m: self.show_error(f"preview: {m}"))
@@ -243,6 +251,14 @@ class MainWindow(QMainWindow):
         self._action("Back 1 s", lambda: self.set_cursor(self.cursor_s - 1.0), "Shift+Left", play)
         self._action("Forward 1 s", lambda: self.set_cursor(self.cursor_s + 1.0), "Shift+Right", play)
         self._action("To start", lambda: self.set_cursor(0.0), "Home", play)
+        play.addSeparator()
+        self.music_action = self._action("Play the &music", self._sound_toggled, None,
+                                         play, checkable=True)
+        self.music_action.setToolTip("the project's music file, following the tempo")
+        self.clicks_action = self._action("&Click on the beats", self._sound_toggled, None,
+                                          play, checkable=True)
+        self.music_action.setChecked(self.settings.value("sound/music", True, type=bool))
+        self.clicks_action.setChecked(self.settings.value("sound/clicks", False, type=bool))
         play.addSeparator()
         self._action("Generate now", self.regenerate, "Ctrl+R", play)
         view = bar.addMenu("&View")
@@ -422,9 +438,10 @@ class MainWindow(QMainWindow):
             self.document.autosave()     # kept for recovery: "discard" in a crash-proof way
         self._play.stop()
         for runner in (self.runner, self.zmp_runner, self.export_runner, self.audio_runner,
-                       self.style_runner):
+                       self.style_runner, self.music_runner):
             runner.cancel(quiet=True)
         self.render.close()
+        self.sound.close()
         event.accept()
 
     # recent files
@@ -673,11 +690,13 @@ class MainWindow(QMainWindow):
             self.timeline.set_zmp(data.times_s, margin)
 
     # ------------------------------------------------------------------ cursor, playback
-    def set_cursor(self, time_s: float):
+    def set_cursor(self, time_s: float, *, from_clock: bool = False):
         duration = self.duration_s
         self.cursor_s = float(np.clip(time_s, 0.0, max(duration, 0.0)))
         self.timeline.set_cursor(self.cursor_s)
         self.preview.show_time(self.cursor_s)
+        if not from_clock and self.sound.playing:
+            self.sound.seek(self.cursor_s)      # a scrub while playing: the sound follows
 
     def step(self, frames: int):
         rate = self.view.motion.rate_hz if self.view is not None else 120.0
@@ -692,23 +711,76 @@ class MainWindow(QMainWindow):
                 self.set_cursor(self.loop_range[0] if self.loop_range else 0.0)
             self._play_clock = time.perf_counter()
             self._play.start()
+            self._start_sound()
         else:
             self._play.stop()
+            self.sound.stop()
 
     def _tick(self):
         now = time.perf_counter()
         dt, self._play_clock = now - self._play_clock, now
         if self.view is None:
             return
-        t = self.cursor_s + dt
+        # while sound plays, the audio device is the clock (picture follows sound)
+        t = self.sound.position_s() if self.sound.playing else self.cursor_s + dt
         start, end = (self.loop_range if self.loop_range else (0.0, self.duration_s))
         if t > end:
             if self.loop_range:
                 t = start
+                self.sound.seek(t)
             else:
                 t = end
                 self.preview.play.setChecked(False)
-        self.set_cursor(t)
+        self._update_sound_track()
+        self.set_cursor(t, from_clock=True)
+
+    # ------------------------------------------------------------------ sound
+    def _sound_toggled(self, _on=None):
+        self.settings.setValue("sound/music", self.music_action.isChecked())
+        self.settings.setValue("sound/clicks", self.clicks_action.isChecked())
+        if self._play.isActive():
+            self._start_sound()
+
+    def _wants_music(self) -> bool:
+        return self.music_action.isChecked() and self.project.beats.audio is not None
+
+    def _update_sound_track(self):
+        """The sound follows what the views show: the draft's warp and beats while a
+        tempo edit is computed, then the generation's."""
+        warp = self.warp
+        self.sound.set_track(
+            to_src=None if warp is None else warp.to_src,
+            beats_s=self.timeline.beats_out, downbeats_s=self.timeline.downbeats_out,
+            play_music=self._wants_music(), play_clicks=self.clicks_action.isChecked())
+
+    def _start_sound(self):
+        if not (self._wants_music() or self.clicks_action.isChecked()):
+            self.sound.stop()
+            return
+        self._load_music()
+        self._update_sound_track()
+        if self.sound.playing:
+            return
+        if not self.sound.start(self.cursor_s) and self._sound_note != self.sound.error:
+            self._sound_note = self.sound.error
+            self.status_label.setText(f"playing without sound: {self.sound.error}")
+
+    def _load_music(self):
+        """The project's music read for playback in the background (once per file)."""
+        path = self.project.beats.audio
+        if path == self._music_path:
+            return
+        self._music_path = path
+        self.sound.set_track(music=None)
+        if path is None:
+            self.music_runner.cancel(quiet=True)
+            return
+        self.music_runner.request(lambda progress, cancel: (path, load_music(path)))
+
+    def _music_loaded(self, result):
+        path, samples = result
+        if path == self._music_path:
+            self.sound.set_track(music=samples)
 
     def _loop_toggled(self, on: bool):
         self.timeline.set_loop_visible(on)
