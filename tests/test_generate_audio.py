@@ -194,3 +194,29 @@ def test_keypose_tempo_map_follows_the_music_at_each_keyposes_time():
     assert early.keypose_tempo_map(kp, 6.0) == 1.5
     # keyposes at 0 or the end are not anchors (as TimeWarp.build drops them)
     assert music.keypose_tempo_map([0.0] + kp + [6.0], 6.0) == [(0, 1.0), (2, 1.5)]
+
+
+def test_fast_or_slow_music_is_danced_in_half_or_double_time():
+    """176 BPM music for the 100 BPM capture: a dance beat every two music beats (0.88),
+    not 1.76 (past what the robot's speed bound lets a dance keep); 45 BPM: double time
+    (0.9); within 1.6x either way, a beat to a beat."""
+    from stylemotion.temporal.music import beats_per_dance_beat
+    assert beats_per_dance_beat(176.0, 100.0) == 2.0
+    assert beats_per_dance_beat(45.0, 100.0) == 0.5
+    assert beats_per_dance_beat(150.0, 100.0) == 1.0
+    assert beats_per_dance_beat(70.0, 100.0) == 1.0
+    assert beats_per_dance_beat(330.0, 100.0) == 4.0
+    half = MusicTempo("m", 100.0, [(0.0, 176.0), (3.0, 160.0)], music_beats_per_dance_beat=2.0)
+    assert half.feed == [(0.0, pytest.approx(0.88)), (3.0, pytest.approx(0.8))]
+    assert half.report()["music_beats_per_dance_beat"] == 2.0
+
+
+def test_generate_with_fast_music_dances_half_time(chor, tmp_path):
+    from stylemotion.temporal.music import music_tempo
+    chor, _ = chor
+    audio = tmp_path / "fast.wav"
+    synth_clicks(audio, [(0.0, 1.76 * CAPTURE_BPM)], 20.0, kind="drums")
+    music = music_tempo(audio, chor.beats_s)
+    assert music.music_beats_per_dance_beat == 2.0
+    assert music.keypose_tempo_map(chor.keyposes_s, chor.duration_s) == pytest.approx(
+        0.88, rel=0.02)

@@ -13,6 +13,10 @@ tempo, the median BPM of the choreography's beat grid ``beats_s``. The result,
   ``pipeline.generate``) reads (``stylemotion generate --audio``), or one float when
   the music's tempo does not change over the dance.
 
+Music much faster or slower than the capture (beyond MAX_BEAT_RATIO) is danced in half
+or double time: the ratio counts a dance beat per two music beats (or two per one),
+given as ``music_beats_per_dance_beat`` in the report.
+
 Both follow one rule: the segment that starts at keypose k plays at the music's
 tempo at the time keypose k is danced (its output time, which the tempi before it
 decide). A tempo map gives the lead-in (before keypose 0) the tempo of keypose 0,
@@ -31,6 +35,11 @@ import numpy as np
 
 from stylemotion.errors import StylemotionError
 
+# A dance beat to every music beat while the music is at most this much faster or slower
+# than the capture; beyond, half time (a dance beat every two music beats) or double
+# time, as dancers do: 176 BPM music for a 100 BPM capture is danced at 0.88, not 1.76.
+MAX_BEAT_RATIO = 1.6
+
 
 def capture_bpm(beats_s) -> float:
     """The capture's own tempo: the median BPM of its beat grid."""
@@ -48,11 +57,15 @@ class MusicTempo:
     bpm_map: list              # [(time_s, bpm)], the music's tempo map as tracked
     # (its first entry sits on the first beat; that tempo holds from 0: music and
     # dance start together)
+    music_beats_per_dance_beat: float = 1.0     # 2: half time, 0.5: double time
+
+    def _ratio(self, bpm: float) -> float:
+        return float(bpm) / self.music_beats_per_dance_beat / self.capture_bpm
 
     @property
     def feed(self) -> list[tuple[float, float]]:
         """Timed tempo updates (time_s, ratio to the capture's tempo), the first at 0."""
-        return [(0.0 if i == 0 else float(t), float(b) / self.capture_bpm)
+        return [(0.0 if i == 0 else float(t), self._ratio(b))
                 for i, (t, b) in enumerate(self.bpm_map)]
 
     def ratio_at(self, t: float) -> float:
@@ -61,7 +74,7 @@ class MusicTempo:
         for start, bpm in self.bpm_map:
             if start <= t + 1e-9:
                 ratio = bpm
-        return float(ratio) / self.capture_bpm
+        return self._ratio(ratio)
 
     def keypose_tempo_map(self, keyposes_s, duration_s: float):
         """[(first_keypose, ratio), ...] with each keypose's entry the music's tempo at
@@ -87,14 +100,15 @@ class MusicTempo:
         has none, the music's first tempo)."""
         starts = [0.0] + [float(t) for t, _ in self.bpm_map[1:]] + [np.inf]
         for i, (_, bpm) in enumerate(self.bpm_map):
-            r = float(bpm) / self.capture_bpm
+            r = self._ratio(bpm)
             if starts[i] - 1e-9 <= kp0 / r < starts[i + 1]:
                 return r
         return self.ratio_at(0.0)
 
     def report(self) -> dict:
         return {"audio": self.path, "capture_bpm": round(self.capture_bpm, 4),
-                "music_tempo_map": [[round(t, 4), round(b, 4)] for t, b in self.bpm_map]}
+                "music_tempo_map": [[round(t, 4), round(b, 4)] for t, b in self.bpm_map],
+                "music_beats_per_dance_beat": self.music_beats_per_dance_beat}
 
 
 def music_tempo(path, beats_s) -> MusicTempo:
@@ -105,7 +119,19 @@ def music_tempo(path, beats_s) -> MusicTempo:
     bpm = capture_bpm(beats_s)          # checked before the (slower) beat tracking
     music = beats_mod.from_audio(path)
     return MusicTempo(path=str(path), capture_bpm=bpm,
-                      bpm_map=[(float(t), float(b)) for t, b in music.tempo_map()])
+                      bpm_map=[(float(t), float(b)) for t, b in music.tempo_map()],
+                      music_beats_per_dance_beat=beats_per_dance_beat(music.tempo_bpm, bpm))
 
 
-__all__ = ["MusicTempo", "capture_bpm", "music_tempo"]
+def beats_per_dance_beat(music_bpm: float, dance_bpm: float) -> float:
+    """Music beats per dance beat: 1, or a power of two that brings the music's tempo
+    within MAX_BEAT_RATIO of the dance's (see MAX_BEAT_RATIO)."""
+    factor = 1.0
+    while music_bpm / factor / dance_bpm > MAX_BEAT_RATIO:
+        factor *= 2.0
+    while music_bpm / factor / dance_bpm < 1.0 / MAX_BEAT_RATIO:
+        factor /= 2.0
+    return factor
+
+
+__all__ = ["MusicTempo", "beats_per_dance_beat", "capture_bpm", "music_tempo"]
