@@ -5,7 +5,10 @@ Goal (issue 6): at most 2 % (>= 50x faster than real time). The schedule
 on TALOS and G1 (issue 6's done-when names both), in both planning modes of
 OnlineGenerator: "full" (a segment at an unchanged tempo reuses the plan, a tempo
 change re-plans the whole dance) and "window" (each segment plans a window of about
-four keyposes); each mode also prints the grafted motion's angle and speed ratios. --fresh also times, in full mode,
+four keyposes), and window planning with each segment planned ahead at the tempo
+playing (OnlineGenerator.prepare, as a paced LiveSession does while it waits: compute_s
+is then what is left when the segment is asked for, ahead_s the planning done before);
+each mode also prints the grafted motion's angle and speed ratios. --fresh also times, in full mode,
 each segment's plan computed anew (what a tempo change there would cost).
 Run: .venv/bin/python benchmarks/bench_online.py [--fresh] [--robot talos|g1]
 """
@@ -43,19 +46,23 @@ def bench_robot(project, name: str) -> None:
     t = time.perf_counter()
     chor, robot = choreography_of(project, name)
     print(f"setup (capture, retarget, analyse, choreography): {time.perf_counter() - t:.2f} s")
-    for window in (False, True):
+    for window, ahead in ((False, False), (True, False), (True, True)):
         gen = OnlineGenerator(choreography=chor, robot=robot, window=window)
         plans = []
         while not gen.done:
-            gen.next_segment(schedule_tempo(SCHEDULE, len(gen.segments)))
+            tempo = schedule_tempo(SCHEDULE, len(gen.segments))
+            if ahead:       # what a paced LiveSession does while it waits
+                gen.prepare(gen.tempi[-1] if gen.tempi else tempo)
+            gen.next_segment(tempo)
             plans.append(gen.last_plan)
-        mode = "window" if window else "full"
+        mode = ("window" if window else "full") + (", planned ahead" if ahead else "")
         print(f"\n{name} {mode} planning")
-        print("segment  keyposes  tempo  duration_s  compute_s  fraction  plan")
+        print("segment  keyposes  tempo  duration_s  compute_s  fraction  ahead_s  plan")
         for s, plan in zip(gen.segments, plans):
             dur = s.end_s - s.start_s
             print(f"{s.index:7d}  {s.first_keypose:3d}->{s.last_keypose:<3d}  {s.tempo:5.2f}  "
-                  f"{dur:10.3f}  {s.compute_s:9.4f}  {s.compute_s / dur:7.1%}   {plan}")
+                  f"{dur:10.3f}  {s.compute_s:9.4f}  {s.compute_s / dur:7.1%}  "
+                  f"{s.prepared_s:7.3f}  {plan}")
         total = sum(s.compute_s for s in gen.segments)
         worst = max(s.compute_s / (s.end_s - s.start_s) for s in gen.segments)
         print(f"{name} {mode}: {total:.2f} s for {gen.segments[-1].end_s:.2f} s of dance "

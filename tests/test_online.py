@@ -128,6 +128,36 @@ def test_window_planning_keeps_bounds_grafts_and_balance(windowed):
     assert margins[2:-2].min() >= -0.01
 
 
+def test_planning_ahead_gives_the_same_motion_and_leaves_only_the_cut(windowed, chor):
+    # the live session plans each segment at the tempo playing while it waits
+    # (OnlineGenerator.prepare): the motion is the same to the bit, and a segment whose
+    # tempo did not change makes no plan when it is asked for, even where it starts a
+    # new window (those cost 17-28 % of their duration when planned on request)
+    choreography, robot = chor
+    plain_gen, plain, plain_plans = windowed
+    gen = OnlineGenerator(choreography=choreography, robot=robot, window=True)
+    made_on_request = []
+    while not gen.done:
+        tempo = schedule_tempo(SCHEDULE, len(gen.segments))
+        playing = gen.tempi[-1] if gen.tempi else tempo
+        assert gen.prepare(playing) >= 0.0
+        plans = len(gen.cache)
+        gen.next_segment(tempo)
+        made_on_request.append(len(gen.cache) > plans)
+    m = gen.motion()
+    np.testing.assert_array_equal(m.q, plain.q)
+    np.testing.assert_array_equal(m.base_pos, plain.base_pos)
+    changed = [k > 0 and s.tempo != gen.segments[k - 1].tempo
+               for k, s in enumerate(gen.segments)]
+    new_window = [k == 0 or p != plain_plans[k - 1] for k, p in enumerate(plain_plans)]
+    assert sum(w and not c for w, c in zip(new_window, changed)) >= 2   # the case exists
+    assert made_on_request == changed
+    for s, w, c in zip(gen.segments, new_window, changed):
+        if w and not c:
+            assert s.prepared_s > 0.0, s.index
+    assert gen.prepare(1.0) == 0.0                      # the dance is over: nothing to plan
+
+
 def test_pollard_filter_stays_in_band_and_speed_bound_and_converges():
     dt = 1 / 120
     t = np.arange(0, 3, dt)

@@ -55,8 +55,12 @@ and each tempo change) takes about 30-60 % of its duration on TALOS and 50-66 % 
 G1; with window planning (``OnlineGenerator(window=True)``, every segment from a
 window of about four keyposes, the first one too) 10-18 % on TALOS and 12-39 % on G1;
 a segment whose plan is already made, under 1 % (benchmarks/bench_online.py,
-2026-12-21). So on a robot use ``lead_s`` of at least one segment's compute time (two
-segments is safe) and start the session that long before the music.
+2026-12-21). A paced session spends its wait before each segment planning it at the
+tempo playing then (``OnlineGenerator.prepare``; ``SegmentInfo.prepared_s``), so a
+segment whose tempo did not change at its decision costs only the cut and the graft
+even where it starts a new window; a tempo change costs a fresh plan. So on a robot use
+``lead_s`` of at least one segment's compute time (two segments is safe) and start the
+session that long before the music.
 """
 from __future__ import annotations
 
@@ -107,6 +111,10 @@ class LiveSession:
             self.tempo = float(s)
             self._pending = None
 
+    def _tempo_now(self) -> float:
+        """The tempo known now (a timed feed's updates up to now applied)."""
+        return self._tempo_at(time.perf_counter() - self._t0)
+
     # -- running ----------------------------------------------------------------------
     def step(self):
         """Generate the next segment; returns (motion, info) or None when done."""
@@ -118,7 +126,12 @@ class LiveSession:
         if self.realtime:
             wait = decision - (time.perf_counter() - self._t0)
             if wait > 0:
-                self._stop.wait(wait)
+                # the wait is spent planning the segment at the tempo playing now: if
+                # it has not changed at the decision, the plan is ready
+                gen.prepare(self._tempo_now())
+                wait = decision - (time.perf_counter() - self._t0)
+                if wait > 0:
+                    self._stop.wait(wait)
         tempo = self._tempo_at(decision)
         if gen.tempi and abs(tempo / gen.tempi[-1] - 1.0) > gen.max_change:
             # live music does not wait: approach a big jump in allowed steps

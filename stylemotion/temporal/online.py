@@ -166,6 +166,7 @@ class SegmentInfo:
     max_velocity_ratio: float
     graft_jump: dict = field(default_factory=dict)
     plan: str = "full"         # "full", or "window W-E" (the anchors planned)
+    prepared_s: float = 0.0    # planning done ahead (OnlineGenerator.prepare), not in compute_s
 
     def to_dict(self) -> dict:
         return {"first_keypose": self.first_keypose, "last_keypose": self.last_keypose,
@@ -173,7 +174,8 @@ class SegmentInfo:
                 "end_s": round(self.end_s, 6), "compute_s": round(self.compute_s, 4),
                 "max_angle_ratio": round(self.max_angle_ratio, 6),
                 "max_velocity_ratio": round(self.max_velocity_ratio, 6),
-                "graft_jump": self.graft_jump, "plan": self.plan}
+                "graft_jump": self.graft_jump, "plan": self.plan,
+                "prepared_s": round(self.prepared_s, 4)}
 
 
 def choreography_of(project, robot=None, pipeline=None):
@@ -248,6 +250,7 @@ class OnlineGenerator:
         self._t_end = 0.0            # exact output time of the last segment's end
         self._last = None            # (q, base_pos, base_quat) of the last two frames
         self.last_plan = None        # how the last segment was planned (SegmentInfo.plan)
+        self._prepared = (-1, 0.0)   # (segment, seconds) planned ahead by prepare()
 
     # -- state -------------------------------------------------------------------------
     @property
@@ -273,8 +276,6 @@ class OnlineGenerator:
 
     # -- generation ----------------------------------------------------------------------
     def next_segment(self, tempo: float) -> RobotMotion:
-        from stylemotion.temporal import scale
-
         started = time.perf_counter()
         if self.done:
             raise StylemotionError("the dance is over: every segment has been generated")
@@ -290,41 +291,7 @@ class OnlineGenerator:
                     f"is more than the ±{self.max_change:.0%} a graft allows: change the "
                     "tempo in smaller steps over several keyposes")
         j = len(self.segments)
-        sub = self._window_choreography(j, tempo) if self.window else None
-        if sub is not None:
-            chor, tmap, local, window = sub
-            # the window's plan depends on its tempo map and on where the feet were at
-            # its start (the whole history before it)
-            key = (self.method, window, tuple(tmap), tuple(self.tempi[:window[0]]))
-            if key in self.cache:
-                result = self.cache[key]
-            else:
-                result = scale(chor, self.robot, tmap, method=self.method)
-                self.cache[key] = result
-            motion = result.motion
-            anchors = np.concatenate([[0.0],
-                                      np.asarray(result.report["keyposes_output_s"], float),
-                                      [motion.duration_s]])
-            a, b = float(anchors[local]), float(anchors[local + 1])
-        else:
-            tmap = self.tempo_map(tempo)
-            key = (self.method, tuple(tmap))
-            if key in self.cache:
-                result = self.cache[key]
-            else:
-                result = scale(self.chor, self.robot, tmap, method=self.method)
-                self.cache[key] = result
-            motion = result.motion
-            anchors = np.concatenate([[0.0],
-                                      np.asarray(result.report["keyposes_output_s"], float),
-                                      [motion.duration_s]])
-            if len(anchors) != self.n_keyposes + 2:
-                raise StylemotionError("the scaled motion's keyposes do not match the "
-                                       "choreography's")
-            a, b = float(anchors[j]), float(anchors[j + 1])
-            if j == self.n_segments - 1:
-                # the full plan's last frame, not the warp's exact end
-                b = min(b, motion.duration_s)
+        motion, a, b = self._plan(j, tempo)
         seg_start, seg_end = self._t_end, self._t_end + (b - a)
         first = int(np.floor(seg_start * self.rate + 1e-9)) + 1 if j else 0
         last = int(np.floor(seg_end * self.rate + 1e-9))
@@ -364,8 +331,69 @@ class OnlineGenerator:
             index=j, first_keypose=j - 1, last_keypose=j, tempo=tempo, start_s=seg_start,
             end_s=seg_end, compute_s=time.perf_counter() - started, first_frame=first,
             n_frames=len(frames), max_angle_ratio=float(angle),
-            max_velocity_ratio=float(speed), graft_jump=jumps, plan=self.last_plan))
+            max_velocity_ratio=float(speed), graft_jump=jumps, plan=self.last_plan,
+            prepared_s=self._prepared[1] if self._prepared[0] == j else 0.0))
         return part
+
+    def _plan(self, j: int, tempo: float):
+        """(planned motion, a, b): the plan segment j is cut from at ``tempo``, its
+        output times a..b; planned now or found in the cache."""
+        from stylemotion.temporal import scale
+
+        sub = self._window_choreography(j, tempo) if self.window else None
+        if sub is not None:
+            chor, tmap, local, window = sub
+            # the window's plan depends on its tempo map and on where the feet were at
+            # its start (the whole history before it)
+            key = (self.method, window, tuple(tmap), tuple(self.tempi[:window[0]]))
+            if key in self.cache:
+                result = self.cache[key]
+            else:
+                result = scale(chor, self.robot, tmap, method=self.method)
+                self.cache[key] = result
+            motion = result.motion
+            anchors = np.concatenate([[0.0],
+                                      np.asarray(result.report["keyposes_output_s"], float),
+                                      [motion.duration_s]])
+            return motion, float(anchors[local]), float(anchors[local + 1])
+        tmap = self.tempo_map(tempo)
+        key = (self.method, tuple(tmap))
+        if key in self.cache:
+            result = self.cache[key]
+        else:
+            result = scale(self.chor, self.robot, tmap, method=self.method)
+            self.cache[key] = result
+        motion = result.motion
+        anchors = np.concatenate([[0.0],
+                                  np.asarray(result.report["keyposes_output_s"], float),
+                                  [motion.duration_s]])
+        if len(anchors) != self.n_keyposes + 2:
+            raise StylemotionError("the scaled motion's keyposes do not match the "
+                                   "choreography's")
+        a, b = float(anchors[j]), float(anchors[j + 1])
+        if j == self.n_segments - 1:
+            # the full plan's last frame, not the warp's exact end
+            b = min(b, motion.duration_s)
+        return motion, a, b
+
+    def prepare(self, tempo: float) -> float:
+        """Plan the next segment at ``tempo`` before it is asked for: the live session
+        does it while it waits for the segment's decision time, at the tempo playing,
+        so that if the tempo has not changed by then next_segment only cuts and
+        grafts (the plan is the one next_segment would make: scaling is a pure
+        function of its inputs). Returns the seconds spent (0 when nothing was to
+        plan: the dance is over, or the tempo is one next_segment would refuse)."""
+        tempo = float(tempo)
+        if self.done or not (np.isfinite(tempo) and tempo > 0) or (
+                self.tempi and abs(tempo / self.tempi[-1] - 1.0) > self.max_change + 1e-9):
+            return 0.0
+        started = time.perf_counter()
+        plan, j = self.last_plan, len(self.segments)
+        self._plan(j, tempo)
+        self.last_plan = plan
+        spent = time.perf_counter() - started
+        self._prepared = (j, (self._prepared[1] if self._prepared[0] == j else 0.0) + spent)
+        return spent
 
     def _graft(self, motion, a, seg_start, frames, q, base_pos, base_quat):
         """Continuity with the previous segment's end state (see the module doc)."""
