@@ -3,9 +3,11 @@
 The music is the recording the beat grid was taken from (the project's beats.audio),
 in source time; the preview plays output time. Each output sample reads the music at
 ``to_src(t_out)`` (the shown motion's time warp, linear interpolation), so the music
-stays on the robot's keyposes through every tempo change; its pitch follows the tempo
-as on a turntable (a key-locked stretch of a piecewise warp is left out: for a
-preview the timing is what matters). The clicks fall on the timeline's output beats,
+stays on the robot's keyposes through every tempo change. Under one tempo throughout
+(a linear warp: the usual tempo variant) the music is time-stretched instead
+(librosa's phase vocoder, in the background), so its pitch stays; under a tempo map
+its pitch follows the tempo, as on a turntable (a key-locked stretch of a piecewise
+warp is left out: for a preview the timing is what matters). The clicks fall on the timeline's output beats,
 higher and louder on the downbeat, so a tempo variant can be heard without music.
 
 The audio device is the clock while sound plays (``SoundPlayer.position_s``: what the
@@ -79,6 +81,27 @@ class SoundTrack:
                 if z > a:
                     out[a:z] += gain * sound[a - (first - start):z - (first - start)]
         return np.clip(out, -1.0, 1.0)
+
+
+def linear_ratio(warp) -> float | None:
+    """The tempo of a warp that is one tempo throughout (to_src(t) = ratio * t), else
+    None (a tempo map, or no warp: identity)."""
+    if warp is None:
+        return None
+    tempi = np.asarray(warp.tempi, float)
+    if len(tempi) == 0 or np.ptp(tempi) > 1e-9:
+        return None
+    ratio = float(tempi[0])
+    if not np.allclose(np.asarray(warp.src, float), ratio * np.asarray(warp.out, float),
+                       atol=1e-6):
+        return None
+    return ratio
+
+
+def key_locked(music: np.ndarray, ratio: float) -> np.ndarray:
+    """The music played ``ratio`` times faster at its own pitch (phase vocoder)."""
+    import librosa
+    return librosa.effects.time_stretch(np.asarray(music, np.float32), rate=float(ratio))
 
 
 def load_music(path, sr: int = SAMPLE_RATE) -> np.ndarray:

@@ -33,7 +33,7 @@ from app.document import Document, autosave_path
 from app.export_dialog import ExportDialog, ExportSettings, export_job
 from app.models import FaultModel, KeyposeModel, TempoMapModel
 from app.preview import PreviewWidget, RenderService
-from app.sound import SoundPlayer, load_music
+from app.sound import SoundPlayer, key_locked, linear_ratio, load_music
 from app.timeline import TimelineWidget
 from app.worker import JobRunner, generation_job, project_tempo, zmp_job
 from stylemotion.errors import StylemotionError
@@ -114,6 +114,10 @@ class MainWindow(QMainWindow):
         self.sound = SoundPlayer()
         self.music_runner = JobRunner(self)
         self._music_path = None         # the music file loaded (or loading) for playback
+        self._music = None              # its samples, once loaded
+        self._stretched = {}            # tempo -> the music stretched to it (pitch kept)
+        self._stretch_asked = set()     # tempi asked of the stretch job (once each)
+        self.stretch_runner = JobRunner(self)
         self._sound_note = None         # why the preview plays silent, said once
 
         # views
@@ -164,6 +168,9 @@ class MainWindow(QMainWindow):
         self.audio_runner.finished.connect(self._audio_beats)
         self.audio_runner.failed.connect(self.show_error)
         self.music_runner.finished.connect(self._music_loaded)
+        self.stretch_runner.finished.connect(self._music_stretched)
+        self.stretch_runner.failed.connect(
+            lambda m: self.status_label.setText(f"music not time-stretched: {m}"))
         self.music_runner.failed.connect(
             lambda m: self.status_label.setText(f"playing without the music: {m}"))
         self.style_runner.finished.connect(self._imitated)
@@ -438,7 +445,7 @@ class MainWindow(QMainWindow):
             self.document.autosave()     # kept for recovery: "discard" in a crash-proof way
         self._play.stop()
         for runner in (self.runner, self.zmp_runner, self.export_runner, self.audio_runner,
-                       self.style_runner, self.music_runner):
+                       self.style_runner, self.music_runner, self.stretch_runner):
             runner.cancel(quiet=True)
         self.render.close()
         self.sound.close()
@@ -748,8 +755,20 @@ class MainWindow(QMainWindow):
         """The sound follows what the views show: the draft's warp and beats while a
         tempo edit is computed, then the generation's."""
         warp = self.warp
+        music, to_src = self._music, None if warp is None else warp.to_src
+        ratio = linear_ratio(warp)
+        if music is not None and ratio is not None and abs(ratio - 1.0) > 1e-6 \
+                and self._wants_music():
+            key = round(ratio, 9)
+            if key in self._stretched:          # one tempo: the stretched music, as is
+                music, to_src = self._stretched[key], None
+            elif key not in self._stretch_asked:
+                self._stretch_asked.add(key)
+                path = self._music_path
+                self.stretch_runner.request(
+                    lambda progress, cancel, m=music: (path, key, key_locked(m, key)))
         self.sound.set_track(
-            to_src=None if warp is None else warp.to_src,
+            music=music, to_src=to_src,
             beats_s=self.timeline.beats_out, downbeats_s=self.timeline.downbeats_out,
             play_music=self._wants_music(), play_clicks=self.clicks_action.isChecked())
 
@@ -771,7 +790,9 @@ class MainWindow(QMainWindow):
         if path == self._music_path:
             return
         self._music_path = path
+        self._music, self._stretched, self._stretch_asked = None, {}, set()
         self.sound.set_track(music=None)
+        self.stretch_runner.cancel(quiet=True)
         if path is None:
             self.music_runner.cancel(quiet=True)
             return
@@ -780,7 +801,14 @@ class MainWindow(QMainWindow):
     def _music_loaded(self, result):
         path, samples = result
         if path == self._music_path:
-            self.sound.set_track(music=samples)
+            self._music = samples
+            self._update_sound_track()
+
+    def _music_stretched(self, result):
+        path, ratio, samples = result
+        if path == self._music_path:
+            self._stretched[ratio] = samples
+            self._update_sound_track()
 
     def _loop_toggled(self, on: bool):
         self.timeline.set_loop_visible(on)

@@ -3,8 +3,9 @@ read through the time warp, the audio device as the play clock.
 
 Figures asserted: each click starts within one sample of its beat, the downbeat's
 tone 1.6 kHz against 1 kHz; block-wise rendering equals one render bit for bit; a 440 Hz
-tone under a 1.25 tempo warp plays at 550 Hz within 1 %, a mark in the music lands at
-the warped time within a sample; on miniaudio's null device the heard position
+tone under a 1.25 tempo map warp plays at 550 Hz within 1 %, a mark in the music lands
+at the warped time within a sample; under one tempo throughout the stretched music keeps
+440 Hz within 1 % and its mark lands within 15 ms; on miniaudio's null device the heard position
 advances with real time, a buffer behind, within 50 ms; in the app, playing with clicks moves the cursor
 with the sound's clock (within 10 ms) and the track follows the timeline's beats; with
 no device it plays silent and says so."""
@@ -16,7 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.sound import BUFFER_MS, MUSIC_GAIN, SoundPlayer, SoundTrack
+from app.sound import (BUFFER_MS, MUSIC_GAIN, SoundPlayer, SoundTrack, key_locked,
+                       linear_ratio)
 
 SR = 44100
 
@@ -71,6 +73,22 @@ def test_the_music_follows_the_time_warp():
     assert abs(np.argmax(out) - expected) <= 1.0
     # past the music's end: silence
     assert not SoundTrack(sr=SR, music=music).render(5.0, SR).any()
+
+
+def test_one_tempo_throughout_stretches_the_music_at_its_pitch():
+    from stylemotion.temporal.timeline import TimeWarp
+    keyposes = [1.0, 2.5, 4.0]
+    assert linear_ratio(TimeWarp.build(keyposes, 6.0, 1.25)) == pytest.approx(1.25)
+    assert linear_ratio(TimeWarp.build(keyposes, 6.0, [(0, 1.0), (2, 1.2)])) is None
+    assert linear_ratio(None) is None
+    t = np.arange(6 * SR) / SR
+    music = (0.4 * np.sin(2 * np.pi * 440.0 * t)).astype(np.float32)
+    music[2 * SR:2 * SR + 200] += 0.5                  # a mark at 2.0 s
+    stretched = key_locked(music, 1.25)
+    assert len(stretched) == pytest.approx(len(music) / 1.25, rel=0.01)
+    assert _frequency(stretched[SR // 2:SR // 2 + SR // 2]) == pytest.approx(440.0, rel=0.01)
+    jump = np.argmax(np.abs(np.diff(stretched[int(1.4 * SR):int(1.8 * SR)]))) + int(1.4 * SR)
+    assert abs(jump / SR - 2.0 / 1.25) <= 0.015
 
 
 def test_the_null_device_plays_in_real_time(monkeypatch):
@@ -209,4 +227,14 @@ def test_the_app_plays_the_projects_music_along_the_warp(window, qtbot, monkeypa
         np.testing.assert_allclose(block, expected, atol=1e-5)
     finally:
         window.toggle_play()
-        window.document.undo_stack.undo()
+    # one tempo throughout (1.25): the music stretched at its pitch, played as is
+    before = window.generations
+    assert window.document.try_push(commands.SetTempo(1.25))
+    assert window.wait_generated(300) and window.generations > before, window.errors
+    window._update_sound_track()
+    assert window.stretch_runner.wait(120)
+    track = window.sound.track
+    assert track.to_src is None
+    assert len(track.music) == pytest.approx(len(music) / 1.25, rel=0.01)
+    window.document.undo_stack.undo()
+    window.document.undo_stack.undo()
