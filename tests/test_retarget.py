@@ -316,3 +316,19 @@ def test_capture_missing_joints_is_a_user_error(folk, robots):
     with pytest.raises(StylemotionError, match="left_toe") as info:
         retarget_with_details(partial, robots["talos"])
     assert "right_hand" in str(info.value)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+@pytest.mark.parametrize("frames", [3, 40, 90])
+def test_a_capture_under_a_second_retargets(name, frames, folk, robots):
+    # G1's arm reference planner took keys in chunks of 16 and failed on fewer keys
+    # (a capture shorter than about 1 s: ValueError, a traceback from the CLI)
+    import dataclasses
+    short = dataclasses.replace(folk.capture, positions=folk.capture.positions[:frames],
+                                orientations=None if folk.capture.orientations is None
+                                else folk.capture.orientations[:frames])
+    motion, details = retarget_with_details(short, robots[name])
+    assert motion.n_frames == frames
+    assert AngleLimit().ratio(motion, robots[name]).max() <= 0.8 + 1e-6
+    assert SpeedLimit().ratio(motion, robots[name]).max() <= 0.65 + 1e-6
+    assert details.errors["left_ankle"]["position"].max() <= 0.01

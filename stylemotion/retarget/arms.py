@@ -223,6 +223,8 @@ def reference(robot, tasks, chest_rot: np.ndarray, rate_hz: float, stride: int =
         for i in range(1, chunk):
             at = starts + i
             at = at[at < K]
+            if not len(at):         # fewer keys than a chunk (a capture under ~1 s)
+                break
             prev = tracks[at - 1].reshape(len(at) * S, -1)
             sel = np.repeat(keys[at], S)
             xt, ct = solve_batch(chain, chest_rot[sel], hand.pos[sel],
