@@ -239,8 +239,8 @@ def plan_batch(patterns, outdir, *, tempos=None, robots=None, formats=None,
 
     formats = parse_formats(formats) if formats else None
     _check_tempos(tempos)
-    if rate_hz is not None and not rate_hz > 0:
-        raise StylemotionError(f"the export rate must be a positive number of Hz, not {rate_hz}")
+    from stylemotion.export.csv_motion import check_rate
+    check_rate(rate_hz)
     outdir = Path(outdir)
     files, unmatched = find_projects(patterns)
     # A pattern that matched nothing is reported under its own text.

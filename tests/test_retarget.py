@@ -305,6 +305,11 @@ def test_cli_wrong_input_exits_2(tmp_path, folk, capsys):
     assert "unknown robot 'asimo'" in capsys.readouterr().err
     assert main(["retarget", str(tmp_path / "none.bvh"), "-o", str(tmp_path / "x.csv")]) == 2
     assert not (tmp_path / "x.csv").exists()
+    # an export rate no robot stack takes (1e7 Hz asked for 24 GB and was killed)
+    for rate in ("1e7", "0", "nan"):
+        assert main(["retarget", str(bvh), "--rate", rate, "-o", str(tmp_path / "x.csv")]) == 2
+        assert "between 1 and 2000 Hz" in capsys.readouterr().err
+    assert not (tmp_path / "x.csv").exists()
 
 
 def test_capture_missing_joints_is_a_user_error(folk, robots):

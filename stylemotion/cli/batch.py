@@ -84,12 +84,12 @@ def run(args) -> int:
     if args.jobs > 1 and args.scheduler is None:
         start_workers_early()
     from stylemotion.export import parse_formats
+    from stylemotion.export.csv_motion import check_rate
 
     formats = parse_formats(args.formats) if args.formats else None
     if args.jobs < 1:
         raise StylemotionError(f"--jobs must be at least 1, not {args.jobs}")
-    if args.rate is not None and not args.rate > 0:
-        raise StylemotionError(f"--rate must be a positive number of Hz, not {args.rate}")
+    check_rate(args.rate, "--rate")
     try:
         result = run_batch(args.projects, args.output, tempos=args.tempos,
                            robots=args.robots, formats=formats, rate_hz=args.rate,

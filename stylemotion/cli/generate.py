@@ -60,6 +60,7 @@ def formats_for(output: Path, text: str | None) -> list[str]:
 def run(args) -> int:
     from stylemotion import pipeline
     from stylemotion.export import export
+    from stylemotion.export.csv_motion import check_rate
     from stylemotion.export.report import check_faults, write_report
 
     if args.audio is not None and args.tempo is not None:
@@ -73,6 +74,7 @@ def run(args) -> int:
             raise StylemotionError(f"{option} {path} is a folder: give a file name in it, "
                                    f"e.g. {Path(path) / example}")
     formats = formats_for(args.output, args.format)
+    check_rate(args.rate, "--rate")
     project = pipeline.project_from_input(args.input, robot=args.robot)
     started = time.perf_counter()
     tempo, music = args.tempo, None

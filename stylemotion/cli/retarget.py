@@ -25,13 +25,13 @@ def run(args) -> int:
     from stylemotion.capture import load
     from stylemotion.errors import StylemotionError
     from stylemotion.export import write_csv
+    from stylemotion.export.csv_motion import check_rate
     from stylemotion.export.atomic import atomic_write
     from stylemotion.retarget import retarget_with_details
     from stylemotion.retarget.report import build_report
     from stylemotion.robot import load_robot
 
-    if args.rate is not None and not args.rate > 0:
-        raise StylemotionError(f"--rate must be a positive number of Hz, not {args.rate}")
+    check_rate(args.rate, "--rate")
     robot = load_robot(args.robot)
     capture = load(args.capture)
 

@@ -21,13 +21,31 @@ BASE_COLUMNS = ("time", "base_x", "base_y", "base_z", "base_qw", "base_qx", "bas
 QUAT_NORM_TOLERANCE = 1e-3
 
 
+# Export rates a robot stack takes: from a 1 Hz key-frame list to a 2 kHz servo loop
+# (1e7 Hz asked for 24 GB and was killed).
+MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 2000.0
+
+
+def check_rate(rate_hz, what: str = "the export rate") -> float | None:
+    """``rate_hz`` as a float, or None; StylemotionError outside MIN_RATE_HZ..MAX_RATE_HZ."""
+    if rate_hz is None:
+        return None
+    try:
+        rate = float(rate_hz)
+    except (TypeError, ValueError):
+        rate = float("nan")
+    if not MIN_RATE_HZ <= rate <= MAX_RATE_HZ:
+        raise StylemotionError(f"{what} must be between {MIN_RATE_HZ:g} and {MAX_RATE_HZ:g} Hz, "
+                               f"not {rate_hz}")
+    return rate
+
+
 def resample(motion: RobotMotion, rate_hz: float) -> RobotMotion:
     """The motion on another uniform time base (linear in joints and position,
     normalised-linear in the quaternion, which is exact enough at >= 30 Hz)."""
     if abs(rate_hz - motion.rate_hz) < 1e-9:
         return motion
-    if rate_hz <= 0:
-        raise StylemotionError(f"the export rate must be positive, not {rate_hz} Hz")
+    check_rate(rate_hz)
     t_src = motion.times
     n_out = int(np.floor(motion.duration_s * rate_hz + 1e-9)) + 1
     t = np.arange(n_out) / rate_hz
