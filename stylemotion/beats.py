@@ -181,6 +181,12 @@ class Beats:
                    metadata=dict(data.get("metadata", {})))
 
 
+# Musical tempi: a slow march is 40-60 BPM, the fastest dance music 200-300. Beyond,
+# a beat is shorter than a dance can mark (5000 BPM put a beat every 1.5 frames and the
+# keypose splines came out empty: a traceback).
+MIN_BPM, MAX_BPM = 10.0, 400.0
+
+
 def _check_times(times: np.ndarray, *, path=None, where="beats") -> None:
     if times.size == 0:
         raise StylemotionError("the beat list is empty; give at least two beat times "
@@ -198,6 +204,12 @@ def _check_times(times: np.ndarray, *, path=None, where="beats") -> None:
             f"beat times must increase: beat {bad + 2} ({times[bad + 1]:g} s) does not come "
             f"after beat {bad + 1} ({times[bad]:g} s); sort the list and remove duplicates",
             path=path, where=where)
+    bpm = 60.0 / float(np.median(steps))
+    if not MIN_BPM <= bpm <= MAX_BPM:
+        raise StylemotionError(
+            f"the beats are {float(np.median(steps)):.3g} s apart ({bpm:.4g} BPM), outside the "
+            f"{MIN_BPM:g}-{MAX_BPM:g} BPM of music a dance can follow: are the times in "
+            "seconds?", path=path, where=where)
 
 
 def _jsonable(value):
@@ -287,6 +299,9 @@ def _check_bpm(bpm: float, where: str) -> float:
     if not math.isfinite(value) or value <= 0:
         raise StylemotionError(f"tempo must be a positive number of beats per minute "
                                f"(got {bpm})", where=where)
+    if not MIN_BPM <= value <= MAX_BPM:
+        raise StylemotionError(f"tempo {value:g} BPM is outside the {MIN_BPM:g}-{MAX_BPM:g} "
+                               "BPM of music a dance can follow", where=where)
     return value
 
 

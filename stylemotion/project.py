@@ -21,6 +21,7 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from stylemotion.beats import MAX_BPM, MIN_BPM
 from stylemotion.errors import StylemotionError
 from stylemotion.export.atomic import atomic_write
 
@@ -490,7 +491,8 @@ class _Reader:
                     self.fail(f"beats.times_s[{i}]", "must be later than the beat before it")
         return Beats(
             tempo_bpm=self.number(beats.get("tempo_bpm"), "beats.tempo_bpm",
-                                  "a tempo in beats per minute", positive=True, optional=True),
+                                  "a tempo in beats per minute", positive=True, optional=True,
+                                  minimum=MIN_BPM, maximum=MAX_BPM),
             offset_s=self.number(beats.get("offset_s", 0.0), "beats.offset_s",
                                  "a number of seconds"),
             times_s=times,

@@ -122,6 +122,8 @@ def test_from_list_formats(tmp_path):
     ("0.5\n0.5\n", "increase"),
     ("0.5\nabc\n", "line 2"),
     ("0.5\n", "at least two"),
+    ("10\n20\n30\n40\n", "are the times in seconds"),        # milliseconds
+    ("0.01\n0.02\n0.03\n", "outside the 10-400 BPM"),
 ])
 def test_from_list_errors(tmp_path, content, words):
     path = tmp_path / "beats.txt"

@@ -120,6 +120,9 @@ BAD_FIELDS = [
     (lambda d: d["keyposes"][0].__setitem__("locked", "yes"), "keyposes[0].locked must be true or false"),
     (lambda d: d.__setitem__("tempo", 0), "tempo must be a tempo ratio (1 = as captured) greater than 0"),
     (lambda d: d["beats"].__setitem__("tempo_bpm", "fast"), "beats.tempo_bpm must be a tempo"),
+    # 5000 BPM: a beat every 1.5 frames, the keypose splines came out empty (a traceback)
+    (lambda d: d["beats"].__setitem__("tempo_bpm", 5000),
+     "beats.tempo_bpm must be a tempo in beats per minute of at most 400"),
     (lambda d: d["beats"].__setitem__("times_s", [0.5, 0.4]), "beats.times_s[1] must be later"),
     (lambda d: d["tempo_map"][1].__setitem__("first_keypose", 9), "tempo_map[1].first_keypose must be"),
     (lambda d: d["export_presets"][0]["formats"].__setitem__(1, "fbx"),
