@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from stylemotion.errors import StylemotionError
 from stylemotion.export import (FORMAT_NAMES, FORMATS, export, format_table_markdown,
-                                output_paths, read_csv)
+                                output_paths, read_csv, write_csv)
 from stylemotion.export.bvh_robot import read_bvh
 from stylemotion.export.choreonoid_seq import read_seq
 from stylemotion.export.common import zmp_world
@@ -141,6 +141,34 @@ def test_a_broken_csv_is_refused_with_what_is_wrong(written, tmp_path, case, mes
         read_csv(path)
 
 
+def test_a_long_motion_and_rounded_frame_times_read_back(tmp_path):
+    # 9 significant digits rounded the time to 1e-5 s past 1000 s and the project's own
+    # file did not read back; other tools round frame times (to the millisecond: 6 % of
+    # a 120 Hz frame) and were refused as not uniform; a dropped frame still is
+    rng = np.random.default_rng(2)
+    n = 11001                                           # 1100 s at 10 Hz
+    long = RobotMotion(rate_hz=10.0, base_pos=rng.normal(size=(n, 3)),
+                       base_quat=np.tile([1.0, 0, 0, 0], (n, 1)), joint_names=("a", "b"),
+                       q=rng.normal(size=(n, 2)))
+    back = read_csv(write_csv(long, tmp_path / "long.csv"))
+    assert back.rate_hz == 10.0 and back.n_frames == n
+    assert np.abs(back.q - long.q).max() < 1e-8
+
+    def rounded(header, rows):
+        return header, [[f"{float(r[0]):.3f}"] + list(r[1:]) for r in rows]
+    m = RobotMotion(rate_hz=120.0, base_pos=np.zeros((400, 3)),
+                    base_quat=np.tile([1.0, 0, 0, 0], (400, 1)), joint_names=("a",),
+                    q=np.linspace(0, 1, 400)[:, None])
+    path = write_csv(m, tmp_path / "m.csv")
+    ms = read_csv(_rewrite_csv(path, tmp_path / "ms.csv", rounded))
+    assert ms.rate_hz == 120.0 and ms.n_frames == 400
+
+    def dropped(header, rows):
+        return header, rows[:100] + rows[101:]
+    with pytest.raises(StylemotionError, match="line 102.*not evenly spaced"):
+        read_csv(_rewrite_csv(path, tmp_path / "dropped.csv", dropped))
+
+
 def test_simulate_and_render_refuse_a_broken_csv_with_exit_status_2(written, tmp_path):
     from stylemotion.cli import main
     motion, stem, _ = written
@@ -152,6 +180,31 @@ def test_simulate_and_render_refuse_a_broken_csv_with_exit_status_2(written, tmp
                  ["render", str(path), "--robot", "talos", "-o", str(tmp_path / "x.png")]):
         assert main(args) == 2
     assert not (tmp_path / "x.png").exists()
+
+
+def test_a_csv_outside_the_robot_or_in_other_units_is_refused(written, tmp_path, capsys):
+    from stylemotion.cli import main
+    motion, stem, _ = written
+
+    def far(header, rows):          # a knee at 10 rad: another robot's file, or degrees
+        col = header.index("leg_left_4_joint")
+        return header, [r[:col] + ["10"] + r[col + 1:] for r in rows]
+    path = _rewrite_csv(str(stem) + ".csv", tmp_path / "far.csv", far)
+    for args in (["simulate", str(path), "--robot", "talos"],
+                 ["render", str(path), "--robot", "talos", "-o", str(tmp_path / "x.png")]):
+        assert main(args) == 2
+        err = capsys.readouterr().err
+        assert "leg_left_4_joint is at 10 rad" in err and "far.csv" in err
+    assert not (tmp_path / "x.png").exists()
+
+    def in_ms(header, rows):
+        return header, [[repr(1000 * float(r[0]))] + r[1:] for r in rows]
+    with pytest.raises(StylemotionError, match="is the time in seconds"):
+        read_csv(_rewrite_csv(str(stem) + ".csv", tmp_path / "ms.csv", in_ms))
+    png = tmp_path / "picture.csv"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(range(256)))
+    with pytest.raises(StylemotionError, match="not a text file"):
+        read_csv(png)
 
 
 def test_choreonoid_seq_round_trip_and_schema(written, robot):

@@ -44,7 +44,11 @@ def run(args) -> int:
     size = parse_size(args.size)
     motion = read_csv(args.motion)
     robot = load_robot(args.robot)
-    motion = robot.in_joint_order(motion)
+    try:
+        motion = robot.in_joint_order(motion)
+        robot.check_joint_range(motion)
+    except StylemotionError as error:       # said with the file it is about
+        raise StylemotionError(str(error), path=args.motion) from None
     options = dict(size=size, camera=args.camera, fixed_base=args.fixed_base,
                    show_zmp=args.zmp, show_support=args.support)
     if args.video:

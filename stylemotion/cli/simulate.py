@@ -49,7 +49,11 @@ def run(args) -> int:
         raise StylemotionError(f"--fall-height must be between 0 and 1, not {fraction}")
     motion = read_csv(args.motion)
     robot = load_robot(args.robot)
-    motion = robot.in_joint_order(motion)
+    try:
+        motion = robot.in_joint_order(motion)
+        robot.check_joint_range(motion)
+    except StylemotionError as error:       # said with the file it is about
+        raise StylemotionError(str(error), path=args.motion) from None
     report = rollout(motion, robot, feedforward=args.feedforward, fixed_base=args.fixed_base,
                      stabilizer=args.stabilizer,
                      torque_limits=not args.no_torque_limits, fall_height_fraction=fraction)

@@ -73,9 +73,44 @@ def write_csv(motion: RobotMotion, path, rate_hz: float | None = None) -> Path:
     header = ",".join(BASE_COLUMNS + motion.joint_names)
     with atomic_write(path, "w", newline="\n") as handle:
         handle.write(header + "\n")
-        # 9 significant digits keep radians to 1e-8 and metres to 1e-8 m.
-        np.savetxt(handle, table, delimiter=",", fmt="%.9g")
+        # 9 significant digits keep radians to 1e-8 and metres to 1e-8 m; time to the
+        # nanosecond at any length (9 significant digits rounded it to 1e-5 s past
+        # 1000 s and the file no longer read back as a uniform time base)
+        np.savetxt(handle, table, delimiter=",",
+                   fmt=["%.9f"] + ["%.9g"] * (table.shape[1] - 1))
     return path
+
+
+# Frame times written by other tools are often rounded (to the millisecond: 6 % of a
+# 120 Hz frame); a time base is uniform when every frame is within this fraction of a
+# frame of an evenly spaced grid (a dropped frame is a whole frame off).
+TIME_JITTER_FRAMES = 0.1
+
+
+def _uniform_rate(times: np.ndarray, path) -> float:
+    """The rate (Hz) of an increasing, evenly spaced time column (a line fitted through
+    it; within 1e-6 of a whole number of Hz it is that number), else StylemotionError."""
+    dt = np.diff(times)
+    if np.any(dt <= 0):
+        bad = int(np.flatnonzero(dt <= 0)[0])
+        raise StylemotionError(f"the time column does not increase ({times[bad + 1]:g} s after "
+                               f"{times[bad]:g} s)", path=path, where=f"line {bad + 3}")
+    k = np.arange(len(times), dtype=float)
+    step, start = np.polyfit(k, times, 1)
+    off = np.abs(times - (start + step * k)) / step
+    if off.max() > TIME_JITTER_FRAMES:
+        bad = int(np.argmax(off))
+        raise StylemotionError(
+            f"the frames are not evenly spaced in time: the row at {times[bad]:g} s is "
+            f"{off[bad]:.2f} of a frame off a uniform {1.0 / step:.6g} Hz time base (a dropped "
+            "or repeated frame?); resample the motion to a uniform rate", path=path,
+            where=f"line {bad + 2}")
+    rate = 1.0 / float(step)
+    if not MIN_RATE_HZ <= rate <= MAX_RATE_HZ:
+        raise StylemotionError(f"the time column gives {rate:.4g} frames per second, outside "
+                               f"{MIN_RATE_HZ:g}-{MAX_RATE_HZ:g} Hz: is the time in seconds?",
+                               path=path)
+    return float(round(rate)) if abs(rate - round(rate)) < 1e-6 * rate else round(rate, 6)
 
 
 def read_csv(path) -> RobotMotion:
@@ -84,7 +119,10 @@ def read_csv(path) -> RobotMotion:
     try:
         with open(path, encoding="utf-8") as handle:
             header = handle.readline().strip().split(",")
-    except (OSError, UnicodeDecodeError) as error:
+    except UnicodeDecodeError:
+        raise StylemotionError("not a text file: a motion CSV is text, a header row of column "
+                               "names and a row of numbers per frame", path=path) from None
+    except OSError as error:
         raise StylemotionError(f"cannot read the motion file: {error}", path=path) from error
     if tuple(header[:len(BASE_COLUMNS)]) != BASE_COLUMNS:
         raise StylemotionError(
@@ -101,7 +139,9 @@ def read_csv(path) -> RobotMotion:
             warnings.simplefilter("ignore", UserWarning)
             table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
     except ValueError as error:
-        raise StylemotionError(f"a row is not a list of numbers ({error})", path=path) from error
+        # numpy's own advice (usecols, ...) means nothing to the person reading this
+        detail = str(error).split(";")[0]
+        raise StylemotionError(f"a row is not a list of numbers ({detail})", path=path) from None
     if len(table) < 2:
         raise StylemotionError(f"the motion has {len(table)} frame(s); it needs at least two",
                                path=path)
@@ -118,9 +158,6 @@ def read_csv(path) -> RobotMotion:
             f"the base quaternion (base_qw..base_qz) is not a unit quaternion (norm "
             f"{norm[off[0]]:.4g}; {len(off)} row(s)): write w, x, y, z of a rotation",
             path=path, where=f"line {off[0] + 2}")
-    dt = np.diff(table[:, 0])
-    if np.any(dt <= 0) or np.ptp(dt) > 1e-6 * max(1.0, np.mean(dt)) + 1e-7:
-        raise StylemotionError("the time column is not a uniform increasing time base",
-                               path=path)
-    return RobotMotion(rate_hz=round(1.0 / float(np.mean(dt)), 6), base_pos=table[:, 1:4],
+    rate = _uniform_rate(table[:, 0], path)
+    return RobotMotion(rate_hz=rate, base_pos=table[:, 1:4],
                        base_quat=table[:, 4:8], joint_names=tuple(header[8:]), q=table[:, 8:])

@@ -259,6 +259,24 @@ class RobotModel:
                                    q=motion.q[:, order], faults=list(motion.faults),
                                    metadata=dict(motion.metadata))
 
+    def check_joint_range(self, motion, tolerance_rad: float = 1e-3) -> None:
+        """StylemotionError naming the first joint a motion (in this robot's joint order)
+        takes outside its URDF range: such a file was made for another robot or another
+        convention (degrees, an offset zero); simulated, the robot fell in its first
+        frame, rendered, it showed a pose the robot cannot take."""
+        q = np.asarray(motion.q, float)
+        over = (q < self.lower - tolerance_rad) | (q > self.upper + tolerance_rad)
+        if not over.any():
+            return
+        frame, col = (int(v) for v in np.argwhere(over)[0])
+        cols = np.flatnonzero(over.any(axis=0))
+        others = f" ({len(cols) - 1} other joint(s) too)" if len(cols) > 1 else ""
+        raise StylemotionError(
+            f"{self.joint_names[col]} is at {q[frame, col]:.4g} rad at {frame / motion.rate_hz:.3f} s "
+            f"(frame {frame}), outside its URDF range [{self.lower[col]:.4g}, "
+            f"{self.upper[col]:.4g}] rad of robot {self.name}{others}: is the file for this "
+            "robot, in radians?")
+
     def __repr__(self) -> str:
         return f"RobotModel({self.name!r}, {self.n_joints} joints, {self.urdf_path.name})"
 
