@@ -41,6 +41,10 @@ SOUNDFILE_SUFFIXES = {".wav": ("WAV", "PCM_16"), ".flac": ("FLAC", "PCM_16"),
                       ".aiff": ("AIFF", "PCM_16"), ".aif": ("AIFF", "PCM_16")}
 
 _AUDIO_SR = 22050
+DIRECT_AUDIO_SUFFIXES = {".wav", ".flac", ".ogg", ".oga", ".mp3", ".aiff", ".aif"}
+# Fewer beats than this over a whole file is no regular beat (a DC step gave 2 beats
+# and a tempo of 110 BPM)
+MIN_AUDIO_BEATS = 4
 
 
 # --------------------------------------------------------------------------- Beats
@@ -751,8 +755,15 @@ def load_audio(path, sr: int = _AUDIO_SR) -> tuple[np.ndarray, int]:
             warnings.simplefilter("ignore")
             y, sr_out = librosa.load(str(path), sr=sr, mono=True)
     except Exception as error:  # soundfile, audioread and decoder errors all land here
-        hint = ("WAV, FLAC, OGG/Vorbis and MP3 are read directly; other formats "
-                "(M4A/AAC, WMA, OPUS in some builds) need ffmpeg installed")
+        if "not finite" in str(error):
+            raise StylemotionError("the audio has samples that are not numbers (NaN or "
+                                   "infinite): the file is damaged", path=path) from None
+        if path.suffix.lower() in DIRECT_AUDIO_SUFFIXES:
+            # a format read directly that fails to decode: no decoder would help
+            hint = "the file is damaged or is not audio"
+        else:
+            hint = ("WAV, FLAC, OGG/Vorbis and MP3 are read directly; other formats "
+                    "(M4A/AAC, WMA, OPUS in some builds) need ffmpeg installed")
         detail = f"{type(error).__name__}: {error}" if str(error) else type(error).__name__
         raise StylemotionError(f"cannot read audio ({detail}); {hint}", path=path) from None
     if y.size == 0:
@@ -853,8 +864,9 @@ def from_audio(path, bpm_hint: float | None = None, beats_per_bar: int = 4,
     times = _repair_grid(np.unique(times), fine, sr / fine_hop)
     report(0.9)
     times = np.unique(np.round(times, 6))
-    if len(times) < 2:
-        raise StylemotionError("no regular beat found in the audio", path=path)
+    if len(times) < MIN_AUDIO_BEATS:
+        raise StylemotionError(f"no regular beat found in the audio ({len(times)} beat(s) "
+                               "in the whole file)", path=path)
     downbeat = _first_downbeat(y, sr, times, beats_per_bar)
     report(1.0)
     return Beats(times, "audio", beats_per_bar=beats_per_bar, first_downbeat=downbeat,

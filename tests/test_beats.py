@@ -147,8 +147,21 @@ def test_errors_for_tempo_and_files(tmp_path):
         B.from_audio(tmp_path / "missing.wav")
     junk = tmp_path / "junk.wav"
     junk.write_bytes(b"not audio at all" * 100)
-    with pytest.raises(StylemotionError, match="cannot read audio.*ffmpeg"):
+    # a format read directly that does not decode: no decoder would help
+    with pytest.raises(StylemotionError, match="cannot read audio.*damaged or is not audio"):
         B.from_audio(junk)
+    other = tmp_path / "junk.m4a"
+    other.write_bytes(b"not audio at all" * 100)
+    with pytest.raises(StylemotionError, match="cannot read audio.*ffmpeg"):
+        B.from_audio(other)
+    broken = tmp_path / "nan.wav"
+    sf.write(broken, np.full(22050 * 5, np.nan, np.float32), 22050, subtype="FLOAT")
+    with pytest.raises(StylemotionError, match="not numbers"):
+        B.from_audio(broken)
+    step = tmp_path / "dc.wav"          # a DC step gave 2 beats and 110 BPM
+    sf.write(step, np.full(22050 * 10, 0.5, np.float32), 22050)
+    with pytest.raises(StylemotionError, match="no regular beat"):
+        B.from_audio(step)
     silent = tmp_path / "silent.wav"
     sf.write(silent, np.zeros(22050 * 5, np.float32), 22050)
     with pytest.raises(StylemotionError, match="silent"):

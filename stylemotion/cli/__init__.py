@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from stylemotion.errors import Cancelled, StylemotionError
@@ -49,6 +50,12 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, Cancelled):
         print("stylemotion: cancelled", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # the reader went away (``stylemotion beats F | head``): stop quietly, as a shell
+        # tool does; stdout is pointed at devnull so the exit flush cannot fail again
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141
 
 
 if __name__ == "__main__":  # pragma: no cover
