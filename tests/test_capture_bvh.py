@@ -73,8 +73,13 @@ def world_positions(local, root, *, toe_tips: bool = False) -> np.ndarray:
 
 def write_bvh(path, *, up: str = "z", scale: float = 1.0, order: str = "XYZ",
               positions_everywhere: bool = False, names: dict | None = None,
-              frames: int = 40, seed: int = 0, yaw_deg: float = 90.0):
-    """A BVH of the synthetic motion with the given up axis, unit scale and Euler order."""
+              frames: int = 40, seed: int = 0, yaw_deg: float = 90.0,
+              motion_z_up: bool = False):
+    """A BVH of the synthetic motion with the given up axis, unit scale and Euler order.
+
+    motion_z_up: the rest pose is written with ``up`` as vertical but the root's rotation
+    and position turn the motion back to z-up (a rig exported in one convention and
+    animated in another)."""
     names = names or {}
     local, root = synthetic_motion(frames, yaw_deg, seed)
     m = up_rotation(up)              # file axes -> z-up; the file holds m.T @ v
@@ -112,9 +117,11 @@ def write_bvh(path, *, up: str = "z", scale: float = 1.0, order: str = "XYZ",
     columns = []
     for j in order_list:
         r_file = conv * local[j] * conv.inv()
+        if PARENT[j] is None and motion_z_up:
+            r_file = local[j] * conv.inv()              # world = R_root m (m.T offsets)
         angles = r_file.as_euler(order, degrees=True)
         if PARENT[j] is None:
-            columns.append((root @ m) * scale)          # (m.T @ p) per row
+            columns.append((root if motion_z_up else root @ m) * scale)  # (m.T @ p) per row
         elif positions_everywhere:
             columns.append(np.tile(vec(OFFSETS[j]), (frames, 1)))
         columns.append(angles)
@@ -323,3 +330,87 @@ def test_all_raise_up_right_hand_trials_load_with_every_joint():
         right, left = cap.joint("right_wrist")[:, 2], cap.joint("left_wrist")[:, 2]
         assert right.max() - right[0] > 0.3, path.name
         assert left.max() - left[0] < 0.2, path.name
+
+
+# ----------------------------------------------------------------- input quirks
+
+def test_a_utf8_bom_loads_exactly_like_the_file_without_it(tmp_path, synthetic):
+    files, _ = synthetic
+    plain = load(files["y_cm_zxy"])
+    path = tmp_path / "bom.bvh"
+    path.write_bytes(b"\xef\xbb\xbf" + files["y_cm_zxy"].read_bytes())   # as Windows tools save
+    cap = load(path)
+    assert cap.metadata["height_m"] == plain.metadata["height_m"]
+    assert cap.metadata["height_m"] == pytest.approx(1.63, abs=0.005)
+    assert cap.metadata["units"] == "cm" and cap.metadata["up_axis"] == "y"
+    assert np.array_equal(cap.positions, plain.positions)
+    assert np.array_equal(cap.orientations, plain.orientations)
+    # Notepad's "Unicode" (UTF-16 with its BOM) is the same text too.
+    wide = tmp_path / "utf16.bvh"
+    wide.write_bytes(files["y_cm_zxy"].read_text().encode("utf-16"))
+    assert np.array_equal(load(wide).positions, plain.positions)
+
+
+def _with_frame_time(src, folder, value: str):
+    text = src.read_text().replace("Frame Time: 0.0333333333", f"Frame Time: {value}")
+    path = folder / f"ft_{value}.bvh"
+    path.write_text(text)
+    return path
+
+
+def test_a_frame_time_above_10_khz_is_refused(tmp_path, synthetic):
+    files, _ = synthetic
+    for value in ("1e-9", "0.00005"):
+        path = _with_frame_time(files["z_m_xyz"], tmp_path, value)
+        with pytest.raises(StylemotionError) as info:
+            load(path)
+        text = str(info.value)
+        assert str(path) in text and "Frame Time" in text and "10000 Hz" in text
+    # 10 kHz itself is still a (fast) capture: 40 frames over 3.9 ms.
+    cap = load(_with_frame_time(files["z_m_xyz"], tmp_path, "0.0001"))
+    assert cap.metadata["source_rate_hz"] == 10000.0
+
+
+def test_fewer_frame_lines_than_the_header_declares_is_a_clear_error(tmp_path, synthetic):
+    files, _ = synthetic
+    path = tmp_path / "short.bvh"
+    path.write_text(files["z_m_xyz"].read_text().replace("Frames: 40", "Frames: 50"))
+    with pytest.raises(StylemotionError) as info:
+        load(path)
+    text = str(info.value)
+    assert str(path) in text and "declares 50 frames" in text and "has 40" in text
+    assert "Frames: 40" in text          # says how to repair a complete file
+    last = files["z_m_xyz"].read_text().splitlines().index("MOTION") + 1 + 2 + 40
+    assert f"(line {last})" in text      # the last frame line the file has
+
+
+def test_extra_frame_lines_are_counted_in_the_metadata(tmp_path, synthetic):
+    files, _ = synthetic
+    lines = files["z_m_xyz"].read_text().splitlines()
+    path = tmp_path / "extra.bvh"
+    path.write_text("\n".join(lines + lines[-3:]) + "\n")
+    cap = load(path)
+    plain = load(files["z_m_xyz"])
+    assert cap.metadata["ignored_extra_frame_lines"] == 3
+    assert cap.metadata["source_frames"] == 40
+    assert np.array_equal(cap.positions, plain.positions)
+    assert any("3 motion lines" in note for note in cap.metadata["notes"])
+    assert "ignored_extra_frame_lines" not in plain.metadata and plain.metadata["notes"] == []
+
+
+def test_rest_pose_y_up_with_z_up_motion_warns_that_the_performer_is_not_standing(tmp_path):
+    path = tmp_path / "resty_motionz.bvh"
+    expected = write_bvh(path, up="y", scale=1.0, order="XYZ", motion_z_up=True)
+    cap = load(path)
+    # Taken y-up from the rest pose, the performer lies on the floor.
+    assert cap.metadata["up_axis"] == "y" and cap.metadata["height_m"] < 0.8
+    warning = cap.metadata["height_warning"]
+    assert f"{cap.metadata['height_m']:.2f} m" in warning
+    assert "up axis" in warning and "--up-axis z" in warning
+    assert warning in cap.metadata["notes"]
+    # The override the warning suggests gives the true standing performer.
+    fixed = load(path, up_axis="z")
+    assert fixed.metadata["height_m"] == pytest.approx(1.63, abs=0.005)
+    assert "height_warning" not in fixed.metadata
+    truth = transform_expected(expected, fixed)
+    assert np.abs(fixed.positions[::4] - truth).max() < 1e-6

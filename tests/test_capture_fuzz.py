@@ -157,3 +157,29 @@ def test_c3d_huge_and_non_finite_marker_values(c3d_bytes, scratch, changes):
         k = start + 4 * (where % words)
         data[k:k + 4] = struct.pack("<f", value)
     outcome(_write(scratch, bytes(data), ".c3d"))
+
+
+@settings(FUZZ, max_examples=12)
+@given(exponent=st.integers(min_value=-6, max_value=6), label=st.sampled_from(["mm", "cm", "m"]))
+def test_c3d_any_power_of_ten_scale_gives_the_true_height_or_a_clear_error(scratch, exponent,
+                                                                          label):
+    # The file's numbers are the millimetres times 10**exponent, under any unit label: only
+    # m (10**-3), cm (10**-1) and mm (10**0) make a person, so either the loader finds the
+    # true 1.566 m performer or it refuses with words; never a 1.6 mm or 1.6 km one.
+    import ezc3d
+    c3d = ezc3d.c3d(str(need_shared(C3D_DIR / "Qualisys.c3d")))
+    pts = c3d["data"]["points"]
+    pts[:3] *= 10.0 ** exponent
+    c3d["data"]["points"] = pts
+    c3d["parameters"]["POINT"]["UNITS"]["value"] = [label]
+    path = scratch / f"{uuid.uuid4().hex}.c3d"
+    c3d.write(str(path))
+    unit = {-3: "m", -1: "cm", 0: "mm"}.get(exponent)
+    if unit is None:
+        with pytest.raises(StylemotionError) as info:
+            load(path)
+        assert str(path) in str(info.value) and "POINT:UNITS" in str(info.value)
+        return
+    meta = load(path).metadata
+    assert meta["units"] == unit and meta["height_m"] == pytest.approx(1.5658, abs=1e-3)
+    assert meta["units_from"] == ("POINT:UNITS" if unit == label else "body size")

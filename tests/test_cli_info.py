@@ -119,3 +119,60 @@ def test_installed_command_exits_2_on_a_truncated_file(tmp_path):
     assert done.returncode == 2
     assert "truncated" in done.stderr and "Traceback" not in done.stderr
     assert done.stdout == ""
+
+
+# ---------------------------------------------------------------- notes on what was read
+
+def test_info_notes_ignored_extra_frame_lines(tmp_path, capsys):
+    from test_capture_bvh import write_bvh
+    path = tmp_path / "extra.bvh"
+    write_bvh(path, up="y", scale=100.0, order="ZXY", frames=40)
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(lines + lines[-5:]) + "\n")
+    info = run_json(capsys, path)
+    assert info["source_frames"] == 40 and info["ignored_extra_frame_lines"] == 5
+    assert any("5 motion lines after the 40 frames" in n for n in info["notes"])
+    assert main(["info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "note         5 motion lines after the 40 frames" in out
+
+
+def test_info_notes_c3d_units_read_from_the_body_size(tmp_path, capsys):
+    import ezc3d
+    c3d = ezc3d.c3d(str(need_shared(C3D_DIR / "Qualisys.c3d")))
+    pts = c3d["data"]["points"]
+    pts[:3] /= 1000.0                      # metres, still labelled mm
+    c3d["data"]["points"] = pts
+    path = tmp_path / "metres_as_mm.c3d"
+    c3d.write(str(path))
+    info = run_json(capsys, path)
+    assert info["units"] == "m" and info["units_declared"] == "mm"
+    assert info["units_from"] == "body size" and 1.5 < info["height_m"] < 1.6
+    assert any("POINT:UNITS says mm" in n for n in info["notes"])
+    assert main(["info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "units        m (POINT:UNITS says mm; read from the body size)" in out
+    assert "height       1.5" in out
+    assert "note         POINT:UNITS says mm" in out
+
+
+def test_info_warns_about_an_implausible_height(tmp_path, capsys):
+    from test_capture_bvh import write_bvh
+    path = tmp_path / "resty_motionz.bvh"
+    write_bvh(path, up="y", scale=1.0, order="XYZ", motion_z_up=True)
+    info = run_json(capsys, path)
+    assert info["height_m"] < 0.8 and "--up-axis z" in info["height_warning"]
+    assert info["height_warning"] in info["notes"]
+    assert main(["info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert f"warning      the performer is {info['height_m']:.2f} m tall" in out
+    assert main(["info", str(path), "--up-axis", "z"]) == 0
+    assert "warning" not in capsys.readouterr().out
+
+
+def test_info_c3d_with_one_frame_exits_2_saying_so(tmp_path, capsys):
+    from test_capture_c3d import first_frame_only
+    path = first_frame_only(tmp_path)
+    assert main(["info", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert str(path) in err and "only one frame" in err and "max_gap_s" not in err

@@ -26,6 +26,12 @@ from stylemotion.skeleton import COMMON_JOINTS, JOINT_INDEX
 # ankle-to-ball length past the ball of the foot (adult proportions).
 TIP_FRACTION = {"hand": 0.4, "toe": 0.35}
 MAX_CHANNELS = 1_000_000          # per file; anything more is not a skeleton
+# Shortest Frame Time taken as real: the fastest optical systems record ~2 kHz; below
+# 0.1 ms the value is a mistake (1e-9 would read 195 frames as 0.2 us, one output frame).
+MIN_FRAME_TIME_S = 1e-4
+# Byte-order marks Windows tools write before the text; Notepad's "Unicode" is UTF-16.
+_BOMS = ((b"\xef\xbb\xbf", "utf-8"), (b"\xff\xfe", "utf-16-le"),
+         (b"\xfe\xff", "utf-16-be"))
 _CHANNEL_NAMES = {f"{a}{k}": (a.lower(), k) for a in "XYZ" for k in ("position", "rotation")}
 
 
@@ -75,6 +81,16 @@ def _read_text(path: Path) -> str:
         raw = path.read_bytes()
     except OSError as error:
         raise StylemotionError(f"cannot read the file: {error.strerror or error}", path=path) from None
+    for bom, encoding in _BOMS:
+        if raw.startswith(bom):
+            try:
+                return raw[len(bom):].decode(encoding)
+            except UnicodeDecodeError:
+                if encoding != "utf-8":
+                    raise StylemotionError(f"the text is not valid {encoding.upper()} (it starts "
+                                           "with that byte-order mark)", path=path) from None
+                raw = raw[len(bom):]     # a UTF-8 mark before latin-1 text: drop the mark
+            break
     if b"\x00" in raw[:65536]:
         raise StylemotionError("this is binary data, not a BVH text file", path=path)
     try:
@@ -268,6 +284,12 @@ def parse_motion(text: str, h: Hierarchy, motion_line: int, *, path=None) -> Mot
     if not frame_time > 0 or frame_time > 10:
         raise StylemotionError(f"Frame Time {frame_time:g} s is not a usable frame interval",
                                path=path)
+    if frame_time < MIN_FRAME_TIME_S:
+        raise StylemotionError(
+            f"Frame Time {frame_time:g} s means {1 / frame_time:.3g} frames per second; no "
+            f"capture system is faster than {1 / MIN_FRAME_TIME_S:.0f} Hz, so the value is "
+            "wrong: set 'Frame Time:' to the seconds between frames (0.0083333 for 120 Hz)",
+            path=path)
 
     first_data = i
     data_lines = lines[first_data:]
@@ -299,7 +321,9 @@ def parse_motion(text: str, h: Hierarchy, motion_line: int, *, path=None) -> Mot
         end = rows[-1] if rows else first_data
         raise StylemotionError(
             f"the MOTION block is truncated: the header declares {frames} frames but the file "
-            f"has {usable}", path=path, where=f"line {end}")
+            f"has {usable}. If the capture is cut short, re-export it; if its last frame is "
+            f"really the end, set the header to 'Frames: {usable}'", path=path,
+            where=f"line {end}")
     extra = len(numbers) - frames
     numbers = numbers[:frames]
     if n_ch == 0:
@@ -542,12 +566,34 @@ def _to_capture(path: Path, h: Hierarchy, motion: Motion, *, units, up_axis, map
         "head_top": head_top_note,
         "gaps_filled": [],
         "source_joints": len(h.names),
+        "notes": [],
     }
     if motion.extra_lines:
+        # Exporters that miscount, or a take appended to another: say so, never silently.
         metadata["ignored_extra_frame_lines"] = int(motion.extra_lines)
-    return normalise.finish(positions, motion.rate_hz, path=path, orientations=quats,
-                            head_top=head_top, extra_foot_points=extra, metadata=metadata,
-                            rate_hz=rate_hz)
+        metadata["notes"].append(
+            f"{motion.extra_lines} motion lines after the {n_frames} frames the 'Frames:' "
+            "header declares were ignored (raise the header's count to read them)")
+    capture = normalise.finish(positions, motion.rate_hz, path=path, orientations=quats,
+                               head_top=head_top, extra_foot_points=extra, metadata=metadata,
+                               rate_hz=rate_hz)
+    normalise.warn_height(capture, _height_hint(pos, up, up_source, up_detected, unit,
+                                                units_detected))
+    return capture
+
+
+def _height_hint(pos_src, up, up_source, up_detected, unit, units_detected) -> str:
+    """What to try when the performer comes out too short or too tall."""
+    motion_up = _motion_up(pos_src)[0] if up_detected else None
+    if motion_up is not None and motion_up != up:
+        return (f"the up axis ({up}, from the {up_source}) is probably wrong: the first "
+                f"frames stand along {motion_up}; try --up-axis {motion_up} "
+                "(capture.up_axis in a project)")
+    up_from = f"from the {up_source}" if up_detected else "given"
+    units_from = "detected from the bone lengths" if units_detected else "given"
+    return (f"the up axis ({up}, {up_from}) or the length unit ({unit}, {units_from}) is "
+            "probably wrong; give --up-axis or --units (capture.up_axis / capture.units in a "
+            "project)")
 
 
 def _matrices_to_quats(mats: np.ndarray, path) -> np.ndarray:
@@ -574,12 +620,17 @@ def _detect_up(h: Hierarchy, pos_src: np.ndarray, joint_map: dict, index: dict) 
     axis, dominance = normalise.axis_from_vector(head - feet)
     if axis.lstrip("-") in ("y", "z") and dominance >= 0.8:
         return axis, "rest pose"
+    axis, dominance = _motion_up(pos_src)
+    if dominance >= 0.5:
+        return axis, "first frames"
+    return "y", "default (BVH convention)"
+
+
+def _motion_up(pos_src: np.ndarray) -> tuple[str, float]:
+    """The source axis from the feet to the head over the first frames, and its dominance."""
     n = min(pos_src.shape[0], 30)
     with np.errstate(all="ignore"):
         vec = np.median(pos_src[:n, JOINT_INDEX["head"]]
                         - (pos_src[:n, JOINT_INDEX["left_ankle"]] + pos_src[:n, JOINT_INDEX["right_ankle"]]) / 2,
                         axis=0)
-    axis, dominance = normalise.axis_from_vector(vec)
-    if dominance >= 0.5:
-        return axis, "first frames"
-    return "y", "default (BVH convention)"
+    return normalise.axis_from_vector(vec)

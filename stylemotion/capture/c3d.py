@@ -16,8 +16,11 @@ joint is made from markers:
 Labels match case-insensitively, a "Subject:" prefix is ignored, "A|B" takes the first
 present. Offsets are metres, in the z-up world ("world", the default) or the pelvis frame
 (x forward, y left, z up). ``estimated = true`` marks a joint no marker measures; it is
-listed in the metadata. Gaps (NaN or invalid residual) up to ``max_gap_s`` are filled by
-cubic interpolation; the capture is cut to the longest span where every joint is known.
+listed in the metadata. Gaps (NaN, a negative residual, or exactly (0, 0, 0), which many
+exporters write for a missing marker) up to ``max_gap_s`` are filled by cubic
+interpolation; the capture is cut to the longest span where every joint is known.
+POINT:UNITS is checked against the size of the marker cloud: when it makes no person
+(data in metres labelled mm) but m, cm or mm does, that unit is used and noted.
 """
 from __future__ import annotations
 
@@ -37,6 +40,9 @@ from stylemotion.skeleton import COMMON_JOINTS, JOINT_INDEX
 MAX_GAP_S = 0.2        # default longest gap filled by interpolation
 _CONTEXT = 8           # valid frames each side of a gap the cubic is fitted to
 _RECIPE_KEYS = {"mean", "lerp", "method", "offset", "frame", "estimated", "note"}
+# Sizes (metres) of a person's marker cloud at its longest extent, standing, lying or
+# arms raised. The range spans less than 10x, so at most one of m / cm / mm fits.
+BODY_SIZE_M = (0.4, 3.0)
 
 
 def load(path, mapping=None, max_gap_s: float = MAX_GAP_S, *, units: str | None = None,
@@ -73,12 +79,18 @@ def _load(path: Path, mapping, max_gap_s, units, up_axis, rate_hz) -> Capture:
     n_markers, n_frames = points.shape[1], points.shape[2]
     if n_frames < 1 or n_markers < 1:
         raise StylemotionError("the C3D file has no marker frames", path=path)
+    if n_frames == 1:
+        raise StylemotionError("the C3D file has only one frame; a motion needs at least two "
+                               "(export the whole trial)", path=path)
     labels = list(c3d["parameters"]["POINT"]["LABELS"]["value"])
     labels = (labels + labels_from_params[len(labels):])[:n_markers]
     labels += [f"marker{k + 1}" for k in range(len(labels), n_markers)]
     xyz = np.ascontiguousarray(points.transpose(2, 1, 0))                  # (F, N, 3)
     residuals = np.asarray(c3d["data"]["meta_points"]["residuals"], dtype=float)
     valid = np.isfinite(xyz).all(axis=-1)
+    # Exactly (0, 0, 0) is how many exporters write "not seen" (residual 0, not -1); a
+    # real marker never sits exactly on the lab origin to the last bit.
+    valid &= ~(xyz == 0.0).all(axis=-1)
     if residuals.shape[-2:] == (n_markers, n_frames):
         valid &= ~(residuals.reshape(-1, n_markers, n_frames)[0].T < 0)
     try:
@@ -94,18 +106,30 @@ def _load(path: Path, mapping, max_gap_s, units, up_axis, rate_hz) -> Capture:
         by_name.setdefault(norm_name(label), k)
     spec, preset_name = _choose_mapping(mapping, by_name, labels, path)
 
-    # Units (POINT:UNITS), metres, z-up.
+    # Units (POINT:UNITS unless it makes no person), metres, z-up.
+    used = sorted({k for k in _required_markers(spec, by_name, path, labels)[1]})
+    xyz = np.where(valid[..., None], xyz, np.nan)
+    notes = []
     if units is None:
         try:
             unit_text = str(c3d["parameters"]["POINT"]["UNITS"]["value"][0])
         except (KeyError, IndexError, TypeError):
-            unit_text = "mm"
-        unit = normalise.unit_name(unit_text or "mm", path=path)
+            unit_text = ""
+        if unit_text and unit_text.strip().lower() not in normalise.UNIT_WORDS:
+            raise StylemotionError(
+                f"POINT:UNITS is '{unit_text[:20]}', not a length unit Stylemotion knows: give "
+                f"the file's unit with --units ({', '.join(normalise.UNITS)}; capture.units "
+                "in a project)", path=path)
+        declared = normalise.unit_name(unit_text or "mm", path=path)
+        unit, units_from, note = _plausible_unit(declared, _body_size(xyz[:, used]),
+                                                 bool(unit_text), path)
+        if note:
+            notes.append(note)
     else:
-        unit = normalise.unit_name(units, path=path)
+        unit = declared = normalise.unit_name(units, path=path)
+        units_from = "given"
     metres = normalise.UNITS[unit]
-    used = sorted({k for k in _required_markers(spec, by_name, path, labels)[1]})
-    xyz = np.where(valid[..., None], xyz * metres, np.nan)
+    xyz = xyz * metres
     normalise.check_finite(np.nan_to_num(xyz[:, used]), path=path, what="marker positions")
 
     if up_axis is None:
@@ -137,10 +161,12 @@ def _load(path: Path, mapping, max_gap_s, units, up_axis, rate_hz) -> Capture:
     all_known = known.all(axis=1)
     start, stop = _longest_run(all_known)
     if stop - start < 2:
+        # The CLI and projects have no gap-limit option: say what the user can do.
         raise StylemotionError(
-            "no two consecutive frames show every joint: too many gaps for the gap-fill limit "
-            f"({max_gap_s:g} s); raise max_gap_s or fill the gaps in the capture software",
-            path=path)
+            "no two consecutive frames show every joint: the marker gaps are longer than the "
+            f"gap-fill limit ({max_gap_s:g} s) throughout. Fill the gaps in the capture "
+            "software and export again (from Python, stylemotion.capture.load(path, "
+            "max_gap_s=...) sets the limit)", path=path)
     positions = joints[start:stop]
 
     foot = []
@@ -160,6 +186,8 @@ def _load(path: Path, mapping, max_gap_s, units, up_axis, rate_hz) -> Capture:
         "source_path": str(path),
         "source_format": "c3d",
         "units": unit,
+        "units_declared": declared,
+        "units_from": units_from,
         "metres_per_unit": metres,
         "up_axis": up,
         "up_axis_detected": up_detected,
@@ -173,9 +201,16 @@ def _load(path: Path, mapping, max_gap_s, units, up_axis, rate_hz) -> Capture:
         "file_frames": int(n_frames),
         "used_frames": [int(start), int(stop - 1)],
         "head_top": f"head joint + {float(spec.get('head_top_m', 0.10)):g} m",
+        "notes": notes,
     }
-    return normalise.finish(positions, source_rate, path=path, head_top=head_top,
-                            extra_foot_points=extra, metadata=metadata, rate_hz=rate_hz)
+    capture = normalise.finish(positions, source_rate, path=path, head_top=head_top,
+                               extra_foot_points=extra, metadata=metadata, rate_hz=rate_hz)
+    unit_origin = "given" if units_from == "given" else f"from {units_from}"
+    normalise.warn_height(capture, (
+        f"check the length unit ({unit}, {unit_origin}) and the up axis ({up}, "
+        f"{'detected' if up_detected else 'given'}); give --units or --up-axis "
+        "(capture.units / capture.up_axis in a project)"))
+    return capture
 
 
 # ---------------------------------------------------------------- mapping
@@ -325,6 +360,41 @@ def _markers_of(spec, joint, by_name, labels) -> list[str]:
 
 
 # ---------------------------------------------------------------- geometry
+
+def _body_size(xyz: np.ndarray) -> float:
+    """Median over frames of the marker cloud's longest extent, in file units (NaN: none)."""
+    with np.errstate(all="ignore"), _quiet():
+        extent = np.nanmax(xyz, axis=1) - np.nanmin(xyz, axis=1)          # (F, 3)
+        return float(np.nanmedian(np.nanmax(extent, axis=1)))
+
+
+def _plausible_unit(declared: str, size: float, labelled: bool, path) -> tuple[str, str, str]:
+    """(unit, where it came from, note) for markers whose cloud is ``size`` file units.
+
+    POINT:UNITS wins when it gives a person-sized cloud; exporters that write metres but
+    leave the "mm" label would otherwise make a 10 cm (or 1 km) performer without a word.
+    """
+    source = "POINT:UNITS" if labelled else "default (no POINT:UNITS)"
+    low, high = BODY_SIZE_M
+
+    def fits(u):
+        return low <= size * normalise.UNITS[u] <= high
+
+    if not np.isfinite(size) or size <= 0 or fits(declared):
+        return declared, source, ""       # nothing measurable: the later checks speak
+    said = f"POINT:UNITS says {declared}" if labelled else f"no POINT:UNITS (taken as {declared})"
+    for unit in ("m", "cm", "mm"):
+        if fits(unit):
+            return unit, "body size", (
+                f"{said}, but the markers would then span {size * normalise.UNITS[declared]:.3g} m "
+                f"(a person: {low:g} to {high:g} m); read as {unit} "
+                f"({size * normalise.UNITS[unit]:.2f} m). Give --units to override")
+    raise StylemotionError(
+        f"the markers span {size:.3g} {declared} ({size * normalise.UNITS[declared]:.3g} m) and "
+        f"{said}; in no length unit (m, cm, mm) is that the size of a person "
+        f"({low:g} to {high:g} m). Check the marker data in the capture software, or give "
+        "the unit with --units (capture.units in a project)", path=path)
+
 
 def _detect_up(xyz: np.ndarray) -> str:
     """The axis along which the body is tallest in most frames (the lab's vertical)."""

@@ -20,6 +20,7 @@ UNITS: dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254}
 _UNIT_ALIASES = {"in": "inch", "inches": "inch", "meter": "m", "meters": "m", "metre": "m",
                  "metres": "m", "centimeter": "cm", "centimeters": "cm", "millimeter": "mm",
                  "millimeters": "mm", "\"": "inch"}
+UNIT_WORDS = frozenset(UNITS) | frozenset(_UNIT_ALIASES)   # every spelling unit_name takes
 UP_AXES = ("x", "y", "z", "-x", "-y", "-z")
 
 # Seconds at the start of a capture used for the floor and the facing direction.
@@ -29,6 +30,8 @@ FACING_WINDOW_S = 0.25
 _TYPICAL_LENGTH_M = 1.5
 # Anything farther than this from the origin is a broken file, not a performance.
 MAX_COORDINATE_M = 1.0e4
+# Standing heights (metres) of people who dance: outside, the axis or unit is wrong.
+PLAUSIBLE_HEIGHT_M = (0.8, 2.6)
 
 FOOT_JOINTS = ("left_ankle", "left_toe", "right_ankle", "right_toe")
 
@@ -244,6 +247,22 @@ def finish(positions: np.ndarray, source_rate: float, *, path, orientations: np.
     })
     return Capture(positions=out_pos, rate_hz=rate_hz, joint_names=COMMON_JOINTS,
                    orientations=out_quat, metadata=meta)
+
+
+def warn_height(capture: Capture, hint: str) -> None:
+    """Note in the metadata when the performer is not a plausible standing height.
+
+    A warning, not an error: a child, a stilt walker or floor work are possible, but a
+    0.2 m performer is nearly always one lying down because the up axis is wrong.
+    """
+    height = capture.metadata["height_m"]
+    low, high = PLAUSIBLE_HEIGHT_M
+    if low <= height <= high:
+        return
+    warning = (f"the performer is {height:.2f} m tall at the most upright moment (a standing "
+               f"person is {low:g} to {high:g} m): {hint}")
+    capture.metadata["height_warning"] = warning
+    capture.metadata.setdefault("notes", []).append(warning)
 
 
 def snap_rate(rate: float) -> float:

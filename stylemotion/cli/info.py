@@ -34,8 +34,12 @@ def summary(capture) -> dict:
         "estimated": meta.get("estimated", {}),
         "height_m": meta.get("height_m"),
         "gaps_filled": meta.get("gaps_filled", []),
+        # What the reader changed or doubted (units read from the body size, ignored
+        # frame lines, an implausible height): the user must hear it, not find it later.
+        "notes": list(meta.get("notes", [])),
     }
-    for key in ("gaps_unfilled", "used_frames", "file_frames"):
+    for key in ("gaps_unfilled", "used_frames", "file_frames", "units_declared", "units_from",
+                "ignored_extra_frame_lines", "height_warning"):
         if key in meta:
             out[key] = meta[key]
     return out
@@ -61,7 +65,7 @@ def run(args) -> int:
         f"frames       {info['frames']} at {info['rate_hz']:g} Hz "
         f"(source: {info['source_frames']} at {info['source_rate_hz']:g} Hz)",
         f"duration     {info['duration_s']:.3f} s",
-        f"units        {info['units']}   up axis {info['up_axis']}",
+        f"units        {info['units']}{_units_origin(info)}   up axis {info['up_axis']}",
         f"height       {info['height_m']:.3f} m",
         f"preset       {info['preset']}",
         "joint map    " + "\n             ".join(
@@ -75,8 +79,18 @@ def run(args) -> int:
     if info.get("gaps_unfilled"):
         lines.append(f"gaps left    {len(info['gaps_unfilled'])} longer than the fill limit "
                      f"(capture cut to frames {info['used_frames'][0]}-{info['used_frames'][1]})")
+    warning = info.get("height_warning")
+    lines += [f"note         {note}" for note in info["notes"] if note != warning]
+    if warning:
+        lines.append(f"warning      {warning}")
     print("\n".join(lines))
     return 0
+
+
+def _units_origin(info) -> str:
+    if info.get("units_from") == "body size":
+        return f" (POINT:UNITS says {info['units_declared']}; read from the body size)"
+    return ""
 
 
 def _plain(value):
