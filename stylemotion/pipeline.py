@@ -69,6 +69,19 @@ def beats_argument(project, capture_duration_s: float):
     from stylemotion import beats as beats_mod
 
     b = project.beats
+    # what the project says against the capture it names: said with the field
+    if b.offset_s >= capture_duration_s and b.tempo_bpm is not None:
+        raise StylemotionError(
+            f"beats.offset_s: the first beat ({b.offset_s:g} s) is after the end of the "
+            f"capture ({capture_duration_s:.3g} s); set it to where the first beat falls",
+            path=project.path)
+    late = [i for i, k in enumerate(project.keyposes) if k.time_s > capture_duration_s + 1e-6]
+    if late:
+        raise StylemotionError(
+            f"keyposes[{late[0]}] at {project.keyposes[late[0]].time_s:g} s is after the end of "
+            f"the capture ({capture_duration_s:.3g} s)"
+            + (f", and {len(late) - 1} more" if len(late) > 1 else "")
+            + "; remove it or move it inside the capture", path=project.path)
     if b.times_s is not None:
         return beats_mod.from_list(b.times_s)
     if b.tempo_bpm is not None:

@@ -93,3 +93,23 @@ def test_imitate_style_needs_a_style_file(short_project):
     from stylemotion.project import load_project
     with pytest.raises(StylemotionError, match="no style file"):
         pipeline.imitate_style(load_project(short_project))
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda d: d["beats"].update(tempo_bpm=120.0, offset_s=500.0),
+     "beats.offset_s: the first beat (500 s) is after the end of the capture"),
+    (lambda d: d["keyposes"].append({"time_s": 999.0, "source": "manual", "locked": False}),
+     "at 999 s is after the end of the capture"),
+])
+def test_a_project_that_does_not_fit_its_capture_names_the_field(edit, message, short_project,
+                                                                  tmp_path, capsys):
+    document = json.loads(short_project.read_text())
+    edit(document)
+    path = tmp_path / "odd.smproj"
+    path.write_text(json.dumps(document))
+    capture = json.loads(short_project.read_text())["capture"]["path"]
+    (tmp_path / capture).write_bytes((short_project.parent / capture).read_bytes())
+    assert main(["generate", str(path), "-o", str(tmp_path / "x.csv")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "odd.smproj" in err
+    assert not (tmp_path / "x.csv").exists()
