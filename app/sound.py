@@ -127,7 +127,7 @@ class SoundPlayer:
         self._playing = False
         self._t_next = 0.0          # output time of the next sample handed to the device
         self._start_t = 0.0         # where playing started or was sought to
-        self._wall = 0.0            # perf_counter when the last block was handed over
+        self._wall = 0.0            # perf_counter when playing started or was sought
         self._blocks = 0
 
     @property
@@ -146,7 +146,6 @@ class SoundPlayer:
                 if self._playing:
                     block = self.track.render(self._t_next, n)
                     self._t_next += n / self.sr
-                    self._wall = time.perf_counter()
                     self._blocks += 1
                 else:
                     block = np.zeros(n, np.float32)
@@ -195,13 +194,16 @@ class SoundPlayer:
             self._playing = False
 
     def position_s(self) -> float:
-        """The output time being heard: the next block's time less the device buffer,
-        advanced in real time since that block was handed over (blocks come a period,
-        ~20 ms, apart), never before where playing started or was sought to."""
+        """The output time being heard: real time since playing started (or was sought
+        to) less the device buffer the first sample waited in, never past what the
+        device has been handed (a stalled device holds the picture too). Block times
+        are no clock: a device asks for blocks in bursts (miniaudio's null device ran
+        60 ms ahead under load)."""
         with self._lock:
             if not self._playing:
                 return self._t_next
-            heard = self._t_next - BUFFER_MS / 1000.0 + (time.perf_counter() - self._wall)
+            heard = (self._start_t + (time.perf_counter() - self._wall)
+                     - BUFFER_MS / 1000.0)
             return float(min(max(heard, self._start_t), self._t_next))
 
     def close(self) -> None:

@@ -45,6 +45,13 @@ DIRECT_AUDIO_SUFFIXES = {".wav", ".flac", ".ogg", ".oga", ".mp3", ".aiff", ".aif
 # Fewer beats than this over a whole file is no regular beat (a DC step gave 2 beats
 # and a tempo of 110 BPM)
 MIN_AUDIO_BEATS = 4
+# Pulse clarity: the onset envelope's strongest autocorrelation at a beat lag (0.25-2 s),
+# 1 for a metronome. Measured: clicks and drum kits 0.94-0.95, a waltz 0.90, syncopated
+# drums 0.59, a tune with a bass 0.29; white and pink noise 0.07-0.10, and drums under
+# that noise, where the tracker's beats were wrong (recall 0.1-0.2), 0.05-0.06. Below
+# this the beats found are likely noise: said as a warning (not refused: quiet,
+# rubato music can be that low and still be tracked).
+FAINT_PULSE = 0.12
 
 
 # --------------------------------------------------------------------------- Beats
@@ -868,11 +875,30 @@ def from_audio(path, bpm_hint: float | None = None, beats_per_bar: int = 4,
         raise StylemotionError(f"no regular beat found in the audio ({len(times)} beat(s) "
                                "in the whole file)", path=path)
     downbeat = _first_downbeat(y, sr, times, beats_per_bar)
+    clarity = pulse_clarity(oenv, sr / hop)
+    metadata = {"path": str(path), "duration_s": duration_s, "sr": sr, "passes": passes,
+                "bpm_hint": bpm_hint, "half_tempo_doubled": doubled,
+                "pulse_clarity": round(clarity, 4)}
+    if clarity < FAINT_PULSE:
+        metadata["warning"] = (
+            f"the beat is faint (pulse clarity {clarity:.2f}; music with a clear beat gives "
+            "0.3 or more, noise under 0.1): the beats found may be noise; check the grid "
+            "against the music, or give the beats as a list")
     report(1.0)
     return Beats(times, "audio", beats_per_bar=beats_per_bar, first_downbeat=downbeat,
-                 metadata={"path": str(path), "duration_s": duration_s, "sr": sr,
-                           "passes": passes, "bpm_hint": bpm_hint,
-                           "half_tempo_doubled": doubled})
+                 metadata=metadata)
+
+
+def pulse_clarity(onset_envelope: np.ndarray, frame_rate: float) -> float:
+    """The onset envelope's normalised autocorrelation at its strongest lag between
+    0.25 and 2 s (see FAINT_PULSE)."""
+    x = np.asarray(onset_envelope, float) - float(np.mean(onset_envelope))
+    lo, hi = int(0.25 * frame_rate), int(2.0 * frame_rate)
+    if len(x) <= hi or not np.any(x):
+        return 0.0
+    spectrum = np.fft.rfft(x, 2 * len(x))
+    ac = np.fft.irfft(spectrum * np.conj(spectrum))[:len(x)]
+    return float(ac[lo:hi + 1].max() / ac[0])
 
 
 def _median_smooth(x: np.ndarray, width: int) -> np.ndarray:

@@ -470,6 +470,25 @@ def test_from_audio_a_rest_keeps_its_place_in_the_grid(audio_dir, segments):
         assert bpm_det == pytest.approx(bpm_true, rel=0.02)
 
 
+def test_white_noise_is_tracked_with_a_warning_and_music_without(audio_dir, capsys):
+    # the tracker finds "beats" in anything with onsets; the pulse clarity (the onset
+    # envelope's autocorrelation at a beat lag) tells noise (0.07-0.10) from music
+    # with a beat (0.3 and more)
+    rng = np.random.default_rng(5)
+    noise = audio_dir / "noise.wav"
+    sf.write(noise, rng.normal(0.0, 0.3, 22050 * 15).astype(np.float32), 22050)
+    det = B.from_audio(noise)
+    assert det.metadata["pulse_clarity"] < B.FAINT_PULSE
+    assert "the beat is faint" in det.metadata["warning"]
+    clicks = audio_dir / "clear.wav"
+    B.synth_clicks(clicks, [(0.0, 100.0)], 15.0, kind="drums")
+    clear = B.from_audio(clicks)
+    assert clear.metadata["pulse_clarity"] > 0.5 and "warning" not in clear.metadata
+    from stylemotion.cli import main
+    assert main(["beats", str(noise)]) == 0
+    assert "warning" in capsys.readouterr().err
+
+
 # ------------------------------------------------------------------ CLI
 
 @pytest.fixture

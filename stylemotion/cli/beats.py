@@ -7,6 +7,7 @@ project's synthesised test audio.
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 from stylemotion.errors import StylemotionError
@@ -71,6 +72,8 @@ def run(args) -> int:
         beats = B.from_list(path, beats_per_bar=args.beats_per_bar)
     else:
         beats = B.from_audio(path, bpm_hint=args.bpm_hint, beats_per_bar=args.beats_per_bar)
+        if beats.metadata.get("warning"):
+            print(f"stylemotion: warning: {path}: {beats.metadata['warning']}", file=sys.stderr)
     if args.json:
         out = beats.to_dict()
         out["path"] = str(path)

@@ -85,6 +85,8 @@ def run(args) -> int:
         # the pipeline's cached stages: generate below reuses this choreography
         chor, _ = choreography_of(project)
         music = music_tempo(args.audio, chor.beats_s)
+        if music.warning:
+            print(f"stylemotion: warning: {music.path}: {music.warning}", file=sys.stderr)
         tempo = music.keypose_tempo_map(chor.keyposes_s, chor.duration_s)
     result = pipeline.generate(project, tempo=tempo, method=args.method)
     report = dict(result.report)

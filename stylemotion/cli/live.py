@@ -78,6 +78,8 @@ def audio_feed(path, chor) -> tuple[list[tuple[float, float]], dict]:
     from stylemotion.temporal.music import music_tempo
 
     music = music_tempo(path, chor.beats_s)
+    if music.warning:
+        print(f"stylemotion: warning: {music.path}: {music.warning}", file=sys.stderr)
     return music.feed, music.report()
 
 

@@ -58,6 +58,7 @@ class MusicTempo:
     # (its first entry sits on the first beat; that tempo holds from 0: music and
     # dance start together)
     music_beats_per_dance_beat: float = 1.0     # 2: half time, 0.5: double time
+    warning: str | None = None                  # the beat tracker's (a faint beat)
 
     def _ratio(self, bpm: float) -> float:
         return float(bpm) / self.music_beats_per_dance_beat / self.capture_bpm
@@ -108,7 +109,8 @@ class MusicTempo:
     def report(self) -> dict:
         return {"audio": self.path, "capture_bpm": round(self.capture_bpm, 4),
                 "music_tempo_map": [[round(t, 4), round(b, 4)] for t, b in self.bpm_map],
-                "music_beats_per_dance_beat": self.music_beats_per_dance_beat}
+                "music_beats_per_dance_beat": self.music_beats_per_dance_beat,
+                **({"music_warning": self.warning} if self.warning else {})}
 
 
 def music_tempo(path, beats_s) -> MusicTempo:
@@ -120,7 +122,8 @@ def music_tempo(path, beats_s) -> MusicTempo:
     music = beats_mod.from_audio(path)
     return MusicTempo(path=str(path), capture_bpm=bpm,
                       bpm_map=[(float(t), float(b)) for t, b in music.tempo_map()],
-                      music_beats_per_dance_beat=beats_per_dance_beat(music.tempo_bpm, bpm))
+                      music_beats_per_dance_beat=beats_per_dance_beat(music.tempo_bpm, bpm),
+                      warning=music.metadata.get("warning"))
 
 
 def beats_per_dance_beat(music_bpm: float, dance_bpm: float) -> float:
