@@ -297,6 +297,7 @@ def test_cli_on_a_bvh(tmp_path, folk, robots):
     assert set(data["tracking"]) >= {"left_ankle", "right_ankle", "pelvis", "left_hand"}
     assert data["tracking"]["left_ankle"]["position_rms_m"] < 0.01
     assert isinstance(data["faults"], list)
+    assert data["source"] == str(bvh)        # was null: the readers say source_path
 
 
 def test_cli_wrong_input_exits_2(tmp_path, folk, capsys):

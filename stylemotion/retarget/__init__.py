@@ -179,7 +179,8 @@ def retarget_with_details(capture, robot, progress=None, *,
     retargeting = Retargeting(targets, result, errors, elapsed)
     motion.metadata.update({
         "robot": robot.name,
-        "source": (capture.metadata or {}).get("source"),
+        "source": (capture.metadata or {}).get("source_path")
+                  or (capture.metadata or {}).get("source"),
         "contacts": {side: [[int(s), int(e)] for s, e in contacts.runs(c)]
                      for side, c in retargeting.contacts.items()},
         "scale": {"leg": targets.leg_scale, "arm": targets.arm_scale},

@@ -92,7 +92,8 @@ def check_capture(capture, robot) -> None:
             missing.append(joint)
         elif not np.isfinite(track).all():
             gaps.append(joint)
-    source = capture.metadata.get("source") if capture.metadata else None
+    meta = capture.metadata or {}
+    source = meta.get("source_path") or meta.get("source")
     if missing:
         raise StylemotionError(
             f"the capture has no track for {', '.join(missing)}, which retargeting to "
@@ -102,7 +103,8 @@ def check_capture(capture, robot) -> None:
             f"the capture has gaps (missing frames) in {', '.join(gaps)}: fill them on import",
             path=source)
     if capture.n_frames < 2:
-        raise StylemotionError("the capture has fewer than two frames", path=source)
+        raise StylemotionError(f"the capture has {capture.n_frames} frame(s); a motion needs "
+                               "at least two", path=source)
 
 
 def default_pos_of(robot, frame: str) -> np.ndarray:

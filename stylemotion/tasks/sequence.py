@@ -123,7 +123,8 @@ def analyse(capture, beats=None, robot_motion=None, params: AnalysisParams | Non
     if robot_motion is not None:
         upper = _bs.fit_robot_motion(robot_motion, _kp.beat_times(b),
                                      [k.time_s for k in kps], **p.spline)
-    meta = {"source": capture.metadata.get("source") or capture.metadata.get("path")}
+    meta = {"source": capture.metadata.get("source_path") or capture.metadata.get("source")
+            or capture.metadata.get("path")}
     return TaskSequence(rate_hz=capture.rate_hz, duration_s=capture.duration_s, beats=b,
                         lower=lower, middle=middle, keyposes=kps, upper=upper, speed=speed,
                         metadata={k: v for k, v in meta.items() if v is not None})
