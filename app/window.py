@@ -119,6 +119,7 @@ class MainWindow(QMainWindow):
         self._stretch_asked = set()     # tempi asked of the stretch job (once each)
         self.stretch_runner = JobRunner(self)
         self._sound_note = None         # why the preview plays silent, said once
+        self.capture_notes: list[str] = []   # the capture reader's notes on the shown result
 
         # views
         self.preview = PreviewWidget(self.render)
@@ -685,9 +686,16 @@ class MainWindow(QMainWindow):
         self.tempo_panel.set_source_bpm(getattr(generation.sequence, "tempo_bpm", None))
         report = generation.report
         remaining = sum(1 for f in report.get("faults", []) if not f.get("fixed", False))
-        self.status_label.setText(
-            f"generated in {data.compute_s:.2f} s: {data.duration_s:.2f} s of motion, "
-            f"{remaining} fault(s) remaining")
+        text = (f"generated in {data.compute_s:.2f} s: {data.duration_s:.2f} s of motion, "
+                f"{remaining} fault(s) remaining")
+        # what the capture reader changed or doubted (units, ignored frames, a performer
+        # of no plausible height), said with every result until the capture changes
+        self.capture_notes = list(report.get("capture_notes", []))
+        if self.capture_notes:
+            text += " — capture: " + self.capture_notes[0] + (
+                f" (+{len(self.capture_notes) - 1} more)" if len(self.capture_notes) > 1 else "")
+        self.status_label.setText(text)
+        self.status_label.setToolTip("\n".join(self.capture_notes))
         self.zmp_runner.request(zmp_job(data))
 
     def _zmp_ready(self, result):

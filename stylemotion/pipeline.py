@@ -229,6 +229,9 @@ class Pipeline:
         note = getattr(sequence.beats, "metadata", {}).get("assumed")
         if note:        # no tempo of its own: say the keyposes sit on an assumed grid
             report["beats_note"] = note
+        notes = (capture.metadata or {}).get("notes")
+        if notes:       # what the reader changed or doubted (units, ignored frames, height)
+            report["capture_notes"] = list(notes)
         report["timings_s"] = {k: round(v, 4) for k, v in timings.items()}
         report_progress(1.0, "done")
         return Generation(motion=result.motion, report=report, capture=capture,

@@ -113,3 +113,21 @@ def test_a_project_that_does_not_fit_its_capture_names_the_field(edit, message, 
     err = capsys.readouterr().err
     assert message in err and "odd.smproj" in err
     assert not (tmp_path / "x.csv").exists()
+
+
+def test_the_capture_readers_notes_reach_the_report_and_the_user(short_project, tmp_path,
+                                                                capsys):
+    # a BVH with more motion lines than its header counts: the reader ignores them and
+    # says so; the generate report and the CLI pass it on (the app's status bar too)
+    document = json.loads(short_project.read_text())
+    capture = short_project.parent / document["capture"]["path"]
+    lines = capture.read_text().rstrip("\n").split("\n")
+    (tmp_path / "extra.bvh").write_text("\n".join(lines + lines[-3:]) + "\n")
+    document["capture"]["path"] = "extra.bvh"
+    path = tmp_path / "extra.smproj"
+    path.write_text(json.dumps(document))
+    report = pipeline.generate(pipeline.project_from_input(path)).report
+    assert any("3 motion lines after" in n for n in report["capture_notes"])
+    assert main(["generate", str(path), "-o", str(tmp_path / "x.csv"),
+                 "--allow-faults"]) == 0
+    assert "note: " in capsys.readouterr().err

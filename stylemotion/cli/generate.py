@@ -93,6 +93,8 @@ def run(args) -> int:
     if music is not None:
         report.update(music.report())
     report["compute_s"] = round(time.perf_counter() - started, 4)
+    for note in report.get("capture_notes", []):
+        print(f"stylemotion: note: {args.input}: {note}", file=sys.stderr)
     refusal = check_faults(report, args.allow_faults)
     if args.report:
         write_report(report, args.report)

@@ -34,6 +34,9 @@ def run(args) -> int:
     check_rate(args.rate, "--rate")
     robot = load_robot(args.robot)
     capture = load(args.capture)
+    notes = list((capture.metadata or {}).get("notes", []))
+    for note in notes:          # the reader's doubts are heard before a long run
+        print(f"stylemotion: note: {args.capture}: {note}", file=sys.stderr)
 
     def progress(done, total):
         if not args.quiet and sys.stderr.isatty():
@@ -44,6 +47,8 @@ def run(args) -> int:
         print(file=sys.stderr)
     write_csv(motion, args.output, rate_hz=args.rate)
     report = build_report(motion, robot, details)
+    if notes:
+        report["capture_notes"] = notes
     if args.report:
         with atomic_write(args.report, "w", encoding="utf-8") as handle:
             json.dump(report, handle, indent=2)
