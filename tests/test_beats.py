@@ -352,10 +352,15 @@ CHANGING = [
 def test_from_audio_tempo_steps(audio_dir, kind, segments, ext):
     path = audio_dir / f"{kind}_step_{len(segments)}_{segments[0][1]:g}.{ext}"
     truth = B.synth_clicks(path, segments, 30.0, kind=kind, offset_s=0.45)
-    det = B.from_audio(path)
+    _check_tempo_steps(B.from_audio(path), segments, truth)
+
+
+def _check_tempo_steps(det, segments, truth):
+    """The done-when figures: one tempo-map segment per true one, each change within one
+    beat, each tempo within 2 %, >= 95 % of the beats within 30 ms both ways."""
     tm = det.tempo_map()
-    assert len(tm) == len(segments)
-    for (t_true, bpm_true), (t_det, bpm_det), prev in zip(segments[1:], tm[1:], segments):
+    assert len(tm) == len(segments), tm
+    for (t_true, bpm_true), (t_det, _), prev in zip(segments[1:], tm[1:], segments):
         assert abs(t_det - t_true) < 60.0 / max(bpm_true, prev[1])      # within one beat
     for (_, bpm_true), (_, bpm_det) in zip(segments, tm):
         assert bpm_det == pytest.approx(bpm_true, rel=0.02)
@@ -414,15 +419,7 @@ FAST = [
 def test_from_audio_fast_tempi_without_a_hint(audio_dir, kind, segments):
     path = audio_dir / f"fast_{kind}_{segments[0][1]:g}_{len(segments)}.wav"
     truth = B.synth_clicks(path, segments, 28.0, kind=kind, offset_s=0.45)
-    det = B.from_audio(path)
-    tm = det.tempo_map()
-    assert len(tm) == len(segments), tm
-    for (t_true, bpm_true), (t_det, _), prev in zip(segments[1:], tm[1:], segments):
-        assert abs(t_det - t_true) < 60.0 / max(bpm_true, prev[1])      # within one beat
-    for (_, bpm_true), (_, bpm_det) in zip(segments, tm):
-        assert bpm_det == pytest.approx(bpm_true, rel=0.02)
-    recall, precision = _beat_figures(det, truth)
-    assert recall >= 0.95 and precision >= 0.95
+    _check_tempo_steps(B.from_audio(path), segments, truth)
 
 
 def test_from_audio_keeps_clicks_at_normal_tempi_undoubled(audio_dir):
