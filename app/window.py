@@ -770,7 +770,8 @@ class MainWindow(QMainWindow):
             key = round(ratio, 9)
             if key in self._stretched:          # one tempo: the stretched music, as is
                 music, to_src = self._stretched[key], None
-            elif key not in self._stretch_asked:
+            elif key not in self._stretch_asked and self.draft is None:
+                # (not for a draft: a spin-box drag would start a stretch per tick)
                 self._stretch_asked.add(key)
                 path = self._music_path
                 self.stretch_runner.request(
