@@ -475,6 +475,8 @@ class MainWindow(QMainWindow):
 
     # ------------------------------------------------------------------ document changes
     def _doc_changed(self, what: str):
+        if what in ("beats", "all") and self.sound.playing:
+            self._load_music()          # new music while playing: it plays once read
         # a tempo edit's draft draws the keyposes at its own timing: once, there
         drafting = what == "tempo" and self.view is not None and self.project.capture is not None
         self._refresh_all("tempo-draft" if drafting else what)
