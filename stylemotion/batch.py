@@ -239,6 +239,9 @@ def plan_batch(patterns, outdir, *, tempos=None, robots=None, formats=None,
 
     formats = parse_formats(formats) if formats else None
     _check_tempos(tempos)
+    _check_robots(robots)
+    if Path(outdir).exists() and not Path(outdir).is_dir():
+        raise StylemotionError(f"-o {outdir} is a file: batch export writes into a folder")
     from stylemotion.export.csv_motion import check_rate
     check_rate(rate_hz)
     outdir = Path(outdir)
@@ -311,10 +314,21 @@ def plan_batch(patterns, outdir, *, tempos=None, robots=None, formats=None,
 
 
 def _check_tempos(tempos) -> None:
+    from stylemotion.temporal.timeline import check_tempo
     for tempo in tempos or []:
         if isinstance(tempo, bool) or not isinstance(tempo, (int, float)) or not tempo > 0:
             raise StylemotionError(f"a tempo is a positive ratio (1.2 = 20 % faster), "
                                    f"not {tempo!r}")
+        check_tempo(tempo)          # before any job runs, not once per job
+
+
+def _check_robots(robots) -> None:
+    from stylemotion.robot.config import available_robots
+    known = available_robots()
+    for robot in robots or []:
+        if robot not in known and not Path(robot).is_file():
+            raise StylemotionError(f"unknown robot '{robot}': use one of {', '.join(known)} or "
+                                   "a path to a robot.toml")
 
 
 def _size(path) -> float:

@@ -348,6 +348,12 @@ def from_tempo_map(segments: Sequence[tuple[float, float]], duration_s: float,
         raise StylemotionError("tempo map times must increase", where=where)
     offset_s = float(offset_s)
     duration_s = float(duration_s)
+    # the first beat within the piece, or at most as long before it as the piece lasts
+    # (an offset of -1e9 s asked for 12 GB of beats; NaN failed in numpy)
+    if not math.isfinite(offset_s) or (math.isfinite(duration_s)
+                                       and offset_s < -max(duration_s, 60.0)):
+        raise StylemotionError(f"the first beat's time {offset_s:g} s is not a time within "
+                               f"the piece (0 .. {duration_s:g} s)", where=where)
     if not math.isfinite(duration_s) or duration_s <= offset_s:
         raise StylemotionError(f"duration {duration_s:g} s must be after the first beat "
                                f"({offset_s:g} s)", where=where)

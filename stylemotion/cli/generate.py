@@ -75,6 +75,10 @@ def run(args) -> int:
                                    f"e.g. {Path(path) / example}")
     formats = formats_for(args.output, args.format)
     check_rate(args.rate, "--rate")
+    from stylemotion.export import output_paths
+    from stylemotion.export.atomic import check_outputs
+    check_outputs({"-o": output_paths(args.output.with_suffix(""), formats),
+                   "--report": args.report}, inputs=[args.input, args.audio])
     project = pipeline.project_from_input(args.input, robot=args.robot)
     started = time.perf_counter()
     tempo, music = args.tempo, None

@@ -69,6 +69,11 @@ def parse_schedule(text: str) -> list[tuple[int, float]]:
         if k < 0 or not s > 0:
             raise StylemotionError(f"schedule entry {k}:{s}: the keypose index must be >= 0 "
                                    "and the tempo a positive ratio")
+    seen = [k for k, _ in entries]
+    twice = sorted({k for k in seen if seen.count(k) > 1})
+    if twice:
+        raise StylemotionError(f"the schedule gives keypose {twice[0]} more than one tempo; "
+                               "give each keypose once")
     return sorted(entries)
 
 
@@ -91,18 +96,22 @@ def run(args) -> int:
     from stylemotion.temporal.live import LiveSession
     from stylemotion.temporal.online import OnlineGenerator, schedule_tempo
 
+    from stylemotion.export.atomic import check_outputs
+
+    check_outputs({"-o": args.output, "--report": args.report},
+                  inputs=[args.input, args.audio])
     project = pipeline.project_from_input(args.input, robot=args.robot)
     started = time.perf_counter()
     gen = OnlineGenerator(project, project.robot, max_change=args.max_change,
                           window=args.window)
     extra = {}
     if args.audio is not None:
-        if args.schedule:
+        if args.schedule is not None:
             raise StylemotionError("give --schedule or --audio, not both")
         feed, extra = audio_feed(args.audio, gen.chor)
         motion = LiveSession(gen, feed, initial_tempo=feed[0][1]).run()
     else:
-        if args.schedule:
+        if args.schedule is not None:       # "" is an empty schedule, said so
             schedule = parse_schedule(args.schedule)
         elif project.tempo_map:
             schedule = [(s.first_keypose, s.tempo) for s in project.tempo_map]

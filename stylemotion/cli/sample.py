@@ -55,6 +55,11 @@ def _check_output(path: Path, suffix: str) -> None:
         raise StylemotionError(f"the output must be a {suffix} file", path=path)
 
 
+def _check_seed(seed: int) -> None:
+    if seed < 0:
+        raise StylemotionError(f"--seed must be a whole number of at least 0, not {seed}")
+
+
 def run_folk_dance(args) -> int:
     from stylemotion.capture.bvh_write import save_bvh
     from stylemotion.export.atomic import atomic_write
@@ -64,9 +69,16 @@ def run_folk_dance(args) -> int:
         raise StylemotionError(f"--bpm must be between 60 and 140, not {args.bpm:g}")
     if not 1 <= args.cycles <= 64:
         raise StylemotionError(f"--cycles must be between 1 and 64, not {args.cycles}")
+    _check_seed(args.seed)
     out = Path(args.output)
     _check_output(out, ".bvh")
     truth_path = Path(args.truth) if args.truth else out.with_name(out.stem + ".truth.json")
+    # every output checked before the first is written (a bad --project left the BVH
+    # and the truth behind)
+    if args.project:
+        _check_output(Path(args.project), ".smproj")
+    from stylemotion.export.atomic import check_outputs
+    check_outputs({"-o": out, "--truth": truth_path, "--project": args.project})
     sample = folk_dance(args.bpm, args.cycles, args.seed)
     save_bvh(sample.capture, out)
     truth = sample.truth.to_dict()
@@ -111,6 +123,7 @@ def run_ring_toss(args) -> int:
 
     if not 1 <= args.n <= 500:
         raise StylemotionError(f"-n must be between 1 and 500, not {args.n}")
+    _check_seed(args.seed)
     folder = Path(args.output)
     if folder.exists() and not folder.is_dir():
         raise StylemotionError("the output for ring-toss must be a folder", path=folder)

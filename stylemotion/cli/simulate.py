@@ -47,6 +47,8 @@ def run(args) -> int:
     fraction = FALL_HEIGHT_FRACTION if args.fall_height is None else args.fall_height
     if not 0.0 < fraction < 1.0:
         raise StylemotionError(f"--fall-height must be between 0 and 1, not {fraction}")
+    from stylemotion.export.atomic import check_outputs
+    check_outputs({"--report": args.report}, inputs=[args.motion])
     motion = read_csv(args.motion)
     robot = load_robot(args.robot)
     try:

@@ -26,11 +26,36 @@ def writable_path(path) -> Path:
     return path
 
 
+def check_outputs(outputs: dict, inputs=()) -> None:
+    """StylemotionError when an output file (option -> path, or -> list of paths) is one
+    of the ``inputs`` or another output: ``generate dance.bvh -o dance.bvh`` replaced the
+    capture with the robot's BVH, ``--report`` equal to ``-o`` lost one of the two."""
+    def key(p):
+        return os.path.normcase(os.path.realpath(p))
+
+    taken = {key(p): str(p) for p in inputs if p is not None}
+    written = {}
+    for option, paths in outputs.items():
+        for p in ([paths] if isinstance(paths, (str, os.PathLike)) else paths or []):
+            k = key(p)
+            if k in taken:
+                raise StylemotionError(f"{option} {p} is an input of this command: writing it "
+                                       "would destroy it; give another file name")
+            if k in written and written[k] != option:
+                raise StylemotionError(f"{option} and {written[k]} name the same file ({p}): "
+                                       "one would overwrite the other")
+            written[k] = option
+
+
 @contextlib.contextmanager
 def atomic_write(path, mode: str = "w", **open_kwargs):
     """Write to a temporary file in the same folder, fsync, then rename over ``path``."""
     path = writable_path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as error:    # a read-only file system, a full disk, /proc
+        raise StylemotionError(f"cannot write {path}: {error.strerror or error}; "
+                               "choose another folder") from None
     # mkstemp makes the file 0600; give it the mode an ordinary open() would have.
     umask = os.umask(0)
     os.umask(umask)

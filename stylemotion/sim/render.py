@@ -37,6 +37,8 @@ POLYGON_RGBA = (0.1, 0.85, 0.2, 1.0)
 VIDEO_SUFFIXES = (".mp4", ".gif", ".mkv", ".webm", ".avi", ".mov")
 
 
+MAX_VIDEO_FPS = 240.0
+
 def parse_size(text: str) -> tuple[int, int]:
     """'640x480' -> (640, 480), with a message a person can act on."""
     try:
@@ -177,7 +179,8 @@ class Renderer:
 
 def frame_indices(motion: RobotMotion, times) -> np.ndarray:
     times = np.atleast_1d(np.asarray(times, float))
-    if np.any(times < -1e-9) or np.any(times > motion.duration_s + 1e-9):
+    if not np.all(np.isfinite(times)) or np.any(times < -1e-9) \
+            or np.any(times > motion.duration_s + 1e-9):
         raise StylemotionError(
             f"time outside the motion: it lasts {motion.duration_s:.3f} s (0 .. "
             f"{motion.duration_s:.3f})")
@@ -247,8 +250,11 @@ def render_video(motion: RobotMotion, robot, path, *, fps: float = 30.0,
     if suffix not in VIDEO_SUFFIXES:
         raise StylemotionError(f"a video file must end in one of {', '.join(VIDEO_SUFFIXES)}",
                                path=path)
-    if fps <= 0:
-        raise StylemotionError(f"frames per second must be positive, not {fps}")
+    # a video player shows at most a few hundred frames per second (--fps 1e9 asked for
+    # 10 GB of frame times; NaN failed in numpy)
+    if not 0 < fps <= MAX_VIDEO_FPS:
+        raise StylemotionError(f"frames per second must be between 0 and {MAX_VIDEO_FPS:g}, "
+                               f"not {fps}")
     end_s = motion.duration_s if end_s is None else float(end_s)
     if end_s < start_s:
         raise StylemotionError(f"the video ends ({end_s} s) before it starts ({start_s} s)")

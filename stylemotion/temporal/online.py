@@ -222,6 +222,9 @@ class OnlineGenerator:
     def __init__(self, project=None, robot=None, *, choreography=None, pipeline=None,
                  method: str = "styles", max_change: float = 0.5, cache: dict | None = None,
                  window: bool = False):
+        if not 0.0 < float(max_change) < float("inf"):     # NaN fails too: no check at all
+            raise StylemotionError(f"the largest tempo change between segments must be a "
+                                   f"positive fraction (0.5: +-50 %), not {max_change}")
         if choreography is None:
             if project is None:
                 raise StylemotionError("OnlineGenerator needs a project or a choreography")

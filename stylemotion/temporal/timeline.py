@@ -21,6 +21,18 @@ from stylemotion import defaults
 from stylemotion.errors import StylemotionError
 
 
+TEMPO_RANGE = (0.1, 10.0)      # ratios to the source tempo a plan is made for
+
+
+def check_tempo(s) -> float:
+    """``s`` as a tempo ratio inside TEMPO_RANGE, else StylemotionError."""
+    lo, hi = TEMPO_RANGE
+    if not (lo <= s <= hi) or not np.isfinite(s):
+        raise StylemotionError(f"tempo {s} is outside {lo:g} .. {hi:g} (a ratio to the source "
+                               "tempo: 1.0 keeps it, 2.0 is twice as fast)")
+    return float(s)
+
+
 def segment_tempi(n_keyposes: int, tempo) -> np.ndarray:
     """Tempo of each of the n_keyposes + 1 segments (before the first keypose, between
     keyposes, after the last). ``tempo``: a float or [(first_keypose_index, s), ...]."""
@@ -35,9 +47,7 @@ def segment_tempi(n_keyposes: int, tempo) -> np.ndarray:
         if not entries:
             raise StylemotionError("the tempo map is empty")
     for _, s in entries:
-        if not (0.1 <= s <= 10.0) or not np.isfinite(s):
-            raise StylemotionError(f"tempo {s} is outside 0.1 .. 10 (a ratio to the source "
-                                   "tempo: 1.0 keeps it, 2.0 is twice as fast)")
+        check_tempo(s)
     out = np.empty(n_keyposes + 1)
     for seg in range(n_keyposes + 1):
         first_kp = seg - 1          # segment seg starts at keypose seg - 1

@@ -1,0 +1,90 @@
+"""The CLI's guards against options and outputs that destroyed files, blew up memory or
+hung (found by an adversarial campaign, 2026-12-21): each refused with exit 2 and a
+message naming the option, the input left byte for byte as it was, no output written."""
+from __future__ import annotations
+
+import hashlib
+
+import pytest
+
+from stylemotion.capture.bvh_write import save_bvh
+from stylemotion.cli import main
+from stylemotion.samples import folk_dance
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    return save_bvh(folk_dance(bpm=120, cycles=1, seed=4).capture,
+                    tmp_path_factory.mktemp("guards") / "dance.bvh")
+
+
+def _digest(path):
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@pytest.mark.parametrize("argv, message", [
+    # an output onto the input replaced the capture with the robot's BVH / CSV
+    (["generate", "{capture}", "-o", "{capture}"], "-o {capture} is an input"),
+    (["live", "{capture}", "-o", "{capture}"], "-o {capture} is an input"),
+    # --report onto -o lost one of the two
+    (["generate", "{capture}", "-o", "{tmp}/x.csv", "--report", "{tmp}/x.csv"],
+     "name the same file"),
+    (["live", "{capture}", "-o", "{tmp}/x.csv", "--report", "{tmp}/x.csv"],
+     "name the same file"),
+    # NaN turned the tempo-change check off; a keypose given twice kept the last
+    (["live", "{capture}", "--max-change", "nan", "-o", "{tmp}/x.csv"], "positive fraction"),
+    (["live", "{capture}", "--schedule", "0:1,0:1.2", "-o", "{tmp}/x.csv"],
+     "keypose 0 more than one tempo"),
+    (["live", "{capture}", "--schedule=", "-o", "{tmp}/x.csv"], "the schedule is empty"),
+    # an offset of -1e9 s asked for 12 GB of beats; NaN failed in numpy
+    (["analyse", "{capture}", "--bpm", "100", "--offset=-1e9"], "not a time within"),
+    (["analyse", "{capture}", "--bpm", "100", "--offset", "nan"], "not a time within"),
+    # a bad --project left the BVH and the truth behind
+    (["sample", "folk-dance", "--cycles", "1", "-o", "{tmp}/x.bvh", "--project",
+      "{tmp}/x.bvh"], "must be a .smproj"),
+    (["sample", "folk-dance", "--seed=-1", "-o", "{tmp}/x.bvh"], "--seed"),
+    # batch ran every job before saying the tempo, robot or folder was wrong
+    (["batch", "{capture}", "-o", "{tmp}/out", "--tempos", "0.01"], "outside 0.1 .. 10"),
+    (["batch", "{capture}", "-o", "{tmp}/out", "--robots", "talos,nao"], "unknown robot 'nao'"),
+])
+def test_a_guarded_option_is_refused_before_any_file_is_touched(argv, message, capture,
+                                                                  tmp_path, capsys):
+    before = _digest(capture)
+    argv = [a.replace("{capture}", str(capture)).replace("{tmp}", str(tmp_path)) for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message.replace("{capture}", str(capture)) in err, err
+    assert _digest(capture) == before
+    assert not list(tmp_path.iterdir())           # nothing written, not even a part
+
+
+def test_render_and_simulate_guards(tmp_path, capsys):
+    import numpy as np
+
+    from stylemotion.export import write_csv
+    from stylemotion.motion import RobotMotion
+    from stylemotion.robot import load_robot
+    robot = load_robot("talos")
+    n = 40
+    motion = RobotMotion(rate_hz=120.0, base_pos=np.tile([0, 0, 1.0], (n, 1)),
+                         base_quat=np.tile([1.0, 0, 0, 0], (n, 1)),
+                         joint_names=robot.joint_names, q=np.tile(robot.default_q, (n, 1)))
+    csv = write_csv(motion, tmp_path / "m.csv")
+    before = _digest(csv)
+    # --fps 1e9 asked for 10 GB of frame times; NaN failed in numpy; --time nan drew frame 0
+    for argv, message in ((["render", str(csv), "--fps", "1e9", "--video", str(tmp_path / "v.mp4")],
+                           "frames per second"),
+                          (["render", str(csv), "--fps", "nan", "--video", str(tmp_path / "v.mp4")],
+                           "frames per second"),
+                          (["render", str(csv), "--time", "nan", "-o", str(tmp_path / "s.png")],
+                           "time outside the motion"),
+                          (["simulate", str(csv), "--report", str(csv)], "is an input")):
+        assert main(argv + ["--robot", "talos"]) == 2
+        assert message in capsys.readouterr().err
+    assert _digest(csv) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.csv"]
+
+
+def test_an_unwritable_folder_is_said_not_a_traceback(capture, capsys):
+    assert main(["retarget", str(capture), "-o", "/proc/stylemotion-test.csv"]) == 2
+    assert "cannot write /proc/stylemotion-test.csv" in capsys.readouterr().err
