@@ -43,6 +43,8 @@ def _digest(path):
     (["sample", "folk-dance", "--cycles", "1", "-o", "{tmp}/x.bvh", "--project",
       "{tmp}/x.bvh"], "must be a .smproj"),
     (["sample", "folk-dance", "--seed=-1", "-o", "{tmp}/x.bvh"], "--seed"),
+    # a beat list for another take was taken: 0 keyposes, no word
+    (["analyse", "{capture}", "--beats", "{beyond}"], "0 beat(s) inside the capture"),
     # batch ran every job before saying the tempo, robot or folder was wrong
     (["batch", "{capture}", "-o", "{tmp}/out", "--tempos", "0.01"], "outside 0.1 .. 10"),
     (["batch", "{capture}", "-o", "{tmp}/out", "--robots", "talos,nao"], "unknown robot 'nao'"),
@@ -50,7 +52,10 @@ def _digest(path):
 def test_a_guarded_option_is_refused_before_any_file_is_touched(argv, message, capture,
                                                                   tmp_path, capsys):
     before = _digest(capture)
-    argv = [a.replace("{capture}", str(capture)).replace("{tmp}", str(tmp_path)) for a in argv]
+    beyond = capture.parent / "beyond.txt"
+    beyond.write_text("\n".join(f"{100 + 0.5 * k:g}" for k in range(30)) + "\n")
+    argv = [a.replace("{capture}", str(capture)).replace("{tmp}", str(tmp_path))
+            .replace("{beyond}", str(beyond)) for a in argv]
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert message.replace("{capture}", str(capture)) in err, err

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from stylemotion.errors import StylemotionError
 from stylemotion.tasks import bsplines as _bs
 from stylemotion.tasks import keyposes as _kp
 from stylemotion.tasks.squats import MiddleBody, SquatParams, detect_squats
@@ -113,6 +114,13 @@ def analyse(capture, beats=None, robot_motion=None, params: AnalysisParams | Non
     middle = detect_squats(capture, p.squats, exclude=exclude, support=support)
     speed = _kp.body_speed(capture, p.keyposes.smooth_sigma_s)
     b = _kp.resolve_beats(beats, capture, speed)
+    inside = (np.asarray(b.times_s) >= -1e-9) & (np.asarray(b.times_s) <= capture.duration_s + 1e-9)
+    if len(b.times_s) and inside.sum() < 2:
+        # a beat list for another take (or in other units) found no keypose and said nothing
+        raise StylemotionError(
+            f"the beat grid ({len(b.times_s)} beats, {b.times_s[0]:g} .. {b.times_s[-1]:g} s) has "
+            f"{int(inside.sum())} beat(s) inside the capture (0 .. {capture.duration_s:.3g} s): "
+            "is it this capture's, in seconds from its start?")
     # The project's keyposes are the choreographer's: used as they are. Detection runs
     # only when there are none (re-detection is an explicit edit: replace_detected).
     if keyposes:
