@@ -93,3 +93,13 @@ def test_render_and_simulate_guards(tmp_path, capsys):
 def test_an_unwritable_folder_is_said_not_a_traceback(capture, capsys):
     assert main(["retarget", str(capture), "-o", "/proc/stylemotion-test.csv"]) == 2
     assert "cannot write /proc/stylemotion-test.csv" in capsys.readouterr().err
+
+
+def test_generate_keeps_a_dotted_output_name(capture, tmp_path):
+    # the suffix was replaced whatever it was: -o dance_tempo1.2 wrote dance_tempo1.csv
+    assert main(["generate", str(capture), "--tempo", "1.2", "--allow-faults", "-o",
+                 str(tmp_path / "dance_tempo1.2")]) == 0
+    assert [p.name for p in tmp_path.iterdir()] == ["dance_tempo1.2.csv"]
+    assert main(["generate", str(capture), "--allow-faults", "-o",
+                 str(tmp_path / "again.seq")]) == 0
+    assert (tmp_path / "again.seq").exists() and not (tmp_path / "again.seq.seq").exists()

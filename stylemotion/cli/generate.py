@@ -45,6 +45,15 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+def output_stem(output: Path) -> Path:
+    """The stem the formats' extensions are put on: ``output`` without a format's
+    extension, else as given (-o dance_tempo1.2 wrote dance_tempo1.csv)."""
+    from stylemotion.export import FORMATS
+
+    known = {ext for info in FORMATS.values() for ext in info.extensions}
+    return output.with_suffix("") if output.suffix.lower() in known else output
+
+
 def formats_for(output: Path, text: str | None) -> list[str]:
     from stylemotion.export import FORMATS, parse_formats
 
@@ -77,7 +86,7 @@ def run(args) -> int:
     check_rate(args.rate, "--rate")
     from stylemotion.export import output_paths
     from stylemotion.export.atomic import check_outputs
-    check_outputs({"-o": output_paths(args.output.with_suffix(""), formats),
+    check_outputs({"-o": output_paths(output_stem(args.output), formats),
                    "--report": args.report}, inputs=[args.input, args.audio])
     project = pipeline.project_from_input(args.input, robot=args.robot)
     started = time.perf_counter()
@@ -105,7 +114,7 @@ def run(args) -> int:
     if refusal:
         print(f"stylemotion: {refusal}", file=sys.stderr)
         return 1
-    stem = args.output.with_suffix("")
+    stem = output_stem(args.output)
     written = export(result.motion, result.robot, stem, formats, rate_hz=args.rate)
     print(f"{', '.join(str(p) for p in written)}: tempo {_tempo_text(report.get('tempo'))}, "
           f"max angle ratio {report.get('max_angle_ratio', float('nan')):.3f}, "
