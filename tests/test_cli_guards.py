@@ -103,3 +103,23 @@ def test_generate_keeps_a_dotted_output_name(capture, tmp_path):
     assert main(["generate", str(capture), "--allow-faults", "-o",
                  str(tmp_path / "again.seq")]) == 0
     assert (tmp_path / "again.seq").exists() and not (tmp_path / "again.seq.seq").exists()
+
+
+def test_style_commands_do_not_write_over_their_inputs(tmp_path, capsys):
+    # style imitate A.json -o A.json replaced the style with CSV; extract onto a demo
+    from stylemotion.capture.bvh_write import save_bvh
+    from stylemotion.samples import ring_toss
+    demos = [save_bvh(c, tmp_path / f"throw_{k}.bvh") for k, c in enumerate(ring_toss("A", 3, 0))]
+    style = tmp_path / "A.json"
+    assert main(["style", "extract", *map(str, demos), "--task", "ringtoss", "-o", str(style)]) == 0
+    before = {p: _digest(p) for p in [style, *demos]}
+    for argv in (["style", "extract", *map(str, demos), "--task", "ringtoss", "-o", str(demos[0])],
+                 ["style", "imitate", str(style), "-o", str(style)],
+                 ["style", "imitate", str(style), "-o", str(tmp_path / "m.csv"), "--report",
+                  str(tmp_path / "m.csv")],
+                 ["style", "blend", str(style), str(style), "--weight", "0.5", "-o", str(style)]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert "is an input" in err or "name the same file" in err, err
+    assert {p: _digest(p) for p in before} == before
+    assert not (tmp_path / "m.csv").exists()

@@ -92,3 +92,79 @@ def test_drag_shortens_the_flight():
     dragged = landing(p, v, drag=0.05)
     assert dragged[0] < free[0] - 0.02
     assert abs(landing(p, v, drag=1e-9)[0] - free[0]) < 1e-3   # the ODE agrees with the closed form
+
+
+@pytest.fixture(scope="module")
+def style_file(tmp_path_factory):
+    from stylemotion.spatial.style import extract_style
+    from stylemotion.spatial.taskmodel import track_from_capture
+    style = extract_style("ringtoss", [track_from_capture(c)
+                                       for c in samples.ring_toss("A", 6, seed=0)], "A")
+    return style.save(tmp_path_factory.mktemp("style") / "A.json")
+
+
+@pytest.mark.parametrize("option, value, message", [
+    ("--drag", "nan", "the air drag must be between 0 and 10"),   # NaN: the flight never ended
+    ("--drag", "inf", "the air drag must be between 0 and 10"),
+    ("--drag", "1e6", "the air drag must be between 0 and 10"),   # ran for minutes
+    ("--drag", "-1", "the air drag must be between 0 and 10"),
+    ("--lambda-ring", "nan", "must be finite"),
+    ("--lambda-ring", "inf", "must be finite"),
+    ("--lambda-limits", "nan", "must be finite"),
+    ("--goal", "nan", "goal distance must be a positive number"),
+    ("--goal", "0", "goal distance must be a positive number"),
+    ("--goal", "-2", "goal distance must be a positive number"),
+])
+def test_imitate_refuses_a_meaningless_option(option, value, message, style_file, tmp_path,
+                                              capsys):
+    from stylemotion.cli import main
+    out = tmp_path / "x.csv"
+    assert main(["style", "imitate", str(style_file), option, value, "-o", str(out)]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_drag_is_bounded_in_the_api():
+    from stylemotion.errors import StylemotionError
+    from stylemotion.spatial.ballistic import MAX_DRAG_PER_M, check_drag
+    assert check_drag(0) == 0.0 and check_drag(MAX_DRAG_PER_M) == MAX_DRAG_PER_M
+    for bad in (float("nan"), float("inf"), -0.1, MAX_DRAG_PER_M * 1.01, "x"):
+        with pytest.raises(StylemotionError):
+            check_drag(bad)
+
+
+def test_a_motion_beyond_the_limits_is_not_written_unless_allowed(style_file, tmp_path,
+                                                                  capsys):
+    """The export safety rule of `generate`: a goal far out of reach makes the soft
+    optimum exceed the band and the speed bound; it is refused (the old file kept, the
+    report saying why) unless --allow-faults, and then the report says so."""
+    from stylemotion.cli import main
+    import json
+    out, report = tmp_path / "far.csv", tmp_path / "far.json"
+    out.write_text("keep\n")
+    argv = ["style", "imitate", str(style_file), "--goal", "100", "-o", str(out),
+            "--report", str(report)]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert "refusing to write" in err and "angle band: ratio" in err and "over" in err
+    assert "--allow-faults" in err
+    assert out.read_text() == "keep\n"
+    data = json.loads(report.read_text())
+    assert data["faults_remaining"] > 0 and data["exported_despite_faults"] is False
+    assert {f["kind"] for f in data["faults"]} >= {"angle"}
+    assert main(argv + ["--allow-faults"]) == 0
+    assert "written because of --allow-faults" in capsys.readouterr().err
+    assert out.read_text().startswith("time,")
+    data = json.loads(report.read_text())
+    assert data["exported_despite_faults"] is True
+    assert data["constraints"]["max_angle_ratio"] > data["constraints"]["angle_bound"]
+
+
+def test_a_motion_within_the_limits_is_written(style_file, tmp_path):
+    from stylemotion.cli import main
+    import json
+    out, report = tmp_path / "ok.csv", tmp_path / "ok.json"
+    assert main(["style", "imitate", str(style_file), "-o", str(out),
+                 "--report", str(report)]) == 0
+    data = json.loads(report.read_text())
+    assert out.exists() and data["faults"] == [] and data["exported_despite_faults"] is False

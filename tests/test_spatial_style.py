@@ -126,3 +126,135 @@ def test_style_imitate_cli_refuses_a_bad_weight(weight, message, tmp_path, capsy
     assert main(["style", "imitate", str(path), "--weight", weight, "-o", str(out)]) == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
+
+
+# ---------------------------------------------------------------- damaged style files
+def _damage(doc, change):
+    import copy
+    doc = copy.deepcopy(doc)
+    change(doc)
+    return doc
+
+
+def _set(*keys_value):
+    *keys, value = keys_value
+
+    def change(doc):
+        target = doc
+        for k in keys[:-1]:
+            target = target[k]
+        target[keys[-1]] = value
+    return change
+
+
+def _del(*keys):
+    def change(doc):
+        target = doc
+        for k in keys[:-1]:
+            target = target[k]
+        del target[keys[-1]]
+    return change
+
+
+# (case, how the document is damaged, text the message must contain: the field)
+DAMAGE = [
+    ("top-list", lambda d: [1, 2, 3], "the top level is a list"),
+    ("top-null", lambda d: None, "the top level is null"),
+    ("top-string", lambda d: "hello", "the top level is a string"),
+    ("no-task-model", lambda d: _damage(d, _del("task_model")), "task_model is missing"),
+    ("task-model-int", lambda d: _damage(d, _set("task_model", 5)), "task_model must be"),
+    ("task-model-unknown", lambda d: _damage(d, _set("task_model", "juggling")),
+     "task_model is 'juggling'"),
+    ("relabelled", lambda d: _damage(d, _set("task_model", "raise-hand")),
+     "tasks.TAKEBACK is not a task of the raise-hand model"),
+    ("tasks-list", lambda d: _damage(d, _set("tasks", [])), "tasks must be an object"),
+    ("tasks-empty", lambda d: _damage(d, _set("tasks", {})), "tasks has no TAKEBACK task"),
+    ("task-missing", lambda d: _damage(d, _del("tasks", "RELEASE")), "tasks has no RELEASE"),
+    ("task-extra", lambda d: _damage(d, _set("tasks", "EXTRA", d["tasks"]["RELEASE"])),
+     "tasks.EXTRA is not a task"),
+    ("task-int", lambda d: _damage(d, _set("tasks", "RELEASE", 5)),
+     "tasks.RELEASE must be an object"),
+    ("mean-short", lambda d: _damage(d, _set("tasks", "RELEASE", "mean",
+                                             d["tasks"]["RELEASE"]["mean"][:3])),
+     "tasks.RELEASE.mean has 3 values, the ringtoss model has 35"),
+    ("mean-string", lambda d: _damage(d, _set("tasks", "RELEASE", "mean", "abc")),
+     "tasks.RELEASE.mean must be a list"),
+    ("mean-null", lambda d: _damage(d, _set("tasks", "RELEASE", "mean", 0, None)),
+     "tasks.RELEASE.mean[0] (start.hand_x) must be a finite number"),
+    ("mean-nan", lambda d: _damage(d, _set("tasks", "RELEASE", "mean", 4, float("nan"))),
+     "tasks.RELEASE.mean[4]"),
+    ("variance-negative", lambda d: _damage(d, _set("tasks", "TAKEBACK", "variance", 2, -1.0)),
+     "tasks.TAKEBACK.variance[2]"),
+    ("variance-missing", lambda d: _damage(d, _del("tasks", "TAKEBACK", "variance")),
+     "tasks.TAKEBACK.variance is missing"),
+    ("unit", lambda d: _damage(d, _set("tasks", "RELEASE", "units", 0, "furlong")),
+     "tasks.RELEASE.units[0] is 'furlong'"),
+    ("parameter", lambda d: _damage(d, _set("tasks", "RELEASE", "parameters", 1, "wingspan")),
+     "tasks.RELEASE.parameters[1] is 'wingspan'"),
+    ("n-string", lambda d: _damage(d, _set("tasks", "RELEASE", "n", "x")), "tasks.RELEASE.n"),
+    ("demos-int", lambda d: _damage(d, _set("demonstrations", 5)), "demonstrations must be"),
+    ("meta-list", lambda d: _damage(d, _set("metadata", [1])), "metadata must be an object"),
+    ("version-newer", lambda d: _damage(d, _set("version", 99)), "newer Stylemotion (version 99)"),
+    ("version-string", lambda d: _damage(d, _set("version", "1")), "version must be"),
+]
+
+
+@pytest.fixture(scope="module")
+def style_document():
+    style = extract_style(RINGTOSS, [track_from_capture(c)
+                                     for c in samples.ring_toss("A", 5, 0)], "A")
+    return style.to_dict()
+
+
+@pytest.mark.parametrize("case, damage, field", DAMAGE, ids=[c[0] for c in DAMAGE])
+def test_a_damaged_style_file_is_refused_naming_the_field(case, damage, field, style_document,
+                                                          tmp_path):
+    from stylemotion.errors import StylemotionError
+    path = tmp_path / f"{case}.json"
+    path.write_text(json.dumps(damage(style_document)))
+    with pytest.raises(StylemotionError) as error:
+        load_style(path)
+    assert field in str(error.value)
+    assert str(path) in str(error.value)
+
+
+@pytest.mark.parametrize("content", [bytes(range(256)), b"", b'{"format": "stylemotion-st'],
+                         ids=["binary", "empty", "truncated"])
+def test_an_unreadable_style_file_is_refused(content, tmp_path):
+    from stylemotion.errors import StylemotionError
+    path = tmp_path / "s.json"
+    path.write_bytes(content)
+    with pytest.raises(StylemotionError, match="s.json: (not a style file|cannot read)"):
+        load_style(path)
+
+
+@pytest.mark.parametrize("command", ["imitate", "blend", "classify"])
+def test_every_style_command_exits_2_on_a_damaged_style(command, style_document, tmp_path,
+                                                        capsys):
+    from stylemotion.capture.bvh_write import save_bvh
+    from stylemotion.cli import main
+    good = tmp_path / "good.json"
+    good.write_text(json.dumps(style_document))
+    bad = tmp_path / "bad.json"
+    doc = json.loads(json.dumps(style_document))
+    doc["tasks"]["EXTRA"] = doc["tasks"]["RELEASE"]     # once found only after optimising
+    bad.write_text(json.dumps(doc))
+    out = tmp_path / "out.csv"
+    if command == "imitate":
+        argv = ["style", "imitate", str(bad), "-o", str(out)]
+    elif command == "blend":
+        argv = ["style", "blend", str(good), str(bad), "--weight", "0.5", "-o", str(out)]
+    else:
+        demo = save_bvh(samples.ring_toss("A", 1, 3)[0], tmp_path / "d.bvh")
+        argv = ["style", "classify", str(demo), "--styles", str(good), str(bad)]
+    assert main(argv) == 2
+    assert "tasks.EXTRA is not a task of the ringtoss model" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_a_written_style_reads_back_valid(style_document, tmp_path):
+    """The validator accepts what the code writes (and a blend of it)."""
+    from stylemotion.spatial.style import style_from_dict, validate_style_document
+    validate_style_document(style_document)
+    style = style_from_dict(style_document)
+    validate_style_document(blend(style, style, 0.5).to_dict())

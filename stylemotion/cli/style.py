@@ -38,6 +38,9 @@ def register(subparsers) -> None:
                         "hand_z=2 (repeatable; default 1 each)")
     p.add_argument("-o", "--output", required=True, help="output CSV motion")
     p.add_argument("--report", help="JSON report of the optimisation")
+    p.add_argument("--allow-faults", action="store_true",
+                   help="write the motion even when it goes beyond the robot's angle band "
+                        "or speed bound (the report says so)")
     p.set_defaults(func=run_imitate)
 
     p = sub.add_parser("classify", help="the most likely style of each demonstration")
@@ -64,7 +67,9 @@ def _tracks(paths):
 
 
 def run_extract(args) -> int:
+    from stylemotion.export.atomic import check_outputs
     from stylemotion.spatial.style import extract_style
+    check_outputs({"-o": args.output}, inputs=args.demos)   # a demo overwritten by the style
     style = extract_style(args.task, _tracks(args.demos), args.name or Path(args.output).stem)
     style.save(args.output)
     for r in style.rejected:
@@ -89,15 +94,34 @@ def run_imitate(args) -> int:
         except ValueError:
             raise StylemotionError(f"--weight {item}: give PARAMETER=NUMBER, e.g. "
                                    "duration=4") from None
+    from stylemotion.export.atomic import check_outputs
+    check_outputs({"-o": args.output, "--report": args.report}, inputs=[args.style])
     style = load_style(args.style)
     robot = load_robot(args.robot)
     result = imitate(style, robot, goal_m=args.goal, lambda_ring=args.lambda_ring,
                      lambda_limits=args.lambda_limits, hard=args.hard, drag=args.drag,
                      weights=weights)
-    write_csv(result.motion, args.output)
+    if result.solver.get("feasible") is False:
+        v = result.solver["violation"]["kept"]
+        print(f"stylemotion: warning: --hard found no motion meeting every constraint "
+              f"(the landing, band, speed and clearance; worst violation {v:.3g}, "
+              f"report solver.feasible false): the least violating one is kept",
+              file=sys.stderr)
+    # The export safety rule of `generate` (stylemotion.export.report.check_faults): a
+    # motion beyond the robot's bounds is not written unless --allow-faults. The soft
+    # mode only pays for the excess, so a goal out of reach (or λ2 = 0) gets one.
+    refusal = _limit_refusal(result, robot, args)
     if args.report:
         with atomic_write(Path(args.report), "w") as handle:
             json.dump(result.report, handle, indent=1, default=float)
+    if refusal:
+        print(f"stylemotion: {refusal}", file=sys.stderr)
+        return 1
+    write_csv(result.motion, args.output)
+    if result.report["exported_despite_faults"]:
+        print(f"stylemotion: warning: {args.output} goes beyond the robot's bounds "
+              f"({result.report['faults_remaining']} fault(s), see the report); written "
+              "because of --allow-faults", file=sys.stderr)
     c = result.report["constraints"]
     line = (f"{args.output}: {result.motion.n_frames} frames, E_style "
             f"{result.terms['E_style']:.2f}, angle ratio {c['max_angle_ratio']:.3f}, "
@@ -106,6 +130,30 @@ def run_imitate(args) -> int:
         line += f", ring {result.report['ring']['distance_to_goal_m'] * 100:.1f} cm from the goal"
     print(line)
     return 0
+
+
+def _limit_refusal(result, robot, args) -> str | None:
+    """Measure the motion to be written against the robot's angle band and speed bound
+    (the checks `generate` exports under), record the faults in the report and return
+    why it must not be written, or None."""
+    from stylemotion.export.report import check_faults
+    from stylemotion.robot.limits import AngleLimit, SpeedLimit
+    motion, report = result.motion, result.report
+    faults, over = [], []
+    for limit, what in ((AngleLimit(), "angle band"), (SpeedLimit(), "speed bound")):
+        found = limit.find_faults(motion, robot)
+        faults += found
+        if found:
+            worst = max(found, key=lambda f: f.value - f.bound)
+            over.append(f"{what}: ratio {limit.max_ratio(motion, robot):.3f} "
+                        f"({worst.subject}) against {worst.bound:.2f}, "
+                        f"{worst.value - worst.bound:.3f} over")
+    report["faults"] = [f.to_dict(motion.rate_hz) for f in faults]
+    if check_faults(report, args.allow_faults) is None:
+        return None
+    return (f"refusing to write {args.output}: the motion goes beyond the robot's "
+            + "; ".join(over) + ". Ask for less (a nearer goal, a larger --lambda-limits) "
+            "or pass --allow-faults to write it anyway (the report records that)")
 
 
 def run_classify(args) -> int:
@@ -132,7 +180,9 @@ def run_classify(args) -> int:
 
 
 def run_blend(args) -> int:
+    from stylemotion.export.atomic import check_outputs
     from stylemotion.spatial.style import blend, load_style
+    check_outputs({"-o": args.output}, inputs=[args.a, args.b])
     style = blend(load_style(args.a), load_style(args.b), args.weight, args.method,
                   name=Path(args.output).stem)
     style.save(args.output)

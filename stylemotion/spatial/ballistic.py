@@ -6,6 +6,26 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 G = 9.8   # the thesis' figure (defaults.GRAVITY is 9.81 for the rest of the tool)
+# Largest drag k (1/m) accepted. Terminal speed is sqrt(g / k): 14 m/s for a ring
+# (k ~ 0.05), 1 m/s at k = 10 -- a sheet of paper (5 g, 0.06 m^2, Cd 1.2 gives ~9).
+# Nothing tossed is draggier, and far beyond it the flight is so stiff (the speed
+# relaxes in ~1/(k v) s) that the integration crawls: k = 1e6 ran for minutes.
+MAX_DRAG_PER_M = 10.0
+
+
+def check_drag(drag) -> float:
+    """``drag`` as a float, refused (StylemotionError) unless finite and in
+    [0, MAX_DRAG_PER_M]: NaN passes every comparison and never lets the flight land."""
+    from stylemotion.errors import StylemotionError
+    try:
+        k = float(drag)
+    except (TypeError, ValueError):
+        raise StylemotionError(f"the air drag must be a number, not {drag!r}") from None
+    if not np.isfinite(k) or not 0.0 <= k <= MAX_DRAG_PER_M:
+        raise StylemotionError(
+            f"the air drag must be between 0 and {MAX_DRAG_PER_M:g} per m, not {k:g} "
+            f"(k = rho Cd A / 2m: a ring is about 0.05, a sheet of paper about 10)")
+    return k
 
 
 def landing(p: np.ndarray, v: np.ndarray, drag: float = 0.0, floor_z: float = 0.0,

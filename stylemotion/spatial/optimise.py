@@ -125,10 +125,21 @@ class StyleProblem:
         self.robot = robot
         self.chain = ArmChain(robot)
         self.ring = self.model.name == "ringtoss" and goal_m is not None
+        if self.ring:
+            # the goal is the landing point (goal_m, 0) ahead of the player's stance: at
+            # zero or behind, the throw is no throw (and "0 cm from the goal" a lie)
+            goal_m = float(goal_m)
+            if not np.isfinite(goal_m) or goal_m <= 0.0:
+                raise StylemotionError(f"the ring-toss goal distance must be a positive "
+                                       f"number of metres ahead, not {goal_m:g}")
         self.goal = np.array([float(goal_m), 0.0]) if self.ring else None
-        self.drag = float(drag)
+        self.drag = ballistic.check_drag(drag)
         self.l1 = LAMBDA_RING if lambda_ring is None else float(lambda_ring)
         self.l2 = LAMBDA_LIMITS if lambda_limits is None else float(lambda_limits)
+        # NaN passes a "< 0" test and inf makes LM's residuals non-finite
+        if not (np.isfinite(self.l1) and np.isfinite(self.l2)):
+            raise StylemotionError("the weights λ1 and λ2 must be finite numbers, not "
+                                   f"{self.l1:g} and {self.l2:g}")
         if self.l1 < 0 or self.l2 < 0:
             raise StylemotionError("the weights λ1 and λ2 must not be negative")
         self.tasks = [t.name for t in self.model.tasks]

@@ -16,7 +16,8 @@ import numpy as np
 
 from stylemotion.errors import StylemotionError
 from stylemotion.spatial.features import wrap
-from stylemotion.spatial.taskmodel import TaskModel, Track, segment_all, task_model
+from stylemotion.spatial.taskmodel import (TASK_MODELS, TaskModel, Track, segment_all,
+                                           task_model)
 
 FORMAT = "stylemotion-style"
 VERSION = 1
@@ -111,24 +112,119 @@ class Style:
         return path
 
 
-def style_from_dict(data: dict, path=None) -> Style:
+def _is_number(value) -> bool:
+    # bool is an int to Python but never a figure in a style file
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def validate_style_document(data, path=None) -> None:
+    """Refuse (StylemotionError, naming the field) a style document this code cannot
+    use: every command reads styles through here, so a damaged file stops with one
+    clear line instead of a traceback (or, worse, after a whole optimisation, or with
+    NaN variances written into a blend)."""
+    def fail(field_path: str, problem: str):
+        raise StylemotionError(f"{field_path} {problem}", path=path)
+
+    if not isinstance(data, dict):
+        raise StylemotionError(f"not a Stylemotion style file: the top level is "
+                               f"{_kind(data)}, not an object", path=path)
     if data.get("format") != FORMAT:
         raise StylemotionError(f"not a Stylemotion style file (format must be '{FORMAT}')",
                                path=path)
+    version = data.get("version", VERSION)
+    if not _is_number(version) or version != int(version) or version < 1:
+        fail("version", f"must be a whole number from 1, not {version!r}")
+    if version > VERSION:
+        raise StylemotionError(
+            f"this style was made by a newer Stylemotion (version {version}); this version "
+            f"reads up to {VERSION}. Update Stylemotion to use it.", path=path)
+    if "task_model" not in data:
+        fail("task_model", "is missing: give ringtoss or raise-hand")
+    if not isinstance(data["task_model"], str):
+        fail("task_model", f"must be a task model name, not {data['task_model']!r}")
+    if data["task_model"] not in TASK_MODELS:
+        fail("task_model", f"is '{data['task_model']}', an unknown task model: use "
+                           + " or ".join(TASK_MODELS))
+    model = task_model(data["task_model"])
+    for key, kind in (("name", str), ("demonstrations", list), ("rejected", list),
+                      ("samples", dict), ("metadata", dict)):
+        if key in data and not isinstance(data[key], kind):
+            fail(key, f"must be {_KINDS[kind]}, not {_kind(data[key])}")
+    if any(not isinstance(d, str) for d in data.get("demonstrations", [])):
+        fail("demonstrations", "must list file names (strings)")
+    tasks = data.get("tasks")
+    if not isinstance(tasks, dict):
+        fail("tasks", f"must be an object of tasks by name, not {_kind(tasks)}")
+    expected = [t.name for t in model.tasks]
+    for name in tasks:
+        if name not in expected:
+            fail(f"tasks.{name}", f"is not a task of the {model.name} model (its tasks are "
+                                  f"{', '.join(expected)})")
+    for name in expected:
+        if name not in tasks:
+            fail("tasks", f"has no {name} task: the {model.name} model needs "
+                          f"{', '.join(expected)}")
+    names, units = model.parameter_names(), model.parameter_units()
+    for name in expected:
+        entry, where = tasks[name], f"tasks.{name}"
+        if not isinstance(entry, dict):
+            fail(where, f"must be an object, not {_kind(entry)}")
+        for key in ("parameters", "units", "mean", "variance", "n"):
+            if key not in entry:
+                fail(f"{where}.{key}", "is missing")
+        for key in ("parameters", "units", "mean", "variance"):
+            if not isinstance(entry[key], list):
+                fail(f"{where}.{key}", f"must be a list, not {_kind(entry[key])}")
+            if len(entry[key]) != len(names):
+                fail(f"{where}.{key}", f"has {len(entry[key])} values, the {model.name} "
+                                       f"model has {len(names)}")
+        if entry["parameters"] != names:
+            i = next(i for i, (a, b) in enumerate(zip(entry["parameters"], names)) if a != b)
+            fail(f"{where}.parameters[{i}]", f"is {entry['parameters'][i]!r}; the "
+                                             f"{model.name} model's is '{names[i]}'")
+        for i, (unit, want) in enumerate(zip(entry["units"], units)):
+            if unit != want:
+                fail(f"{where}.units[{i}]", f"is {unit!r}; the {model.name} model measures "
+                                            f"{names[i]} in '{want}'")
+        for key in ("mean", "variance"):
+            for i, value in enumerate(entry[key]):
+                if not _is_number(value) or not np.isfinite(value):
+                    fail(f"{where}.{key}[{i}]", f"({names[i]}) must be a finite number, "
+                                                f"not {value!r}")
+                if key == "variance" and value < 0:
+                    fail(f"{where}.variance[{i}]", f"({names[i]}) is {value!r}: a variance "
+                                                   "cannot be negative")
+        n = entry["n"]
+        if not _is_number(n) or n != int(n) or n < 1:
+            fail(f"{where}.n", f"must be the number of demonstrations (a whole number from "
+                               f"1), not {n!r}")
+
+
+_KINDS = {str: "a string", list: "a list", dict: "an object"}
+
+
+def _kind(value) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "a boolean"
+    if _is_number(value):
+        return f"a number ({value!r})"
+    for kind, text in _KINDS.items():
+        if isinstance(value, kind):
+            return text
+    return type(value).__name__
+
+
+def style_from_dict(data: dict, path=None) -> Style:
+    validate_style_document(data, path)
     model = task_model(data["task_model"])
     tasks = {}
-    try:
-        for name, entry in data["tasks"].items():
-            params = list(entry["parameters"])
-            names = model.parameter_names()
-            if params != names:
-                raise StylemotionError(f"task {name}: the parameters differ from the "
-                                       f"{model.name} task model's", path=path)
-            tasks[name] = TaskStyle(params, list(entry["units"]), model.angle_mask(),
-                                    np.asarray(entry["mean"], float),
-                                    np.asarray(entry["variance"], float), int(entry["n"]))
-    except (KeyError, TypeError, ValueError) as error:
-        raise StylemotionError(f"a malformed style file ({error})", path=path) from error
+    for t in model.tasks:
+        entry = data["tasks"][t.name]
+        tasks[t.name] = TaskStyle(list(entry["parameters"]), list(entry["units"]),
+                                  model.angle_mask(), np.asarray(entry["mean"], float),
+                                  np.asarray(entry["variance"], float), int(entry["n"]))
     return Style(name=str(data.get("name", "")), task_model=model.name, tasks=tasks,
                  demonstrations=list(data.get("demonstrations", [])),
                  samples=data.get("samples", {}), rejected=list(data.get("rejected", [])),
@@ -141,6 +237,9 @@ def load_style(path) -> Style:
         data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise StylemotionError("the style file does not exist", path=path) from None
+    except UnicodeDecodeError:
+        raise StylemotionError("not a style file: it is not UTF-8 text (a style is the JSON "
+                               "`stylemotion style extract` writes)", path=path) from None
     except (OSError, json.JSONDecodeError) as error:
         raise StylemotionError(f"cannot read the style file: {error}", path=path) from error
     style = style_from_dict(data, path)
