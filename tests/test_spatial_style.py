@@ -136,24 +136,19 @@ def _damage(doc, change):
     return doc
 
 
+def _parent(doc, keys):
+    for k in keys[:-1]:
+        doc = doc[k]
+    return doc
+
+
 def _set(*keys_value):
     *keys, value = keys_value
-
-    def change(doc):
-        target = doc
-        for k in keys[:-1]:
-            target = target[k]
-        target[keys[-1]] = value
-    return change
+    return lambda doc: _parent(doc, keys).__setitem__(keys[-1], value)
 
 
 def _del(*keys):
-    def change(doc):
-        target = doc
-        for k in keys[:-1]:
-            target = target[k]
-        del target[keys[-1]]
-    return change
+    return lambda doc: _parent(doc, keys).__delitem__(keys[-1])
 
 
 # (case, how the document is damaged, text the message must contain: the field)
