@@ -8,6 +8,9 @@ change re-plans the whole dance) and "window" (each segment plans a window of ab
 four keyposes), and window planning with each segment planned ahead at the tempo
 playing (OnlineGenerator.prepare, as a paced LiveSession does while it waits: compute_s
 is then what is left when the segment is asked for, ahead_s the planning done before);
+and a paced LiveSession (window planning) fed by live music whose tempo changes reach
+it ANNOUNCE_S (half a beat) before the keypose they apply from, so while it waits (the
+waits skipped: FastForwardClock; compute_s is what the segment cost at its decision);
 each mode also prints the grafted motion's angle and speed ratios. --fresh also times, in full mode,
 each segment's plan computed anew (what a tempo change there would cost).
 Run: .venv/bin/python benchmarks/bench_online.py [--fresh] [--robot talos|g1]
@@ -20,6 +23,7 @@ import time
 from pathlib import Path
 
 SCHEDULE = [(0, 0.85), (3, 1.0), (6, 1.2)]
+ANNOUNCE_S = 0.3
 
 
 def main() -> None:
@@ -40,22 +44,32 @@ def bench_robot(project, name: str) -> None:
     """The schedule on one robot, in both planning modes."""
     from stylemotion.robot.limits import AngleLimit, SpeedLimit
     from stylemotion.temporal import scale
+    from stylemotion.temporal.live import FastForwardClock, LiveSession
     from stylemotion.temporal.online import OnlineGenerator, choreography_of, schedule_tempo
 
     print(f"\n==== {name.upper()}")
     t = time.perf_counter()
     chor, robot = choreography_of(project, name)
     print(f"setup (capture, retarget, analyse, choreography): {time.perf_counter() - t:.2f} s")
-    for window, ahead in ((False, False), (True, False), (True, True)):
+    starts = None
+    for window, ahead in ((False, False), (True, False), (True, True), (True, "live")):
         gen = OnlineGenerator(choreography=chor, robot=robot, window=window)
         plans = []
+        if ahead == "live":
+            # each change ANNOUNCE_S before the keypose it applies from (the schedule's)
+            feed = [(0.0, SCHEDULE[0][1])] + [(starts[k + 1] - ANNOUNCE_S, tempo)
+                                              for k, tempo in SCHEDULE[1:]]
+            LiveSession(gen, iter(feed), realtime=True, clock=FastForwardClock(),
+                        on_segment=lambda m, info: plans.append(gen.last_plan)).run()
         while not gen.done:
             tempo = schedule_tempo(SCHEDULE, len(gen.segments))
             if ahead:       # what a paced LiveSession does while it waits
                 gen.prepare(gen.tempi[-1] if gen.tempi else tempo)
             gen.next_segment(tempo)
             plans.append(gen.last_plan)
-        mode = ("window" if window else "full") + (", planned ahead" if ahead else "")
+        starts = [s.start_s for s in gen.segments]
+        mode = (f"live session, tempo changes {ANNOUNCE_S} s ahead" if ahead == "live" else
+                ("window" if window else "full") + (", planned ahead" if ahead else ""))
         print(f"\n{name} {mode} planning")
         print("segment  keyposes  tempo  duration_s  compute_s  fraction  ahead_s  plan")
         for s, plan in zip(gen.segments, plans):

@@ -12,7 +12,7 @@ from stylemotion.errors import StylemotionError
 from stylemotion.export.csv_motion import read_csv
 from stylemotion.robot import load_robot
 from stylemotion.robot.limits import AngleLimit, SpeedLimit
-from stylemotion.temporal.live import LiveSession
+from stylemotion.temporal.live import FastForwardClock, LiveSession
 from stylemotion.temporal.online import (OnlineGenerator, choreography_of, pollard_track,
                                          quintic, schedule_tempo)
 
@@ -156,6 +156,47 @@ def test_planning_ahead_gives_the_same_motion_and_leaves_only_the_cut(windowed, 
         if w and not c:
             assert s.prepared_s > 0.0, s.index
     assert gen.prepare(1.0) == 0.0                      # the dance is over: nothing to plan
+
+
+def test_a_paced_session_plans_a_tempo_change_that_arrives_while_it_waits(windowed, chor):
+    # live music: each tempo change reaches the session half a beat (0.3 s) before the
+    # keypose it applies from, while the session waits for that segment's decision. The
+    # paced session plans again at the newer tempo as it waits (and the first segment
+    # before the show starts): no segment makes a plan when it is asked for, and the
+    # motion is the quasi-online schedule's to the bit. (Planned only when the wait
+    # begins, at the tempo then playing, both tempo changes were planned on request.)
+    choreography, robot = chor
+    plain_gen, plain, _ = windowed
+    segs = plain_gen.segments
+    feed = [(0.0, 0.85), (segs[4].start_s - 0.3, 1.0), (segs[7].start_s - 0.3, 1.2)]
+    assert segs[3].start_s < feed[1][0] and segs[6].start_s < feed[2][0]
+    gen = OnlineGenerator(choreography=choreography, robot=robot, window=True)
+    made_on_request = []
+    ask = gen.next_segment
+
+    def counted(tempo):
+        plans = len(gen.cache)
+        out = ask(tempo)
+        made_on_request.append(len(gen.cache) > plans)
+        return out
+    gen.next_segment = counted
+    clock = FastForwardClock()
+    decided = []
+    session = LiveSession(gen, iter(feed), realtime=True, clock=clock,
+                          on_segment=lambda motion, info: decided.append(session._elapsed()))
+    m = session.run()
+    # paced, as on stage: no segment decided before its start, and most time spent waiting
+    assert all(t >= s.start_s for t, s in zip(decided, gen.segments))
+    assert clock.skipped > 0.5 * gen.segments[-1].start_s
+    assert gen.tempi == plain_gen.tempi
+    np.testing.assert_array_equal(m.q, plain.q)
+    np.testing.assert_array_equal(m.base_pos, plain.base_pos)
+    # the first segment was planned before the performance clock started
+    assert made_on_request == [False] * len(gen.segments)
+    assert gen.segments[0].prepared_s > 0.0
+    for k in (4, 7):
+        assert gen.segments[k].tempo != gen.segments[k - 1].tempo
+        assert gen.segments[k].prepared_s > 0.0
 
 
 def test_pollard_filter_stays_in_band_and_speed_bound_and_converges():

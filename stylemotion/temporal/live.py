@@ -56,11 +56,20 @@ G1; with window planning (``OnlineGenerator(window=True)``, every segment from a
 window of about four keyposes, the first one too) 10-18 % on TALOS and 12-39 % on G1;
 a segment whose plan is already made, under 1 % (benchmarks/bench_online.py,
 2026-12-21). A paced session spends its wait before each segment planning it at the
-tempo playing then (``OnlineGenerator.prepare``; ``SegmentInfo.prepared_s``), so a
-segment whose tempo did not change at its decision costs only the cut and the graft
-even where it starts a new window; a tempo change costs a fresh plan. So on a robot use
+tempo playing (``OnlineGenerator.prepare``; ``SegmentInfo.prepared_s``), and plans it
+again whenever a newer tempo arrives while it waits (it looks every PREPARE_POLL_S): a
+segment whose tempo reached the session at least one plan's time (about 0.1 s on this
+machine) before its decision costs only the cut and the graft, even where it starts a
+new window; only a tempo that arrives later than that, or exactly at the decision (a
+quasi-online schedule keyed on keyposes), costs a fresh plan there. The first segment
+is planned before the performance clock starts (``run``). So on a robot use
 ``lead_s`` of at least one segment's compute time (two segments is safe) and start the
 session that long before the music.
+
+``clock``: an object with ``now()`` (seconds) and ``wait(seconds, stop_event)``; the
+default is the wall clock. ``FastForwardClock`` is the wall clock with every wait
+skipped: a paced session then runs as fast as it can while it plans exactly what it
+would plan in real time (tests and benchmarks of the live behaviour).
 """
 from __future__ import annotations
 
@@ -69,11 +78,39 @@ import time
 
 from stylemotion.errors import StylemotionError
 
+# how often a paced session, waiting for a decision, looks for a newer tempo
+PREPARE_POLL_S = 0.01
+
+
+class WallClock:
+    """Real time (time.perf_counter); a wait ends early when ``stop`` is set."""
+
+    def now(self) -> float:
+        return time.perf_counter()
+
+    def wait(self, seconds: float, stop: threading.Event) -> None:
+        stop.wait(seconds)
+
+
+class FastForwardClock(WallClock):
+    """Real time with every wait skipped: now() is the time elapsed plus all the waits
+    so far, so computing still takes the time it takes and only idling is free."""
+
+    def __init__(self):
+        self.skipped = 0.0
+
+    def now(self) -> float:
+        return time.perf_counter() + self.skipped
+
+    def wait(self, seconds: float, stop: threading.Event) -> None:
+        self.skipped += max(float(seconds), 0.0)
+
 
 class LiveSession:
     def __init__(self, generator, source, on_segment=None, lead_s: float = 0.0,
-                 initial_tempo: float = 1.0, realtime: bool = False):
+                 initial_tempo: float = 1.0, realtime: bool = False, clock=None):
         self.generator = generator
+        self.clock = clock or WallClock()
         self.source = source
         self.on_segment = on_segment or (lambda motion, info: None)
         self.lead_s = float(lead_s)
@@ -85,7 +122,7 @@ class LiveSession:
         self._thread = None
         self.error: BaseException | None = None
         self.log: list[tuple[int, float, float]] = []   # (segment, decided at, tempo)
-        self._t0 = time.perf_counter()
+        self._t0 = self.clock.now()
 
     # -- tempo ------------------------------------------------------------------------
     def _tempo_at(self, decision_s: float) -> float:
@@ -113,7 +150,19 @@ class LiveSession:
 
     def _tempo_now(self) -> float:
         """The tempo known now (a timed feed's updates up to now applied)."""
-        return self._tempo_at(time.perf_counter() - self._t0)
+        return self._tempo_at(self._elapsed())
+
+    def _elapsed(self) -> float:
+        return self.clock.now() - self._t0
+
+    def _allowed(self, tempo: float) -> float:
+        """``tempo``, or where it jumps further than the generator allows, the allowed
+        step towards it (live music does not wait: a big jump is approached in steps)."""
+        gen = self.generator
+        if gen.tempi and abs(tempo / gen.tempi[-1] - 1.0) > gen.max_change:
+            sign = 1.0 if tempo > gen.tempi[-1] else -1.0
+            tempo = gen.tempi[-1] * (1.0 + sign * gen.max_change)
+        return tempo
 
     # -- running ----------------------------------------------------------------------
     def step(self):
@@ -124,19 +173,20 @@ class LiveSession:
         start_s = gen.segments[-1].end_s if gen.segments else 0.0
         decision = start_s - self.lead_s
         if self.realtime:
-            wait = decision - (time.perf_counter() - self._t0)
-            if wait > 0:
-                # the wait is spent planning the segment at the tempo playing now: if
-                # it has not changed at the decision, the plan is ready
-                gen.prepare(self._tempo_now())
-                wait = decision - (time.perf_counter() - self._t0)
-                if wait > 0:
-                    self._stop.wait(wait)
-        tempo = self._tempo_at(decision)
-        if gen.tempi and abs(tempo / gen.tempi[-1] - 1.0) > gen.max_change:
-            # live music does not wait: approach a big jump in allowed steps
-            sign = 1.0 if tempo > gen.tempi[-1] else -1.0
-            tempo = gen.tempi[-1] * (1.0 + sign * gen.max_change)
+            # the wait is spent planning the segment at the newest tempo known: if it
+            # has not changed again by the decision, the plan is ready
+            prepared = None
+            while not self._stop.is_set():
+                wait = decision - self._elapsed()
+                if wait <= 0:
+                    break
+                tempo = self._allowed(self._tempo_now())
+                if tempo != prepared:
+                    gen.prepare(tempo)
+                    prepared = tempo
+                    continue
+                self.clock.wait(min(wait, PREPARE_POLL_S), self._stop)
+        tempo = self._allowed(self._tempo_at(decision))
         motion = gen.next_segment(tempo)
         info = gen.segments[-1]
         self.log.append((info.index, decision, tempo))
@@ -144,8 +194,13 @@ class LiveSession:
         return motion, info
 
     def run(self):
-        """Every segment to the end of the dance (blocking); the grafted motion."""
-        self._t0 = time.perf_counter()
+        """Every segment to the end of the dance (blocking); the grafted motion. Paced,
+        the first segment is planned before the performance clock starts (the setup
+        before the music, as loading the project is), at the tempo known for its
+        decision."""
+        if self.realtime and not self.generator.segments:
+            self.generator.prepare(self._allowed(self._tempo_at(-self.lead_s)))
+        self._t0 = self.clock.now()
         while self.step() is not None:
             pass
         if not self.generator.segments:
@@ -174,4 +229,4 @@ class LiveSession:
         return self.generator.motion() if self.generator.segments else None
 
 
-__all__ = ["LiveSession"]
+__all__ = ["FastForwardClock", "LiveSession", "WallClock"]
