@@ -25,6 +25,7 @@ COMMAND_MODULES = (
     "batch",
     "generate",
     "live",
+    "show",
 )
 
 
