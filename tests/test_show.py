@@ -85,7 +85,7 @@ def test_show_sends_each_segment_as_it_is_made_and_follows_the_tempo_lines(captu
     # a faster tempo as soon as the third segment is announced
     seg_dir, out, rep = tmp_path / "segments", tmp_path / "show.csv", tmp_path / "show.json"
     cmd = [sys.executable, "-m", "stylemotion", "show", str(capture), "--robot", "talos",
-           "--window", "--tempo", "1.0", "--lead", "0.3", "--segments", str(seg_dir),
+           "--tempo", "1.0", "--lead", "0.3", "--segments", str(seg_dir),
            "-o", str(out), "--report", str(rep)]
     proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)

@@ -41,8 +41,7 @@ def register(subparsers) -> None:
     p.add_argument("--max-change", type=float, default=0.5,
                    help="largest tempo change between segments (default 0.5 = ±50 %%)")
     p.add_argument("--window", action="store_true",
-                   help="plan only a window around each segment (faster per segment; "
-                        "does not hold on G1 yet)")
+                   help="plan only a window around each segment (faster per segment)")
     p.add_argument("-o", "--output", type=Path, required=True, help="output CSV")
     p.add_argument("--report", type=Path, help="write the JSON report here")
     p.add_argument("--allow-faults", action="store_true",

@@ -51,8 +51,9 @@ def register(subparsers) -> None:
     p.add_argument("--max-change", type=float, default=0.5,
                    help="largest tempo change between segments (default 0.5 = ±50 %%); "
                         "a bigger jump is approached in steps")
-    p.add_argument("--window", action="store_true",
-                   help="plan only a window around each segment (faster per segment)")
+    p.add_argument("--planning", choices=("window", "full"), default="window",
+                   help="plan a window of keyposes around each segment (the default: "
+                        "about 0.1 s a plan) or the whole dance at each tempo change")
     p.add_argument("--segments", type=Path, metavar="DIR",
                    help="write each segment here as it is made (segment_0000.csv ...)")
     p.add_argument("-o", "--output", type=Path, help="the whole show's motion (CSV) at the end")
@@ -99,7 +100,7 @@ def run(args) -> int:
     project = pipeline.project_from_input(args.input, robot=args.robot)
     initial = check_tempo(float(args.tempo if args.tempo is not None else project.tempo))
     gen = OnlineGenerator(project, project.robot, max_change=args.max_change,
-                          window=args.window)
+                          window=args.planning == "window")
     bpm = _capture_bpm(gen.chor)
     port = None
     if args.midi:
@@ -140,7 +141,7 @@ def run(args) -> int:
     report = gen.report()
     report["project"] = project.name
     report["n_keyposes"] = gen.n_keyposes
-    report["planning"] = "window" if args.window else "full"
+    report["planning"] = args.planning
     report["tempo_source"] = f"midi:{args.midi}" if args.midi else "stdin"
     report["total_s"] = round(time.perf_counter() - started, 4)
     report["segments_sent"] = len(announced)
