@@ -22,6 +22,7 @@
 """
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -41,7 +42,9 @@ from stylemotion.temporal.kinematics import (BatchKinematics, LegCapsules, LegIK
                                              matrix_to_quat, quat_to_matrix, rot_z, yaw_of)
 from stylemotion.temporal.timeline import LowerTimeline, TimeWarp
 
-DEBUG = False
+# the loop's passes, one line each (logging.getLogger("stylemotion.temporal.scaling")
+# at DEBUG level): what each pass left, for whoever tunes the loop
+log = logging.getLogger(__name__)
 FAULT_RATIO = 0.985      # inside the loop a speed above this x bound is a fault
 REACH_TOL_M = 0.002      # a foot the leg IK misses by more than this is a fault
 # A swing foot that cannot be placed level may tilt, less the nearer it is to the floor
@@ -940,13 +943,15 @@ def scale(choreography, robot, tempo, method: str = "styles", progress=None,
         else:
             waist = plan.initial_waist(feet)
         base_pos, base_rot, q, resid = plan.solve(feet, waist)
-        if DEBUG:
-            print("iter", iteration, "zmp_on", zmp_on, "hist", zmp_history, "base max", np.abs(base_pos).max())
         ins = _inspect(plan, base_pos, base_rot, q, resid)
+        if log.isEnabledFor(logging.DEBUG):
+            log.debug("pass %d (ZMP filter %s): speed faults in %d frames, feet missed in %d, "
+                      "legs colliding in %d; leg speed ratio %.3f, worst miss %.4f m",
+                      iteration, "on" if zmp_on else "off", ins.speed_frames.sum(),
+                      ins.reach_frames.sum(), ins.collision_frames.sum(),
+                      ins.ratio[:, plan.leg_cols].max(), resid.max())
         if last_pass:
             break
-        if DEBUG:
-            print("   speed", ins.speed_frames.sum(), "reach", ins.reach_frames.sum(), "coll", ins.collision_frames.sum(), "max", ins.ratio[:, plan.leg_cols].max(), np.flatnonzero(ins.speed_frames)[:10], "resid", resid.max())
         if ins.clean:
             if zmp_on:
                 break
