@@ -33,18 +33,49 @@ class ExportSettings:
         return Path(str(self.stem) + ".report.json") if self.write_report else None
 
 
-def export_generation(generation, settings: ExportSettings, compute_s: float) -> list[Path]:
-    """Write the report and files as the CLI does; refuse (StylemotionError) a motion
-    with faults left unless ``allow_faults``, which is then written into the report."""
-    from stylemotion.export.report import check_faults, write_report
-    from stylemotion.export import export
+def project_inputs(project) -> list[Path]:
+    """The files a project is made from (its own file, the capture, the music, the
+    style files): an export must never write over one of them."""
+    files = [project.path, project.capture, project.beats.audio, *project.styles.files]
+    return [Path(f) for f in files if f is not None]
+
+
+def check_export_outputs(settings: ExportSettings, inputs=()) -> None:
+    """StylemotionError unless the export can write its files: a format chosen, no
+    output one of the ``inputs`` (project_inputs) or another output."""
+    from stylemotion.export import output_paths
+    from stylemotion.export.atomic import check_outputs
 
     if not settings.formats:
         raise StylemotionError("choose at least one format to export")
+    try:
+        check_outputs({"the export": output_paths(settings.stem, settings.formats),
+                       "the report": settings.report_path}, inputs=inputs)
+    except StylemotionError as error:
+        raise StylemotionError(str(error).replace("an input of this command",
+                                                  "one of the project's own files")
+                               .replace("give another file name",
+                                        "choose another name or folder")) from None
+
+
+def export_generation(generation, settings: ExportSettings, compute_s: float,
+                      inputs=()) -> list[Path]:
+    """Write the report and files as the CLI does; refuse (StylemotionError) a motion
+    with faults left unless ``allow_faults``, which is then written into the report,
+    and any output that is one of the ``inputs`` (project_inputs: a BVH export named
+    after the capture in its folder replaced the capture) or another output."""
+    from stylemotion.export.report import check_faults, write_report
+    from stylemotion.export import export
+
+    check_export_outputs(settings, inputs)
     report = dict(generation.report)
     report["compute_s"] = round(compute_s, 4)
     refusal = check_faults(report, settings.allow_faults)
-    Path(settings.folder).mkdir(parents=True, exist_ok=True)
+    try:
+        Path(settings.folder).mkdir(parents=True, exist_ok=True)
+    except OSError as error:     # a file in the way, a read-only place
+        raise StylemotionError(f"cannot make the export folder {settings.folder}: "
+                               f"{error.strerror or error}; choose another folder") from None
     written = []
     if settings.report_path is not None:
         write_report(report, settings.report_path)
@@ -63,9 +94,11 @@ def export_job(project, settings: ExportSettings, reuse=None):
     from stylemotion import pipeline
 
     snapshot = project.copy()
+    inputs = project_inputs(project)
 
     def run(progress, cancel):
         started = time.perf_counter()
+        check_export_outputs(settings, inputs)      # before the (slower) generation
         if reuse is not None and getattr(reuse, "project", None) == snapshot:
             generation = reuse.generation
             compute_s = reuse.compute_s
@@ -74,7 +107,7 @@ def export_job(project, settings: ExportSettings, reuse=None):
                                            cancel=cancel)
             compute_s = time.perf_counter() - started
         progress(0.9, "writing the files")
-        return export_generation(generation, settings, compute_s)
+        return export_generation(generation, settings, compute_s, inputs)
 
     return run
 

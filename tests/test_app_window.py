@@ -431,6 +431,30 @@ def test_export_from_the_app_matches_the_cli_byte_for_byte(window, workdir):
     assert reports[0]["exported_despite_faults"] is True and reports[0]["faults_remaining"] > 0
 
 
+def test_export_never_writes_over_the_projects_own_files(window, tmp_path):
+    # a BVH export named after the capture, in its folder, replaced the capture; an
+    # export folder that cannot be made was an 'internal error'
+    import shutil
+
+    from app.export_dialog import ExportSettings, export_job
+    from stylemotion.errors import StylemotionError
+    project = window.project.copy()
+    capture = tmp_path / "take.bvh"
+    shutil.copy(project.capture, capture)
+    project.capture, project.path = capture, tmp_path / "piece.smproj"
+    before = capture.read_bytes()
+    job = export_job(project, ExportSettings(folder=tmp_path, name="take",
+                                             formats=["csv", "bvh"], allow_faults=True))
+    with pytest.raises(StylemotionError, match="take.bvh is one of the project's own files"):
+        job(lambda f, m: None, lambda: False)
+    assert capture.read_bytes() == before and not (tmp_path / "take.csv").exists()
+    (tmp_path / "notes.txt").write_text("x")
+    job = export_job(project, ExportSettings(folder=tmp_path / "notes.txt" / "export", name="m",
+                                             formats=["csv"], allow_faults=True))
+    with pytest.raises(StylemotionError, match="cannot make the export folder .*choose another"):
+        job(lambda f, m: None, lambda: False)
+
+
 def test_autosave_and_recovery(window, qapp, workdir):
     from app.document import autosave_path
     from app.window import MainWindow
