@@ -40,8 +40,36 @@ def restore(project: Project, state: dict) -> None:
 
 
 def validate(project: Project) -> None:
-    """The core's own checks of a document (what loading and saving enforce)."""
-    Project.from_dict(project.to_dict(), path=project.path)
+    """The core's own checks of a document (what loading and saving enforce), for an
+    edit: the message names what the person edited as the app shows it (keypose 16,
+    tempo change 1, counted from 1), not the project file's fields."""
+    try:
+        Project.from_dict(project.to_dict())
+    except StylemotionError as error:
+        raise StylemotionError(in_the_apps_words(str(error))) from None
+
+
+_LISTS = {"keyposes": "keypose", "tempo_map": "tempo change", "styles.files": "style file",
+          "export_presets": "export preset"}
+_FIELDS = {"time_s": "time", "first_keypose": "first keypose", "rate_hz": "rate"}
+
+
+def in_the_apps_words(message: str) -> str:
+    """A project-file message (``tempo_map[0].first_keypose must be a keypose number
+    from 0 to 15``) as the app counts: ``tempo change 1: its first keypose must be a
+    keypose from 1 to 16``."""
+    import re
+
+    def keypose_range(m):
+        return f"a keypose from 1 to {int(m.group(1)) + 1}"
+    message = re.sub(r"a keypose number from 0 to (\d+)", keypose_range, message)
+    for field, word in _LISTS.items():
+        message = re.sub(re.escape(field) + r"\[(\d+)\]\.(\w+)",
+                         lambda m, w=word: f"{w} {int(m.group(1)) + 1}: its "
+                                           f"{_FIELDS.get(m.group(2), m.group(2))}", message)
+        message = re.sub(re.escape(field) + r"\[(\d+)\]",
+                         lambda m, w=word: f"{w} {int(m.group(1)) + 1}", message)
+    return message
 
 
 class Document(QObject):

@@ -18,3 +18,7 @@ LEG_CLEARANCE_M = 0.005            # capsule pairs closer than this count as a c
 FLOOR_TOLERANCE_M = 0.005          # a sole point deeper below the floor is a fault
 ZMP_PLAN_MARGIN_M = 0.04           # the desired ZMP keeps this far inside a sole
 INSPECTOR_ITERATIONS = 25          # cap of the fault inspector loop
+
+# Tempo ratios (to the capture's tempo) a plan is made for; a project, a tempo map, a
+# tempo line or a CLI option outside them is refused where it is given
+TEMPO_RANGE = (0.1, 10.0)

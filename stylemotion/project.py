@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from stylemotion.beats import MAX_BPM, MIN_BPM
+from stylemotion.defaults import TEMPO_RANGE
 from stylemotion.errors import StylemotionError
 from stylemotion.export.atomic import atomic_write
 
@@ -217,6 +218,10 @@ class Project:
         for segment in self.tempo_map:
             if segment.first_keypose > index:
                 segment.first_keypose -= 1
+        # a tempo change from the removed keypose on now starts at the next one; from the
+        # last keypose there is no next one: it goes with it
+        n = max(len(self.keyposes), 1)
+        self.tempo_map = [s for s in self.tempo_map if s.first_keypose < n]
         self._dedupe_tempo_map()
         return removed
 
@@ -315,6 +320,11 @@ def load_project(path) -> Project:
         raise StylemotionError(
             f"not a Stylemotion project: the JSON is broken at line {error.lineno}, "
             f"column {error.colno} ({error.msg})", path=path) from error
+    except (RecursionError, ValueError) as error:
+        # brackets nested thousands deep, a number of thousands of digits: no project
+        raise StylemotionError(f"not a Stylemotion project: the JSON cannot be read "
+                               f"({type(error).__name__}: {str(error)[:80]})",
+                               path=path) from None
     base = Path(os.path.abspath(path)).parent
     project = Project.from_dict(document, base_dir=base, path=path)
     project.path = Path(os.path.abspath(path))
@@ -411,6 +421,11 @@ class _Reader:
             self.fail(where, f"must be {what} of at most {maximum:g}, not {value:g}")
         return value
 
+    def tempo(self, value, where) -> float:
+        lo, hi = TEMPO_RANGE
+        return self.number(value, where, "a tempo ratio (1 = as captured, 2 = twice as fast)",
+                           minimum=lo, maximum=hi)
+
     def text(self, value, where, *, optional=False, choices=None) -> str | None:
         if value is None and optional:
             return None
@@ -470,8 +485,7 @@ class _Reader:
             robot=self.text(doc.get("robot", "talos"), "robot"),
             keyposes=keyposes,
             beats=self.beats(doc.get("beats", {}) or {}),
-            tempo=self.number(doc.get("tempo", 1.0), "tempo", "a tempo ratio (1 = as captured)",
-                              positive=True),
+            tempo=self.tempo(doc.get("tempo", 1.0), "tempo"),
             tempo_map=self.tempo_map(doc.get("tempo_map", []), len(keyposes)),
             styles=self.styles(doc.get("styles", {}) or {}),
             safety=self.safety(doc.get("safety", {}) or {}),
@@ -511,9 +525,8 @@ class _Reader:
             if segments and first <= segments[-1].first_keypose:
                 self.fail(f"{where}.first_keypose",
                           "must be greater than the one before it (segments in keypose order)")
-            segments.append(TempoSegment(first, self.number(
-                item.get("tempo"), f"{where}.tempo", "a tempo ratio (1 = as captured)",
-                positive=True)))
+            segments.append(TempoSegment(first, self.tempo(item.get("tempo"),
+                                                           f"{where}.tempo")))
         return segments
 
     def styles(self, styles) -> StyleSettings:
@@ -578,7 +591,7 @@ class _Reader:
                 formats=formats,
                 rate_hz=self.number(item.get("rate_hz"), f"{where}.rate_hz",
                                     "a frame rate in Hz", positive=True, optional=True),
-                tempos=[self.number(t, f"{where}.tempos[{j}]", "a tempo ratio", positive=True)
+                tempos=[self.tempo(t, f"{where}.tempos[{j}]")
                         for j, t in enumerate(self.listing(item.get("tempos", []),
                                                            f"{where}.tempos"))],
                 robots=[self.text(r, f"{where}.robots[{j}]")

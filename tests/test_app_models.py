@@ -107,14 +107,31 @@ def test_tempo_map_follows_keypose_indices_like_the_core(doc):
     twin.tempo_map[1].tempo = 1.5
     assert doc.project == twin
     # a non-increasing map is refused by the project's own validation
-    with pytest.raises(StylemotionError, match="first_keypose"):
-        tempo_map.add(len(doc.project.keyposes) + 5, 1.1)
+    # (named as the app shows it: tempo change 3, keyposes counted from 1)
+    n = len(doc.project.keyposes)
+    with pytest.raises(StylemotionError, match=f"tempo change 3: its first keypose must be a "
+                                               f"keypose from 1 to {n}$"):
+        tempo_map.add(n + 5, 1.1)
     tempo_map.remove(0)
     twin.tempo_map.pop(0)
     assert doc.project == twin
     while doc.undo_stack.canUndo():
         doc.undo_stack.undo()
     assert doc.project == load_project(SAMPLE)
+
+
+def test_an_edit_outside_what_a_plan_is_made_for_is_refused_in_the_apps_words(doc):
+    from app import commands
+    before = doc.project.copy()
+    for value in (0.05, 40.0):
+        assert not doc.try_push(commands.SetTempo(value))
+        assert doc.project == before and not doc.dirty
+    errors = []
+    doc.error.connect(errors.append)
+    assert not doc.try_push(commands.SetTempoMap([(0, 1.0), (3, 1e9)]))
+    assert errors == ["tempo change 2: its tempo must be a tempo ratio (1 = as captured, "
+                      "2 = twice as fast) of at most 10, not 1e+09"]
+    assert doc.project == before
 
 
 def test_tempo_edits_merge_into_one_undo_step(doc):

@@ -118,7 +118,7 @@ BAD_FIELDS = [
     (lambda d: d["keyposes"][0].__setitem__("source", "guessed"),
      "keyposes[0].source must be one of detected, manual"),
     (lambda d: d["keyposes"][0].__setitem__("locked", "yes"), "keyposes[0].locked must be true or false"),
-    (lambda d: d.__setitem__("tempo", 0), "tempo must be a tempo ratio (1 = as captured) greater than 0"),
+    (lambda d: d.__setitem__("tempo", 0), "tempo must be a tempo ratio (1 = as captured, 2 = twice as fast) of at least 0.1, not 0"),
     (lambda d: d["beats"].__setitem__("tempo_bpm", "fast"), "beats.tempo_bpm must be a tempo"),
     # 5000 BPM: a beat every 1.5 frames, the keypose splines came out empty (a traceback)
     (lambda d: d["beats"].__setitem__("tempo_bpm", 5000),
@@ -266,6 +266,34 @@ def test_remove_keypose_shifts_the_tempo_map(tmp_path):
     # The edited project is still a valid document.
     save_project(project, tmp_path / "edited.smproj")
     assert load_project(tmp_path / "edited.smproj") == project
+    # a tempo change from the last keypose on goes with it (there is no next keypose)
+    project.remove_keypose(len(project.keyposes) - 1)
+    assert [(s.first_keypose, s.tempo) for s in project.tempo_map] == [(0, 0.85), (1, 1.2)]
+    last = len(project.keyposes) - 1
+    project.tempo_map[-1].first_keypose = last
+    project.remove_keypose(last)
+    assert [(s.first_keypose, s.tempo) for s in project.tempo_map] == [(0, 0.85)]
+    save_project(project, tmp_path / "edited.smproj")
+    assert load_project(tmp_path / "edited.smproj") == project
+
+
+def test_a_tempo_outside_what_a_plan_is_made_for_is_refused_where_it_is_given(tmp_path):
+    import json
+    project = full_project(tmp_path)
+    save_project(project, tmp_path / "ok.smproj")
+    document = json.loads((tmp_path / "ok.smproj").read_text())
+    for key, value, where in (("tempo", 0.05, "tempo must be"), ("tempo", 1e9, "at most 10"),
+                              ("tempo_map", [{"first_keypose": 0, "tempo": 40.0}],
+                               "tempo_map.0..tempo")):
+        bad = dict(document, **{key: value})
+        (tmp_path / "bad.smproj").write_text(json.dumps(bad))
+        with pytest.raises(StylemotionError, match=where):
+            load_project(tmp_path / "bad.smproj")
+    # JSON no reader can take: brackets nested 100,000 deep, a 5000-digit number
+    for text in ("[" * 100000 + "]" * 100000, '{"tempo": ' + "9" * 5000 + "}"):
+        (tmp_path / "bad.smproj").write_text(text)
+        with pytest.raises(StylemotionError, match="not a Stylemotion project"):
+            load_project(tmp_path / "bad.smproj")
 
 
 def test_replace_detected_keeps_manual_and_locked_keyposes(tmp_path):

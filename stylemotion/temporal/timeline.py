@@ -21,7 +21,7 @@ from stylemotion import defaults
 from stylemotion.errors import StylemotionError
 
 
-TEMPO_RANGE = (0.1, 10.0)      # ratios to the source tempo a plan is made for
+TEMPO_RANGE = defaults.TEMPO_RANGE   # ratios to the source tempo a plan is made for
 
 
 def check_tempo(s) -> float:
