@@ -70,6 +70,21 @@ def _spatial_available() -> bool:
         return False
 
 
+def _check_openable(project) -> None:
+    """StylemotionError unless the project's capture reads and its robot is known: a
+    bad file is refused before it replaces the project that is open (it used to
+    replace it, the error coming afterwards from the generation)."""
+    from stylemotion import pipeline
+    from stylemotion.robot.config import resolve_robot_toml
+
+    if project.capture is not None and not Path(project.capture).exists():
+        raise StylemotionError("the project's capture file is missing: put it back where "
+                               "the project expects it, or start a new project from the "
+                               "capture (File > New from capture)", path=project.capture)
+    pipeline.Pipeline().capture(project)
+    resolve_robot_toml(project.robot)
+
+
 class MainWindow(QMainWindow):
     def __init__(self, project_path=None, *, settings: QSettings | None = None,
                  ask_recover=None, interactive: bool = True):
@@ -356,6 +371,7 @@ class MainWindow(QMainWindow):
                 recovered = self._recover(path, document)
                 if recovered is not None:
                     document = recovered
+            _check_openable(document.project)
         except StylemotionError as error:
             self.show_error(str(error))
             return False

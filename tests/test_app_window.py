@@ -455,6 +455,30 @@ def test_export_never_writes_over_the_projects_own_files(window, tmp_path):
         job(lambda f, m: None, lambda: False)
 
 
+def test_a_bad_file_never_replaces_the_open_project(window, tmp_path):
+    # a binary "BVH", a project whose capture is gone or whose robot is unknown: each
+    # was opened in place of the good project, the error coming from the generation
+    before, path_before = window.project.copy(), window.project.path
+    bad = tmp_path / "broken.bvh"
+    bad.write_bytes(bytes(range(256)) * 40)
+    document = json.loads(SAMPLE.read_text())
+    document["capture"]["path"] = str((SAMPLE.parent / document["capture"]["path"]).resolve())
+    cases = [(bad, "binary data, not a BVH")]
+    for name, change, words in (("moved", {"path": "moved_away.bvh"}, "capture file is missing"),
+                                ("r2d2", None, "unknown robot 'r2d2'")):
+        changed = json.loads(json.dumps(document))
+        if change:
+            changed["capture"].update(change)
+        else:
+            changed["robot"] = "r2d2"
+        (tmp_path / f"{name}.smproj").write_text(json.dumps(changed))
+        cases.append((tmp_path / f"{name}.smproj", words))
+    for path, words in cases:
+        assert not window.open_project(path)
+        assert words in window.errors[-1], window.errors[-1]
+        assert window.project == before and window.project.path == path_before
+
+
 def test_autosave_and_recovery(window, qapp, workdir):
     from app.document import autosave_path
     from app.window import MainWindow
