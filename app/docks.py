@@ -134,6 +134,10 @@ class TempoPanel(QWidget):
         layout.addLayout(buttons)
         self.ratio.valueChanged.connect(self._ratio_edited)
         self.bpm.valueChanged.connect(self._bpm_edited)
+        # BPM and the first beat apply when typed in full (Enter, leaving the field, the
+        # arrows): "120" typed key by key asked for 1 BPM first, refused in a dialog
+        for box in (self.bpm, self.grid_bpm, self.grid_offset):
+            box.setKeyboardTracking(False)
         self.grid_bpm.valueChanged.connect(self._grid_edited)
         self.grid_offset.valueChanged.connect(self._grid_edited)
         document.changed.connect(self.refresh)
@@ -171,8 +175,8 @@ class TempoPanel(QWidget):
 
     def _bpm_edited(self, value):
         base = self.source_bpm or self.document.project.beats.tempo_bpm
-        if base:
-            self.document.try_push(commands.SetTempo(value / base))
+        if base and not self.document.try_push(commands.SetTempo(value / base)):
+            self.refresh("tempo")         # the fields show what the project holds
 
     def _grid_edited(self, _value):
         beats = copy.deepcopy(self.document.project.beats)
@@ -180,7 +184,8 @@ class TempoPanel(QWidget):
         beats.offset_s = self.grid_offset.value()
         if beats.tempo_bpm is not None:
             beats.times_s = None          # a typed grid replaces a listed one
-        self.document.try_push(commands.SetBeats(beats, "beat grid"))
+        if not self.document.try_push(commands.SetBeats(beats, "beat grid")):
+            self.refresh("beats")
 
     def _remove(self):
         rows = self.view.selectionModel().selectedRows()

@@ -52,6 +52,9 @@ def validate(project: Project) -> None:
 _LISTS = {"keyposes": "keypose", "tempo_map": "tempo change", "styles.files": "style file",
           "export_presets": "export preset"}
 _FIELDS = {"time_s": "time", "first_keypose": "first keypose", "rate_hz": "rate"}
+_NAMES = {"beats.tempo_bpm": "the capture grid's BPM", "beats.offset_s": "the first beat",
+          "beats.times_s": "the listed beats", "styles.lambda_ring": "λ1",
+          "styles.lambda_limits": "λ2"}
 
 
 def in_the_apps_words(message: str) -> str:
@@ -63,6 +66,9 @@ def in_the_apps_words(message: str) -> str:
     def keypose_range(m):
         return f"a keypose from 1 to {int(m.group(1)) + 1}"
     message = re.sub(r"a keypose number from 0 to (\d+)", keypose_range, message)
+    for field, name in _NAMES.items():
+        if message.startswith(field + " "):
+            message = name + message[len(field):]
     for field, word in _LISTS.items():
         message = re.sub(re.escape(field) + r"\[(\d+)\]\.(\w+)",
                          lambda m, w=word: f"{w} {int(m.group(1)) + 1}: its "

@@ -333,13 +333,17 @@ class MainWindow(QMainWindow):
         self.undo_group.setActiveStack(document.undo_stack)
         document.changed.connect(self._doc_changed)
         document.error.connect(self.show_error)
-        document.undo_stack.cleanChanged.connect(lambda _c: self._update_title())
+        document.undo_stack.cleanChanged.connect(self._clean_changed)
+
+    def _clean_changed(self, _clean: bool):
+        self._update_title()
 
     def set_document(self, document: Document):
         old = self.document
         self.runner.cancel(quiet=True)
         old.changed.disconnect(self._doc_changed)
         old.error.disconnect(self.show_error)
+        old.undo_stack.cleanChanged.disconnect(self._clean_changed)
         self.undo_group.removeStack(old.undo_stack)
         self.document = document
         document.setParent(self)

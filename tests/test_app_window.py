@@ -479,6 +479,18 @@ def test_a_bad_file_never_replaces_the_open_project(window, tmp_path):
         assert window.project == before and window.project.path == path_before
 
 
+def test_a_refused_beat_grid_leaves_the_fields_showing_the_project(window):
+    panel = window.tempo_panel
+    bpm = window.project.beats.tempo_bpm
+    panel.grid_bpm.setValue(5.0)
+    assert window.errors[-1].startswith("the capture grid's BPM must be a tempo in beats "
+                                        "per minute of at least 10")
+    assert window.project.beats.tempo_bpm == bpm
+    assert panel.grid_bpm.value() == (bpm or 0.0)
+    # typed key by key, "120" applies once, in full (it asked for 1 BPM first)
+    assert not panel.grid_bpm.keyboardTracking() and not panel.bpm.keyboardTracking()
+
+
 def test_autosave_and_recovery(window, qapp, workdir):
     from app.document import autosave_path
     from app.window import MainWindow
