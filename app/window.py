@@ -29,7 +29,7 @@ from PySide6.QtWidgets import (QComboBox, QDockWidget, QFileDialog, QLabel, QMai
 
 from app import commands
 from app.docks import FaultPanel, KeyposePanel, StylePanel, TempoPanel
-from app.document import Document, autosave_path
+from app.document import AUTOSAVE_SUFFIX, Document, autosave_path
 from app.export_dialog import ExportDialog, ExportSettings, export_job
 from app.models import FaultModel, KeyposeModel, TempoMapModel
 from app.preview import PreviewWidget, RenderService
@@ -56,7 +56,8 @@ STEP_MS = 1
 PROGRESS_INTERVAL_S = 0.1
 DELETE_NEAR_S = 0.25            # Delete without a selection takes a keypose this near the cursor
 CAPTURE_FILTER = "Captures (*.bvh *.c3d *.BVH *.C3D);;All files (*)"
-PROJECT_FILTER = f"Stylemotion projects (*{SUFFIX});;All files (*)"
+PROJECT_FILTER = (f"Stylemotion projects (*{SUFFIX});;Autosaves (*{SUFFIX}.autosave);;"
+                  "All files (*)")
 # Parts of the document the generated motion depends on (styles only once the spatial
 # optimiser exists).
 GENERATION_INPUTS = {"all", "keyposes", "tempo", "robot", "beats", "method"}
@@ -365,10 +366,16 @@ class MainWindow(QMainWindow):
 
     def open_project(self, path) -> bool:
         path = Path(path)
+        autosave = path.name.lower().endswith(SUFFIX + AUTOSAVE_SUFFIX)
         try:
-            if path.suffix.lower() != SUFFIX:
+            if autosave:
+                document = self._open_autosave(path)
+            elif path.suffix.lower() != SUFFIX:
                 project = new_project(path, robot=self.project.robot)
                 document = Document(project, autosave_fallback=self.autosave_fallback)
+                recovered = self._recover_untitled(path, document)
+                if recovered is not None:
+                    document = recovered
             else:
                 project = load_project(path)
                 document = Document(project, autosave_fallback=self.autosave_fallback)
@@ -402,6 +409,37 @@ class MainWindow(QMainWindow):
         # The recovery itself is an undoable edit: undo gives back the saved version.
         base.push(_Recover(recovered))
         return base
+
+    def _recover_untitled(self, capture: Path, document: Document) -> Document | None:
+        """A project started from this capture and never saved, autosaved to the
+        fallback file (a crash, a closed window): offer it back."""
+        auto = self.autosave_fallback
+        if auto is None or not auto.exists():
+            return None
+        try:
+            recovered = load_project(auto)
+        except StylemotionError:
+            return None            # not ours to judge: a later autosave overwrites it
+        same = (recovered.capture is not None
+                and os.path.realpath(recovered.capture) == os.path.realpath(capture))
+        if not same or not self.ask_recover(capture, auto):
+            return None
+        base = Document(document.project, autosave_fallback=self.autosave_fallback)
+        base.push(_Recover(recovered))      # undo gives back the fresh project
+        return base
+
+    def _open_autosave(self, auto: Path) -> Document:
+        """File > Open on an autosave: PROJECT.smproj.autosave recovers PROJECT.smproj
+        (the recovery an undoable edit, the project file untouched until saved); the
+        fallback of a never-saved project opens as an untitled project."""
+        recovered = load_project(auto)
+        original = Path(str(auto)[:-len(AUTOSAVE_SUFFIX)])
+        if original.exists() and auto != self.autosave_fallback:
+            base = Document(load_project(original), autosave_fallback=self.autosave_fallback)
+            base.push(_Recover(recovered))
+            return base
+        recovered.path = None
+        return Document(recovered, autosave_fallback=self.autosave_fallback)
 
     def _ask_recover(self, path: Path, auto: Path) -> bool:
         if not self.interactive:

@@ -455,22 +455,18 @@ def test_export_never_writes_over_the_projects_own_files(window, tmp_path):
         job(lambda f, m: None, lambda: False)
 
 
-def test_a_bad_file_never_replaces_the_open_project(window, tmp_path):
+def test_a_file_that_cannot_play_never_replaces_the_open_project(window, tmp_path):
     # a binary "BVH", a project whose capture is gone or whose robot is unknown: each
     # was opened in place of the good project, the error coming from the generation
     before, path_before = window.project.copy(), window.project.path
     bad = tmp_path / "broken.bvh"
     bad.write_bytes(bytes(range(256)) * 40)
-    document = json.loads(SAMPLE.read_text())
-    document["capture"]["path"] = str((SAMPLE.parent / document["capture"]["path"]).resolve())
+    document = json.loads(SAMPLE.read_text())       # format 1: the capture is a path
+    document["capture"] = str((SAMPLE.parent / document["capture"]).resolve())
     cases = [(bad, "binary data, not a BVH")]
-    for name, change, words in (("moved", {"path": "moved_away.bvh"}, "capture file is missing"),
-                                ("r2d2", None, "unknown robot 'r2d2'")):
-        changed = json.loads(json.dumps(document))
-        if change:
-            changed["capture"].update(change)
-        else:
-            changed["robot"] = "r2d2"
+    for name, change, words in (("moved", {"capture": "moved_away.bvh"}, "capture file is missing"),
+                                ("r2d2", {"robot": "r2d2"}, "unknown robot 'r2d2'")):
+        changed = dict(document, **change)
         (tmp_path / f"{name}.smproj").write_text(json.dumps(changed))
         cases.append((tmp_path / f"{name}.smproj", words))
     for path, words in cases:
@@ -515,6 +511,38 @@ def test_autosave_and_recovery(window, qapp, workdir):
     window.document.save()
     assert not autosave_path(window.project.path).exists()
     assert str(window.project.path.resolve()) in window.recent_files()
+
+
+def test_a_never_saved_project_is_recovered_from_its_autosave(qapp, tmp_path):
+    # a project started from a capture autosaves to a fallback file; opening the
+    # capture again (after a crash) never offered it, and File > Open on it read it as
+    # a capture ('unknown capture format .autosave')
+    from app import commands
+    from app.window import MainWindow
+    capture = ROOT / "resources" / "samples" / "folk_dance.bvh"
+    settings = QSettings(str(tmp_path / "settings.ini"), QSettings.IniFormat)
+    asked = []
+    w = MainWindow(None, settings=settings, interactive=False,
+                   ask_recover=lambda p, a: asked.append(a) or True)
+    try:
+        w.autosave_fallback = tmp_path / "untitled.smproj.autosave"
+        assert w.open_project(capture)
+        fresh = w.project.copy()
+        w.document.push(commands.SetTempo(1.4))
+        assert w.document.autosave() == w.autosave_fallback
+        w.document.undo_stack.setClean()
+        assert w.open_project(capture)
+        assert asked == [w.autosave_fallback]
+        assert w.project.tempo == 1.4 and w.project.path is None and w.document.dirty
+        w.document.undo_stack.undo()             # the recovery is itself undoable
+        assert w.project == fresh
+        w.document.undo_stack.setClean()
+        assert w.open_project(w.autosave_fallback), w.errors
+        assert w.project.tempo == 1.4 and w.project.path is None
+    finally:
+        w.runner.cancel(quiet=True)
+        w.document.undo_stack.setClean()
+        w.close()
 
 
 def test_a_bad_file_never_replaces_the_open_project(window, workdir):
