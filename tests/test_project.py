@@ -318,3 +318,24 @@ def test_atomic_write_refuses_a_folder_and_an_unmakeable_folder(tmp_path):
         with atomic_write(blocker / "sub" / "motion.csv") as handle:
             handle.write("x")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["plain_file"]
+
+
+def test_the_projects_own_joint_map_is_read(tmp_path):
+    # capture.mapping (common joint -> source joint) reached the BVH reader as a file
+    # name: every project with one failed with an 'internal error'
+    import numpy as np
+
+    from stylemotion import pipeline
+    from stylemotion.skeleton import COMMON_JOINTS
+    root = Path(__file__).resolve().parents[1]
+    project = pipeline.project_from_input(root / "projects" / "folk_dance.smproj")
+    _, plain = pipeline.Pipeline().capture(project)
+    project.capture_options.mapping = {"left_hand": "left_wrist"}
+    _, mapped = pipeline.Pipeline().capture(project)
+    assert mapped.metadata["joint_map"]["left_hand"] == "left_wrist"
+    hand, wrist = COMMON_JOINTS.index("left_hand"), COMMON_JOINTS.index("left_wrist")
+    np.testing.assert_allclose(mapped.positions[:, hand], plain.positions[:, wrist], atol=1e-9)
+    project.capture_options.mapping = {"left_hand": "LeftHand"}
+    with pytest.raises(StylemotionError, match=r"the project's joint map.*does not have: "
+                                               r"left_hand = 'LeftHand'"):
+        pipeline.Pipeline().capture(project)

@@ -31,7 +31,7 @@ from scipy.interpolate import CubicSpline
 
 from stylemotion.capture import normalise
 from stylemotion.capture.c3d_check import check
-from stylemotion.capture.mapping import norm_name, presets, read_toml
+from stylemotion.capture.mapping import mapping_label, mapping_spec, norm_name, presets
 from stylemotion.capture.model import Capture
 from stylemotion.capture.guard import reader_errors
 from stylemotion.errors import StylemotionError
@@ -217,7 +217,8 @@ def _load(path: Path, mapping, max_gap_s, units, up_axis, rate_hz) -> Capture:
 
 def _choose_mapping(mapping, by_name, labels, path) -> tuple[dict, str]:
     if mapping is not None:
-        spec = read_toml(mapping)
+        spec = mapping_spec(mapping)
+        mapping = mapping_label(mapping, path)
         _validate_spec(spec, mapping)
         missing, _ = _required_markers(spec, by_name, mapping, labels)
         if missing:

@@ -53,6 +53,21 @@ def presets(prefix: str) -> tuple[dict, ...]:
     return tuple(out)
 
 
+def mapping_spec(mapping) -> dict:
+    """The mapping's content: a dict as given (a project's capture.mapping), else the
+    TOML file it names."""
+    return dict(mapping) if isinstance(mapping, dict) else read_toml(mapping)
+
+
+def mapping_label(mapping, capture_path=None):
+    """What messages name a mapping by: its file, or for a project's own map the
+    capture it maps."""
+    if isinstance(mapping, dict):
+        return f"{capture_path} (the project's joint map)" if capture_path else \
+            "the project's joint map"
+    return mapping
+
+
 def _candidates(value) -> list[str]:
     if isinstance(value, str):
         return [value]
@@ -112,7 +127,9 @@ def resolve_bvh(source_names: list[str], end_sites: set[str], *, mapping=None,
     joint_map = dict(best_map) if best_map else {}
 
     if mapping is not None:
-        data = read_toml(mapping)
+        # a mapping file, or the project's own map (capture.mapping: common -> source)
+        data = mapping_spec(mapping)
+        mapping = mapping_label(mapping, path)
         user = data.get("joints", data)
         if not isinstance(user, dict):
             raise StylemotionError("the mapping file needs a [joints] table", path=mapping)
@@ -133,7 +150,7 @@ def resolve_bvh(source_names: list[str], end_sites: set[str], *, mapping=None,
                 "the mapping refers to joints the capture does not have: " + "; ".join(not_in_file)
                 + f". The capture's joints are: {', '.join(source_names)}", path=mapping)
         info["preset"] = f"{info['preset']}+mapping" if info["preset"] and len(user) < len(COMMON_JOINTS) \
-            else f"mapping:{Path(mapping).name}"
+            else f"mapping:{Path(str(mapping)).name}"
         for key in ("head_top_m", "unit_name", "unit_m"):
             if key in data:
                 info[key] = data[key]
