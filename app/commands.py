@@ -178,6 +178,19 @@ class SetRobot(ProjectCommand):
         project.robot = self.robot
 
 
+class SetJointMap(ProjectCommand):
+    """The project's own joint map (capture.mapping: common joint -> source joint), over
+    the preset the reader chose; an empty map goes back to the preset."""
+    what = "capture"
+
+    def __init__(self, mapping: dict, text: str = "joint map"):
+        super().__init__(text)
+        self.mapping = dict(mapping)
+
+    def apply(self, project):
+        project.capture_options.mapping = dict(self.mapping)
+
+
 class SetMethod(ProjectCommand):
     what = "method"
 

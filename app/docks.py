@@ -5,8 +5,9 @@ from __future__ import annotations
 import copy
 
 from PySide6.QtCore import Qt, Signal
-from PySide6.QtWidgets import (QAbstractItemView, QCheckBox, QDoubleSpinBox, QFormLayout,
-                               QHBoxLayout, QHeaderView, QLabel, QListWidget, QPushButton,
+from PySide6.QtWidgets import (QAbstractItemView, QCheckBox, QComboBox, QDoubleSpinBox,
+                               QFormLayout, QHBoxLayout, QHeaderView, QLabel, QListWidget,
+                               QPushButton,
                                QSlider, QTableView, QTableWidget, QTableWidgetItem,
                                QVBoxLayout, QWidget)
 
@@ -393,3 +394,118 @@ class FaultPanel(QWidget):
 
 
 __all__ = ["FaultPanel", "KeyposePanel", "StylePanel", "TempoPanel", "Beats"]
+
+
+NOT_MAPPED = "(not mapped)"
+
+
+class SkeletonPanel(QWidget):
+    """Which source joint became which common joint, and the choice to change it: one
+    row per common joint, the joint the reader's preset picked (or the project's own
+    map) in a list of the file's joints (End Sites as "Name/end"). A pick is an
+    undoable edit of the project's joint map (capture.mapping); "Back to the preset"
+    clears it. A BVH's map is read from its hierarchy alone, so a capture the presets
+    do not fully explain opens with its missing joints marked here. A C3D's joints
+    come from marker sets: shown, not edited (a mapping file, ``--mapping``)."""
+
+    def __init__(self, document, parent=None):
+        super().__init__(parent)
+        from stylemotion.skeleton import COMMON_JOINTS
+        self.common = COMMON_JOINTS
+        self.summary = QLabel("")
+        self.summary.setWordWrap(True)
+        self.table = QTableWidget(len(COMMON_JOINTS), 3)
+        self.table.setHorizontalHeaderLabels(["Common joint", "Source joint", "From"])
+        self.table.verticalHeader().setVisible(False)
+        self.table.horizontalHeader().setSectionResizeMode(1, QHeaderView.Stretch)
+        for row, name in enumerate(COMMON_JOINTS):
+            item = QTableWidgetItem(name.replace("_", " "))
+            item.setFlags(Qt.ItemIsEnabled)
+            self.table.setItem(row, 0, item)
+        self.reset = QPushButton("Back to the preset")
+        self.reset.setToolTip("forget the project's own joint map")
+        self.reset.clicked.connect(
+            lambda: self.document.try_push(commands.SetJointMap({}, "joint map: the preset")))
+        layout = QVBoxLayout(self)
+        layout.addWidget(self.summary)
+        layout.addWidget(self.table, 1)
+        layout.addWidget(self.reset)
+        self._cache = None
+        self.missing: list[str] = []
+        self.set_document(document)
+
+    def set_document(self, document):
+        self.document = document
+        document.changed.connect(self.refresh)
+        self.refresh("all")
+
+    def _read(self, project):
+        """(choices, joint map, info) of the project's capture, kept while the file and
+        the map are the same; None for no BVH (message in the summary)."""
+        from pathlib import Path
+
+        from stylemotion.capture.bvh import joint_choices
+        from stylemotion.errors import StylemotionError
+        path = project.capture
+        if path is None or not Path(path).exists():
+            return None, "no capture"
+        if Path(path).suffix.lower() != ".bvh":
+            return None, ("a C3D capture's joints come from its marker sets (the reader's "
+                          "preset); change them with a mapping file (stylemotion --mapping)")
+        key = (str(path), Path(path).stat().st_mtime_ns,
+               tuple(sorted(project.capture_options.mapping.items())))
+        if self._cache is None or self._cache[0] != key:
+            try:
+                found = joint_choices(path, project.capture_options.mapping or None)
+            except StylemotionError as error:
+                return None, str(error)
+            self._cache = (key, found)
+        return self._cache[1], None
+
+    def refresh(self, what: str = "all"):
+        if what not in ("all", "capture"):
+            return
+        project = self.document.project
+        found, problem = self._read(project)
+        self.table.setEnabled(found is not None)
+        self.reset.setEnabled(bool(project.capture_options.mapping))
+        if found is None:
+            self.missing = []
+            self.summary.setText(problem or "")
+            for row in range(len(self.common)):
+                self.table.setCellWidget(row, 1, None)
+                self.table.setItem(row, 2, QTableWidgetItem(""))
+            return
+        choices, joint_map, info = found
+        own = project.capture_options.mapping
+        self.missing = [j for j in self.common if j not in joint_map]
+        text = f"preset: {info.get('preset') or 'none'}"
+        if self.missing:
+            text += (f"; {len(self.missing)} common joint(s) not mapped: "
+                     f"{', '.join(j.replace('_', ' ') for j in self.missing)}: choose "
+                     "their joints below")
+        self.summary.setText(text)
+        for row, joint in enumerate(self.common):
+            box = QComboBox()
+            box.addItem(NOT_MAPPED)
+            box.addItems(choices)
+            box.setCurrentText(joint_map.get(joint, NOT_MAPPED))
+            box.currentTextChanged.connect(lambda name, j=joint: self._picked(j, name))
+            self.table.setCellWidget(row, 1, box)
+            origin = ("yours" if joint in own else "missing" if joint not in joint_map
+                      else "preset")
+            self.table.setItem(row, 2, QTableWidgetItem(origin))
+
+    def _picked(self, joint: str, name: str):
+        mapping = dict(self.document.project.capture_options.mapping)
+        if name == NOT_MAPPED:
+            mapping.pop(joint, None)
+        else:
+            mapping[joint] = name
+        if not self.document.try_push(commands.SetJointMap(
+                mapping, f"joint map: {joint.replace('_', ' ')} = {name}")):
+            self.refresh("capture")
+
+    def pick(self, joint: str, name: str) -> None:
+        """As choosing ``name`` in ``joint``'s row (tests, scripts)."""
+        self.table.cellWidget(self.common.index(joint), 1).setCurrentText(name)

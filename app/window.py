@@ -28,7 +28,7 @@ from PySide6.QtWidgets import (QComboBox, QDockWidget, QFileDialog, QLabel, QMai
                                QMessageBox, QProgressBar, QPushButton, QToolBar)
 
 from app import commands
-from app.docks import FaultPanel, KeyposePanel, StylePanel, TempoPanel
+from app.docks import FaultPanel, KeyposePanel, SkeletonPanel, StylePanel, TempoPanel
 from app.document import AUTOSAVE_SUFFIX, Document, autosave_path
 from app.export_dialog import ExportDialog, ExportSettings, export_job
 from app.models import FaultModel, KeyposeModel, TempoMapModel
@@ -60,7 +60,7 @@ PROJECT_FILTER = (f"Stylemotion projects (*{SUFFIX});;Autosaves (*{SUFFIX}.autos
                   "All files (*)")
 # Parts of the document the generated motion depends on (styles only once the spatial
 # optimiser exists).
-GENERATION_INPUTS = {"all", "keyposes", "tempo", "robot", "beats", "method"}
+GENERATION_INPUTS = {"all", "keyposes", "tempo", "robot", "beats", "method", "capture"}
 
 
 def _spatial_available() -> bool:
@@ -71,19 +71,33 @@ def _spatial_available() -> bool:
         return False
 
 
-def _check_openable(project) -> None:
+def _check_openable(project) -> list[str]:
     """StylemotionError unless the project's capture reads and its robot is known: a
     bad file is refused before it replaces the project that is open (it used to
-    replace it, the error coming afterwards from the generation)."""
+    replace it, the error coming afterwards from the generation). A BVH whose joint
+    names leave common joints unmapped opens (they are chosen in the Skeleton panel):
+    returns those joints."""
     from stylemotion import pipeline
+    from stylemotion.capture.bvh import joint_choices
     from stylemotion.robot.config import resolve_robot_toml
+    from stylemotion.skeleton import COMMON_JOINTS
 
+    resolve_robot_toml(project.robot)
     if project.capture is not None and not Path(project.capture).exists():
         raise StylemotionError("the project's capture file is missing: put it back where "
                                "the project expects it, or start a new project from the "
                                "capture (File > New from capture)", path=project.capture)
-    pipeline.Pipeline().capture(project)
-    resolve_robot_toml(project.robot)
+    try:
+        pipeline.Pipeline().capture(project)
+    except StylemotionError:
+        if project.capture is None or Path(project.capture).suffix.lower() != ".bvh":
+            raise
+        _, joint_map, _ = joint_choices(project.capture, project.capture_options.mapping or None)
+        missing = [j for j in COMMON_JOINTS if j not in joint_map]
+        if not missing:
+            raise
+        return [j.replace("_", " ") for j in missing]
+    return []
 
 
 class MainWindow(QMainWindow):
@@ -148,15 +162,18 @@ class MainWindow(QMainWindow):
         self.tempo_panel = TempoPanel(self.document, self.tempo_model)
         self.style_panel = StylePanel(self.document)
         self.fault_panel = FaultPanel(self.fault_model)
+        self.skeleton_panel = SkeletonPanel(self.document)
         self.docks = {}
         self._dock("Timeline", self.timeline, Qt.BottomDockWidgetArea)
         self._dock("Keyposes", self.keypose_panel, Qt.RightDockWidgetArea)
         self._dock("Tempo", self.tempo_panel, Qt.RightDockWidgetArea)
         self._dock("Style", self.style_panel, Qt.RightDockWidgetArea)
         self._dock("Faults", self.fault_panel, Qt.RightDockWidgetArea)
+        self._dock("Skeleton", self.skeleton_panel, Qt.RightDockWidgetArea)
         self.tabifyDockWidget(self.docks["Keyposes"], self.docks["Tempo"])
         self.tabifyDockWidget(self.docks["Tempo"], self.docks["Style"])
         self.tabifyDockWidget(self.docks["Style"], self.docks["Faults"])
+        self.tabifyDockWidget(self.docks["Faults"], self.docks["Skeleton"])
         self.docks["Keyposes"].raise_()
         self.resizeDocks([self.docks["Timeline"]], [420], Qt.Vertical)
         self.resizeDocks([self.docks["Keyposes"]], [430], Qt.Horizontal)
@@ -353,6 +370,7 @@ class MainWindow(QMainWindow):
         self.tempo_model.set_document(document)
         self.tempo_panel.set_document(document)
         self.style_panel.set_document(document)
+        self.skeleton_panel.set_document(document)
         old.deleteLater()
         self._clear_draft()
         self.view = None
@@ -382,11 +400,15 @@ class MainWindow(QMainWindow):
                 recovered = self._recover(path, document)
                 if recovered is not None:
                     document = recovered
-            _check_openable(document.project)
+            unmapped = _check_openable(document.project)
         except StylemotionError as error:
             self.show_error(str(error))
             return False
         self.set_document(document)
+        if unmapped:
+            self.docks["Skeleton"].raise_()
+            self.show_error(f"the capture's joint names leave {', '.join(unmapped)} unmapped: "
+                            "choose their source joints in the Skeleton panel")
         if path.suffix.lower() == SUFFIX:
             self._add_recent(path)
         return True
@@ -1045,6 +1067,10 @@ class MainWindow(QMainWindow):
 
     # ------------------------------------------------------------------ errors
     def show_error(self, message: str):
+        from stylemotion.capture.mapping import MAPPING_HELP
+        # the reader's advice names the CLI's mapping file; here the panel does it
+        message = message.replace(MAPPING_HELP, "choose their source joints in the Skeleton "
+                                                "panel")
         self.last_error = message
         self.errors.append(message)
         self.status_label.setText(message)

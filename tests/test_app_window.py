@@ -545,6 +545,37 @@ def test_a_never_saved_project_is_recovered_from_its_autosave(qapp, tmp_path):
         w.close()
 
 
+def test_the_skeleton_panel_maps_what_the_presets_do_not(qapp, tmp_path):
+    # a studio BVH whose left hand has a name no preset knows: the app refused it with
+    # advice for the CLI (--mapping); now it opens, the panel marks the joint, a pick
+    # maps it (undoable) and the dance generates
+    from app.window import MainWindow
+    text = (ROOT / "resources" / "samples" / "folk_dance.bvh").read_text()
+    (tmp_path / "studio.bvh").write_text(text.replace("left_hand", "LHandX"))
+    settings = QSettings(str(tmp_path / "settings.ini"), QSettings.IniFormat)
+    w = MainWindow(None, settings=settings, interactive=False)
+    try:
+        assert w.open_project(tmp_path / "studio.bvh")
+        panel = w.skeleton_panel
+        assert panel.missing == ["left_hand"]
+        assert "left hand unmapped" in w.errors[-1] and "--mapping" not in w.errors[-1]
+        row = panel.common.index("pelvis")
+        assert panel.table.cellWidget(row, 1).currentText() == "pelvis"
+        assert panel.table.item(row, 2).text() == "preset"
+        errors = len(w.errors)
+        panel.pick("left_hand", "LHandX")
+        assert w.project.capture_options.mapping == {"left_hand": "LHandX"}
+        assert panel.missing == [] and w.document.dirty
+        assert w.wait_generated(120) and len(w.errors) == errors, w.errors
+        assert w.view is not None and w.view.generation.motion.n_frames > 100
+        w.document.undo_stack.undo()
+        assert w.project.capture_options.mapping == {} and panel.missing == ["left_hand"]
+    finally:
+        w.runner.cancel(quiet=True)
+        w.document.undo_stack.setClean()
+        w.close()
+
+
 def test_a_bad_file_never_replaces_the_open_project(window, workdir):
     broken = workdir / "broken.smproj"
     broken.write_text('{"format_version": 2, "name": "x", "keyposes": [{"time_s": -1}]}')

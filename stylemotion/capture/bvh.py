@@ -14,7 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from stylemotion.capture import normalise
-from stylemotion.capture.mapping import END, resolve_bvh
+from stylemotion.capture.mapping import END, explain_bvh, resolve_bvh
 from stylemotion.capture.model import Capture
 from stylemotion.capture.guard import reader_errors
 from stylemotion.errors import StylemotionError
@@ -634,3 +634,17 @@ def _motion_up(pos_src: np.ndarray) -> tuple[str, float]:
                         - (pos_src[:n, JOINT_INDEX["left_ankle"]] + pos_src[:n, JOINT_INDEX["right_ankle"]]) / 2,
                         axis=0)
     return normalise.axis_from_vector(vec)
+
+
+def joint_choices(path, mapping=None) -> tuple[list[str], dict, dict]:
+    """What a BVH file offers a joint map, read from its HIERARCHY alone (fast, and
+    also where the map is incomplete): (the source joints a common joint can take,
+    End Sites as "Name/end"; common joint -> source joint as the presets and
+    ``mapping`` explain it, the unexplained left out; the preset info)."""
+    path = Path(path)
+    with reader_errors("BVH", path):
+        h, _ = parse_hierarchy(_read_text(path), path=path)
+    ends = {h.names[j] for j in h.end_sites}
+    joint_map, info = explain_bvh(h.names, ends, mapping=mapping, path=path)
+    choices = list(h.names) + [n + END for n in h.names if n in ends]
+    return choices, joint_map, info

@@ -90,6 +90,22 @@ def resolve_bvh(source_names: list[str], end_sites: set[str], *, mapping=None,
     ``source_names`` are the file's joint names, ``end_sites`` the names of joints that
     carry an End Site. Raises StylemotionError naming the common joints nothing explains.
     """
+    joint_map, info = explain_bvh(source_names, end_sites, mapping=mapping, path=path)
+    missing = [j for j in COMMON_JOINTS if j not in joint_map]
+    if missing:
+        shown = ", ".join(source_names[:40]) + (" ..." if len(source_names) > 40 else "")
+        guess = f" (closest preset: {info['preset']})" if info["preset"] else ""
+        raise StylemotionError(
+            f"no joint-name preset or mapping explains the common joints {', '.join(missing)}"
+            f"{guess}. The file's joints are: {shown}. To fix it, " + MAPPING_HELP, path=path)
+    return {j: joint_map[j] for j in COMMON_JOINTS}, info
+
+
+def explain_bvh(source_names: list[str], end_sites: set[str], *, mapping=None,
+                path=None) -> tuple[dict[str, str], dict]:
+    """resolve_bvh's joint map as far as the presets and ``mapping`` explain it (common
+    joints nothing explains are left out: the app's Skeleton panel shows them as
+    missing) and the preset info. A mapping naming joints the file lacks raises."""
     lookup: dict[str, str] = {}
     for name in source_names:
         lookup.setdefault(norm_name(name), name)
@@ -157,13 +173,6 @@ def resolve_bvh(source_names: list[str], end_sites: set[str], *, mapping=None,
         if "head_top" in data:
             info["head_top"] = _candidates(data["head_top"])
 
-    missing = [j for j in COMMON_JOINTS if j not in joint_map]
-    if missing:
-        shown = ", ".join(source_names[:40]) + (" ..." if len(source_names) > 40 else "")
-        guess = f" (closest preset: {info['preset']})" if info["preset"] else ""
-        raise StylemotionError(
-            f"no joint-name preset or mapping explains the common joints {', '.join(missing)}"
-            f"{guess}. The file's joints are: {shown}. To fix it, " + MAPPING_HELP, path=path)
     head_top = None
     for cand in info["head_top"]:
         hit = lookup.get(norm_name(cand))
@@ -171,4 +180,4 @@ def resolve_bvh(source_names: list[str], end_sites: set[str], *, mapping=None,
             head_top = hit
             break
     info["head_top_joint"] = head_top
-    return {j: joint_map[j] for j in COMMON_JOINTS}, info
+    return joint_map, info
