@@ -60,11 +60,17 @@ def _serve(conn) -> None:
     superseded_upto: dict = {}
     sent: dict = {}             # the parts of results the parent has already (reuse)
     everything = [False]
+    gone = [False]              # the window closed its end: stop quietly
     send_lock = threading.Lock()
 
     def send(message):
+        if gone[0]:
+            return
         with send_lock:
-            conn.send(message)
+            try:
+                conn.send(message)
+            except (OSError, EOFError, ValueError):   # a broken pipe at the app's exit
+                gone[0] = True
 
     def read():
         while True:
@@ -95,7 +101,7 @@ def _serve(conn) -> None:
         channel = message[2]
 
         def cancel(job=job, channel=channel):
-            return (everything[0] or job in cancelled
+            return (everything[0] or gone[0] or job in cancelled
                     or (channel is not None and job <= superseded_upto.get(channel, 0)))
 
         if kind == "zmp":
