@@ -29,7 +29,7 @@ from PySide6.QtWidgets import (QComboBox, QDockWidget, QFileDialog, QLabel, QMai
 
 from app import commands
 from app.docks import FaultPanel, KeyposePanel, SkeletonPanel, StylePanel, TempoPanel
-from app.document import AUTOSAVE_SUFFIX, Document, autosave_path
+from app.document import AUTOSAVE_SUFFIX, Document, autosave_path, in_the_apps_words
 from app.export_dialog import ExportDialog, ExportSettings, export_job
 from app.models import FaultModel, KeyposeModel, TempoMapModel
 from app.preview import PreviewWidget, RenderService
@@ -714,7 +714,8 @@ class MainWindow(QMainWindow):
 
     def _gen_failed(self, message: str):
         self._set_busy(False, "generation failed")
-        self.show_error(message)
+        # the pipeline names project fields (keyposes[15]); the app counts as it shows
+        self.show_error(in_the_apps_words(message))
 
     def _generated(self, data):
         """Show a finished generation: the preview first (its frame renders in the

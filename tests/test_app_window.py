@@ -475,6 +475,17 @@ def test_a_file_that_cannot_play_never_replaces_the_open_project(window, tmp_pat
         assert window.project == before and window.project.path == path_before
 
 
+def test_a_generation_refusal_counts_keyposes_as_the_app_shows_them(window):
+    before = window.generations
+    n = len(window.project.keyposes)
+    window.keypose_model.add(500.0)                 # past the capture's end
+    assert window.wait_generated(120) is False or window.generations == before
+    message = window.errors[-1]
+    assert f"keypose {n + 1} at 500 s is after the end" in message and "keyposes[" not in message
+    window.document.undo_stack.undo()
+    _regenerated(window, before)
+
+
 def test_a_refused_beat_grid_leaves_the_fields_showing_the_project(window):
     panel = window.tempo_panel
     bpm = window.project.beats.tempo_bpm
