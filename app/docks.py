@@ -449,14 +449,17 @@ class SkeletonPanel(QWidget):
         path = project.capture
         if path is None or not Path(path).exists():
             return None, "no capture"
-        if Path(path).suffix.lower() != ".bvh":
-            return None, ("a C3D capture's joints come from its marker sets (the reader's "
-                          "preset); change them with a mapping file (stylemotion --mapping)")
         key = (str(path), Path(path).stat().st_mtime_ns,
                tuple(sorted(project.capture_options.mapping.items())))
         if self._cache is None or self._cache[0] != key:
             try:
-                found = joint_choices(path, project.capture_options.mapping or None)
+                if Path(path).suffix.lower() == ".bvh":
+                    found = joint_choices(path, project.capture_options.mapping or None)
+                else:       # C3D: joints from marker sets, as the reader built them
+                    from stylemotion import pipeline
+                    _, capture = pipeline.Pipeline().capture(project)
+                    found = (None, dict(capture.metadata.get("joint_map", {})),
+                             {"preset": capture.metadata.get("preset")})
             except StylemotionError as error:
                 return None, str(error)
             self._cache = (key, found)
@@ -484,8 +487,18 @@ class SkeletonPanel(QWidget):
             text += (f"; {len(self.missing)} common joint(s) not mapped: "
                      f"{', '.join(j.replace('_', ' ') for j in self.missing)}: choose "
                      "their joints below")
+        if choices is None:
+            text += ("; a C3D capture's joints come from its marker sets (shown, not edited "
+                     "here: give the CLI a mapping file, --mapping)")
         self.summary.setText(text)
         for row, joint in enumerate(self.common):
+            if choices is None:
+                self.table.setCellWidget(row, 1, None)
+                item = QTableWidgetItem(joint_map.get(joint, NOT_MAPPED))
+                item.setFlags(Qt.ItemIsEnabled)
+                self.table.setItem(row, 1, item)
+                self.table.setItem(row, 2, QTableWidgetItem("preset"))
+                continue
             box = QComboBox()
             box.addItem(NOT_MAPPED)
             box.addItems(choices)

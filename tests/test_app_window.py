@@ -587,6 +587,26 @@ def test_the_skeleton_panel_maps_what_the_presets_do_not(qapp, tmp_path):
         w.close()
 
 
+def test_the_skeleton_panel_shows_a_c3ds_marker_sets(qapp, tmp_path):
+    from conftest import need_shared
+
+    from app.window import MainWindow
+    path = need_shared(ROOT.parent / "shared" / "captures" / "c3d" / "Qualisys.c3d")
+    settings = QSettings(str(tmp_path / "settings.ini"), QSettings.IniFormat)
+    w = MainWindow(None, settings=settings, interactive=False)
+    try:
+        assert w.open_project(path), w.errors
+        panel = w.skeleton_panel
+        assert panel.missing == [] and "qualisys_cast" in panel.summary.text()
+        row = panel.common.index("pelvis")
+        assert panel.table.item(row, 1).text() == "L_IAS + R_IAS + L_IPS + R_IPS"
+        assert panel.table.cellWidget(row, 1) is None       # marker sets: shown, not edited
+    finally:
+        w.runner.cancel(quiet=True)
+        w.document.undo_stack.setClean()
+        w.close()
+
+
 def test_a_bad_file_never_replaces_the_open_project(window, workdir):
     broken = workdir / "broken.smproj"
     broken.write_text('{"format_version": 2, "name": "x", "keyposes": [{"time_s": -1}]}')
