@@ -20,6 +20,7 @@ def test_tempo_lines_give_ratios_and_explain_what_they_cannot_read():
     assert parse_tempo_line("1.05\n", 100.0) == 1.05
     assert parse_tempo_line("bpm 126", 100.0) == pytest.approx(1.26, abs=1e-12)
     assert parse_tempo_line("  126 BPM  # the band sped up", 105.0) == pytest.approx(1.2)
+    assert parse_tempo_line("84bpm", 105.0) == pytest.approx(0.8)
     assert parse_tempo_line("# count-in", 100.0) is None
     assert parse_tempo_line("   \n", 100.0) is None
     for line, words in (("fast", "not a tempo"), ("nan", "finite"), ("50", "outside"),

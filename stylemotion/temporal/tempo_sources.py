@@ -15,6 +15,7 @@ drains at each decision, the newest tempo winning.
 from __future__ import annotations
 
 import queue
+import re
 import sys
 import threading
 import time
@@ -30,7 +31,8 @@ TICKS_PER_BEAT = 24          # MIDI beat clock
 def parse_tempo_line(text: str, capture_bpm: float | None) -> float | None:
     """The tempo ratio a line asks for; None for a blank line or a comment (#).
     Raises ValueError with a message a person can act on."""
-    words = text.split("#", 1)[0].replace(",", " ").split()
+    # "126bpm" as "126 bpm"
+    words = re.sub(r"(?i)(\d)bpm\b", r"\1 bpm", text.split("#", 1)[0]).replace(",", " ").split()
     if not words:
         return None
     lowered = [w.lower() for w in words]
