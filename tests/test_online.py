@@ -199,6 +199,20 @@ def test_a_paced_session_plans_a_tempo_change_that_arrives_while_it_waits(window
         assert gen.segments[k].prepared_s > 0.0
 
 
+def test_a_window_shorter_than_the_retry_reach_plans(chor):
+    # at 4x the last window is 64 frames, shorter than the ZMP retries' 73-frame reach:
+    # np.convolve(mode="same") returned 73 and the plan crashed (a numpy broadcast
+    # error in show/live at tempi the project accepts); G1 at 3x in the upper-body
+    # acceleration limit likewise
+    choreography, robot = chor
+    gen = OnlineGenerator(choreography=choreography, robot=robot, window=True)
+    m = gen.run(lambda j: 4.0)
+    assert len(gen.segments) == gen.n_segments
+    assert m.duration_s == pytest.approx(gen.segments[-1].end_s, abs=1 / m.rate_hz)
+    assert m.duration_s == pytest.approx(choreography.duration_s / 4.0, rel=0.05)
+    assert AngleLimit().max_ratio(m, robot) <= 0.8 + 1e-6
+
+
 def test_pollard_filter_stays_in_band_and_speed_bound_and_converges():
     dt = 1 / 120
     t = np.arange(0, 3, dt)

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d, minimum_filter1d
+from scipy.ndimage import gaussian_filter1d, maximum_filter1d, minimum_filter1d
 from scipy.spatial.transform import Rotation, Slerp
 
 from stylemotion import balance, defaults
@@ -1230,8 +1230,10 @@ def _floor_retries(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
 
 
 def _near(frames: np.ndarray, half: int) -> np.ndarray:
-    """(F,) bool: the frames within ``half`` frames of one of ``frames``."""
-    return np.convolve(frames.astype(float), np.ones(2 * half + 1), mode="same") > 0
+    """(F,) bool: the frames within ``half`` frames of one of ``frames``. (A dilation:
+    np.convolve's "same" returned the kernel's length on a window shorter than it, and
+    a 4x window plan of 64 frames met a 73-frame kernel.)"""
+    return maximum_filter1d(frames.astype(np.uint8), 2 * half + 1, mode="constant") > 0
 
 
 def _keep_reach(plan, feet, waist0, waist, passes: int = 4):

@@ -204,7 +204,7 @@ def limit_acceleration(q: np.ndarray, amax: np.ndarray, rate_hz: float,
     waist motion can compensate. Only the frames around an excess are touched (a
     Gaussian blended in with a smooth window, widening pass by pass), so keyposes away
     from the whip keep their posture. Returns (q, per-column max change)."""
-    from scipy.ndimage import gaussian_filter1d
+    from scipy.ndimage import gaussian_filter1d, maximum_filter1d
     out = np.array(q, float, copy=True)
     amax = np.broadcast_to(np.asarray(amax, float), out.shape[1:])
     n = len(out)
@@ -219,9 +219,10 @@ def limit_acceleration(q: np.ndarray, amax: np.ndarray, rate_hz: float,
         sigma = 2.0 * 1.5 ** k
         reach = int(np.ceil(3 * sigma))
         for j in np.flatnonzero(bad.any(axis=0)):
-            mask = gaussian_filter1d(
-                np.convolve(bad[:, j].astype(float), np.ones(2 * reach + 1), "same").clip(0, 1),
-                sigma, mode="nearest").clip(0, 1)
+            # the frames within reach of a bad one (a dilation: np.convolve's "same"
+            # is the kernel's length on a segment shorter than it)
+            near = maximum_filter1d(bad[:, j].astype(float), 2 * reach + 1, mode="constant")
+            mask = gaussian_filter1d(near, sigma, mode="nearest").clip(0, 1)
             smooth = gaussian_filter1d(out[:, j], sigma, mode="nearest")
             out[:, j] = out[:, j] + mask * (smooth - out[:, j])
     return out, np.abs(out - q).max(axis=0)
