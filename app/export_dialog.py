@@ -34,10 +34,9 @@ class ExportSettings:
 
 
 def project_inputs(project) -> list[Path]:
-    """The files a project is made from (its own file, the capture, the music, the
-    style files): an export must never write over one of them."""
-    files = [project.path, project.capture, project.beats.audio, *project.styles.files]
-    return [Path(f) for f in files if f is not None]
+    """The files a project is made from (Project.files): an export must never write
+    over one of them."""
+    return project.files()
 
 
 def check_export_outputs(settings: ExportSettings, inputs=()) -> None:

@@ -189,6 +189,12 @@ class Project:
         Relative paths are resolved against ``base_dir``."""
         return _Reader(path, base_dir).project(document)
 
+    def files(self) -> list[Path]:
+        """The files the project is made from (its own file, the capture, the music, the
+        style files): no command may write its outputs over one of them."""
+        found = [self.path, self.capture, self.beats.audio, *self.styles.files]
+        return [Path(f) for f in found if f is not None]
+
     def copy(self) -> "Project":
         """An independent copy (for undo stacks and 'what if' edits)."""
         return copy.deepcopy(self)

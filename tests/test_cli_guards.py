@@ -123,3 +123,21 @@ def test_style_commands_do_not_write_over_their_inputs(tmp_path, capsys):
         assert "is an input" in err or "name the same file" in err, err
     assert {p: _digest(p) for p in before} == before
     assert not (tmp_path / "m.csv").exists()
+
+
+@pytest.mark.parametrize("command", [["generate", "--tempo", "1.2"],
+                                     ["live", "--schedule", "0:1.0"]])
+def test_a_project_input_keeps_its_own_files(command, capture, tmp_path, capsys):
+    # INPUT a project: -o over the capture it points at (not named on the command line)
+    # replaced the dance with the robot's motion
+    import shutil
+
+    from stylemotion.project import new_project, save_project
+    take = tmp_path / "take.bvh"
+    shutil.copy(capture, take)
+    project = tmp_path / "take.smproj"
+    save_project(new_project(take, robot="talos"), project)
+    before = hashlib.sha256(take.read_bytes()).hexdigest()
+    assert main([command[0], str(project), *command[1:], "-o", str(take)]) == 2
+    assert "is an input of this command" in capsys.readouterr().err
+    assert hashlib.sha256(take.read_bytes()).hexdigest() == before

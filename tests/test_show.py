@@ -128,3 +128,40 @@ def test_show_refuses_what_it_cannot_do(capture, tmp_path):
     assert main(["show", str(capture), "--segments", str(tmp_path / "file")]) == 2
     assert main(["show", str(capture), "--midi", "no such port", "-o", str(out)]) == 2
     assert not out.exists()
+
+
+def test_show_checks_its_outputs_before_it_plays(capture, tmp_path):
+    # -o over the project's capture replaced it; -o naming a segment file replaced that
+    # segment; an unwritable -o was found after the whole show had played
+    import shutil
+
+    from stylemotion.cli import main
+    from stylemotion.project import new_project, save_project
+    take = tmp_path / "take.bvh"
+    shutil.copy(capture, take)
+    project = tmp_path / "take.smproj"
+    save_project(new_project(take, robot="talos"), project)
+    before = take.read_bytes()
+    seg = tmp_path / "segments"
+    assert main(["show", str(project), "--no-wait", "-o", str(take)]) == 2
+    assert main(["show", str(project), "--no-wait", "--report", str(take)]) == 2
+    assert main(["show", str(capture), "--no-wait", "--segments", str(seg),
+                 "-o", str(seg / "segment_0000.csv")]) == 2
+    (tmp_path / "a_folder").mkdir()
+    assert main(["show", str(capture), "--no-wait", "--segments", str(seg),
+                 "-o", str(tmp_path / "a_folder")]) == 2
+    assert take.read_bytes() == before and not seg.exists()
+
+
+def test_a_show_stopped_by_a_fault_reports_what_it_sent(capture, tmp_path):
+    # at 4x TALOS's legs cannot keep inside the speed bound: the show stops before the
+    # first segment that leaves it; the report lists what was sent, not the refused one
+    from stylemotion.cli import main
+    seg, rep = tmp_path / "segments", tmp_path / "show.json"
+    assert main(["show", str(capture), "--robot", "talos", "--tempo", "4", "--no-wait",
+                 "--segments", str(seg), "--report", str(rep)]) == 1
+    report = json.loads(rep.read_text())
+    files = sorted(seg.glob("segment_*.csv"))
+    assert report["segments_sent"] == len(report["segments"]) == len(files) >= 1
+    assert "not sent" in report["stopped"]
+    assert report["max_velocity_ratio"] <= 0.65 + 1e-6 and not report["faults"]

@@ -86,9 +86,11 @@ def run(args) -> int:
     check_rate(args.rate, "--rate")
     from stylemotion.export import output_paths
     from stylemotion.export.atomic import check_outputs
-    check_outputs({"-o": output_paths(output_stem(args.output), formats),
-                   "--report": args.report}, inputs=[args.input, args.audio])
+    outputs = {"-o": output_paths(output_stem(args.output), formats), "--report": args.report}
+    check_outputs(outputs, inputs=[args.input, args.audio])
     project = pipeline.project_from_input(args.input, robot=args.robot)
+    # a project's own files too: -o dance.bvh beside a project on dance.bvh replaced it
+    check_outputs(outputs, inputs=[args.input, args.audio, *project.files()])
     started = time.perf_counter()
     tempo, music = args.tempo, None
     if args.audio is not None:

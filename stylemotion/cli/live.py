@@ -97,9 +97,10 @@ def run(args) -> int:
 
     from stylemotion.export.atomic import check_outputs
 
-    check_outputs({"-o": args.output, "--report": args.report},
-                  inputs=[args.input, args.audio])
+    outputs = {"-o": args.output, "--report": args.report}
+    check_outputs(outputs, inputs=[args.input, args.audio])
     project = pipeline.project_from_input(args.input, robot=args.robot)
+    check_outputs(outputs, inputs=[args.input, args.audio, *project.files()])
     started = time.perf_counter()
     gen = OnlineGenerator(project, project.robot, max_change=args.max_change,
                           window=args.window)

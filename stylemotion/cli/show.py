@@ -28,11 +28,15 @@ rehearsal: the tempo lines apply as they happen to have been read).
 from __future__ import annotations
 
 import json
+import os
+import re
 import sys
 import time
 from pathlib import Path
 
 from stylemotion.errors import StylemotionError
+
+SEGMENT_NAME = re.compile(r"segment_\d{4,}\.csv")
 
 
 def register(subparsers) -> None:
@@ -66,6 +70,15 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+def _first_frames(motion, n: int):
+    """``motion``'s first ``n`` frames (at least one: a RobotMotion is never empty)."""
+    from stylemotion.motion import RobotMotion
+    n = max(int(n), 1)
+    return RobotMotion(rate_hz=motion.rate_hz, base_pos=motion.base_pos[:n],
+                       base_quat=motion.base_quat[:n], joint_names=motion.joint_names,
+                       q=motion.q[:n])
+
+
 def _capture_bpm(chor) -> float | None:
     from stylemotion.temporal.music import capture_bpm
     try:
@@ -76,7 +89,7 @@ def _capture_bpm(chor) -> float | None:
 
 def run(args) -> int:
     from stylemotion import pipeline
-    from stylemotion.export.atomic import check_outputs
+    from stylemotion.export.atomic import check_outputs, writable_path
     from stylemotion.export.csv_motion import write_csv
     from stylemotion.export.report import write_report
     from stylemotion.robot.limits import AngleLimit, SpeedLimit
@@ -85,19 +98,34 @@ def run(args) -> int:
     from stylemotion.temporal.tempo_sources import LineTempo, open_midi_clock
     from stylemotion.temporal.timeline import check_tempo
 
-    check_outputs({"-o": args.output, "--report": args.report}, inputs=[args.input])
+    outputs = {"-o": args.output, "--report": args.report}
+    check_outputs(outputs, inputs=[args.input])
     if not (0.0 <= args.lead <= 60.0):
         raise StylemotionError(f"--lead {args.lead}: give 0 to 60 seconds")
     if args.segments is not None:
         if args.segments.exists() and not args.segments.is_dir():
             raise StylemotionError("--segments is a file; give a folder for the segments",
                                    path=args.segments)
+        for option, path in outputs.items():
+            if (path is not None and SEGMENT_NAME.fullmatch(Path(path).name)
+                    and os.path.realpath(Path(path).parent) == os.path.realpath(args.segments)):
+                raise StylemotionError(f"{option} {path} is one of the show's segment files: "
+                                       "give another name")
+    project = pipeline.project_from_input(args.input, robot=args.robot)
+    # the project's own files too (-o over its capture), and every output writable
+    # before the show starts, not found out after it has played
+    check_outputs(outputs, inputs=[args.input, *project.files()])
+    for path in outputs.values():
+        if path is not None:
+            writable_path(path)
+    if args.segments is not None:
         try:
             args.segments.mkdir(parents=True, exist_ok=True)
+            if not os.access(args.segments, os.W_OK):
+                raise PermissionError(13, "permission denied")
         except OSError as error:
             raise StylemotionError(f"cannot make the segments folder: {error.strerror}",
                                    path=args.segments) from None
-    project = pipeline.project_from_input(args.input, robot=args.robot)
     initial = check_tempo(float(args.tempo if args.tempo is not None else project.tempo))
     gen = OnlineGenerator(project, project.robot, max_change=args.max_change,
                           window=args.planning == "window")
@@ -138,16 +166,29 @@ def run(args) -> int:
     finally:
         if port is not None:
             port.close()
-    report = gen.report()
+    if stopped:
+        # the report is the show that played: the refused segment is named, not listed
+        sent = announced[-1]["first_frame"] + announced[-1]["n_frames"] if announced else 0
+        motion = _first_frames(motion, sent)
+        report = gen.report()
+        report["segments"] = report["segments"][:len(announced)]
+        report["duration_s"] = round(motion.duration_s, 6) if sent else 0.0
+        report["max_angle_ratio"] = (round(AngleLimit().max_ratio(motion, robot), 6)
+                                     if sent else 0.0)
+        report["max_velocity_ratio"] = (round(SpeedLimit().max_ratio(motion, robot), 6)
+                                        if sent else 0.0)
+    else:
+        report = gen.report()
     report["project"] = project.name
     report["n_keyposes"] = gen.n_keyposes
     report["planning"] = args.planning
     report["tempo_source"] = f"midi:{args.midi}" if args.midi else "stdin"
     report["total_s"] = round(time.perf_counter() - started, 4)
     report["segments_sent"] = len(announced)
-    report["faults"] = [f.to_dict(motion.rate_hz) for f in
-                        AngleLimit().find_faults(motion, robot)
-                        + SpeedLimit().find_faults(motion, robot)]
+    report["faults"] = ([] if stopped and not announced else
+                        [f.to_dict(motion.rate_hz) for f in
+                         AngleLimit().find_faults(motion, robot)
+                         + SpeedLimit().find_faults(motion, robot)])
     if args.allow_faults and report["faults"]:
         report["override"] = "--allow-faults: segments outside the bounds were sent"
     if stopped:

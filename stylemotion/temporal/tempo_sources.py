@@ -39,34 +39,42 @@ def parse_tempo_line(text: str, capture_bpm: float | None) -> float | None:
     if "bpm" in lowered:
         rest = [w for w in lowered if w != "bpm"]
         if len(rest) != 1:
-            raise ValueError(f"'{text.strip()}': write the music's tempo as 'bpm 126'")
+            raise ValueError(f"'{_shown(text)}': write the music's tempo as 'bpm 126'")
         if capture_bpm is None:
-            raise ValueError(f"'{text.strip()}': the capture has no beat grid to compare a "
+            raise ValueError(f"'{_shown(text)}': the capture has no beat grid to compare a "
                              "BPM with; give a tempo ratio such as 1.05")
         bpm = _number(rest[0], text)
         if not bpm > 0:
-            raise ValueError(f"'{text.strip()}': a BPM is a positive number")
+            raise ValueError(f"'{_shown(text)}': a BPM is a positive number")
         ratio = round(bpm / capture_bpm, 6)     # a microsecond a second: ample
     elif len(words) == 1:
         ratio = _number(words[0], text)
     else:
-        raise ValueError(f"'{text.strip()}': give one tempo ratio (1.05) or a BPM "
+        raise ValueError(f"'{_shown(text)}': give one tempo ratio (1.05) or a BPM "
                          "('bpm 126') per line")
     try:
         check_tempo(ratio)
     except StylemotionError as error:
-        raise ValueError(f"'{text.strip()}': {error}") from None
+        raise ValueError(f"'{_shown(text)}': {error}") from None
     return float(ratio)
+
+
+def _shown(text: str, limit: int = 40) -> str:
+    """A line as a message quotes it: control characters escaped, cut at ``limit``."""
+    line = text.strip()
+    cut = line[:limit]
+    shown = "".join(c if c.isprintable() else repr(c)[1:-1] for c in cut)
+    return shown + ("..." if len(line) > limit else "")
 
 
 def _number(word: str, text: str) -> float:
     try:
         value = float(word)
     except ValueError:
-        raise ValueError(f"'{text.strip()}' is not a tempo: give a ratio such as 1.05 or "
+        raise ValueError(f"'{_shown(text)}' is not a tempo: give a ratio such as 1.05 or "
                          "a BPM such as 'bpm 126'") from None
     if not np.isfinite(value):
-        raise ValueError(f"'{text.strip()}' is not a finite number")
+        raise ValueError(f"'{_shown(text)}' is not a finite number")
     return value
 
 
@@ -103,8 +111,21 @@ class LineTempo:
 
     def _read(self):
         try:
-            for line in self.stream:
+            if self.stream is None:        # stdin closed: nothing will ever arrive
+                print("stylemotion: no tempo input (standard input is closed): the show "
+                      "plays at its starting tempo", file=self.errors, flush=True)
+                return
+            # bytes, decoded line by line: one undecodable byte spoils its line only
+            raw = getattr(self.stream, "buffer", self.stream)
+            for line in raw:
+                if isinstance(line, bytes):
+                    line = line.decode("utf-8", errors="replace")
+                if self.lines_read == 0:
+                    line = line.lstrip("\ufeff")          # a byte-order mark
                 self.feed_line(line)
+        except Exception as error:         # never a traceback from the reader thread
+            print(f"stylemotion: tempo input stopped ({type(error).__name__}: {error}); "
+                  "the show goes on at the last tempo", file=self.errors, flush=True)
         finally:
             self.ended.set()
 
