@@ -9,13 +9,20 @@ from pathlib import Path
 from stylemotion.errors import StylemotionError
 
 
+_FILE_SUFFIXES = {".csv", ".json", ".seq", ".pos", ".waist", ".zmp", ".pkl", ".npz", ".bvh",
+                  ".png", ".mp4", ".smproj"}
+
+
 def writable_path(path) -> Path:
     """``path`` as a Path whose folder exists (made if missing); a folder given as the
     file, or a folder that cannot be made, is a user error that says so."""
     path = Path(path)
     if path.is_dir():
+        # the example keeps the suffix of a file name given for a folder (out.seq/), not
+        # the tail of a dotted folder name (tmp.I3hT/)
+        suffix = path.suffix if path.suffix.lower() in _FILE_SUFFIXES else ".csv"
         raise StylemotionError(f"{path} is a folder: give a file name in it, e.g. "
-                               f"{path / ('motion' + (path.suffix or '.csv'))}")
+                               f"{path / ('motion' + suffix)}")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         if not os.access(path.parent, os.W_OK):
