@@ -112,6 +112,7 @@ def run(args) -> int:
                 raise StylemotionError(f"{option} {path} is one of the show's segment files: "
                                        "give another name")
     project = pipeline.project_from_input(args.input, robot=args.robot)
+    initial = check_tempo(float(args.tempo if args.tempo is not None else project.tempo))
     # the project's own files too (-o over its capture), and every output writable
     # before the show starts, not found out after it has played
     check_outputs(outputs, inputs=[args.input, *project.files()])
@@ -126,7 +127,6 @@ def run(args) -> int:
         except OSError as error:
             raise StylemotionError(f"cannot make the segments folder: {error.strerror}",
                                    path=args.segments) from None
-    initial = check_tempo(float(args.tempo if args.tempo is not None else project.tempo))
     gen = OnlineGenerator(project, project.robot, max_change=args.max_change,
                           window=args.planning == "window")
     bpm = _capture_bpm(gen.chor)
