@@ -33,15 +33,9 @@ class ExportSettings:
         return Path(str(self.stem) + ".report.json") if self.write_report else None
 
 
-def project_inputs(project) -> list[Path]:
-    """The files a project is made from (Project.files): an export must never write
-    over one of them."""
-    return project.files()
-
-
 def check_export_outputs(settings: ExportSettings, inputs=()) -> None:
     """StylemotionError unless the export can write its files: a format chosen, no
-    output one of the ``inputs`` (project_inputs) or another output."""
+    output one of the ``inputs`` (Project.files) or another output."""
     from stylemotion.export import output_paths
     from stylemotion.export.atomic import check_outputs
 
@@ -61,7 +55,7 @@ def export_generation(generation, settings: ExportSettings, compute_s: float,
                       inputs=()) -> list[Path]:
     """Write the report and files as the CLI does; refuse (StylemotionError) a motion
     with faults left unless ``allow_faults``, which is then written into the report,
-    and any output that is one of the ``inputs`` (project_inputs: a BVH export named
+    and any output that is one of the ``inputs`` (Project.files: a BVH export named
     after the capture in its folder replaced the capture) or another output."""
     from stylemotion.export.report import check_faults, write_report
     from stylemotion.export import export
@@ -93,7 +87,7 @@ def export_job(project, settings: ExportSettings, reuse=None):
     from stylemotion import pipeline
 
     snapshot = project.copy()
-    inputs = project_inputs(project)
+    inputs = project.files()
 
     def run(progress, cancel):
         started = time.perf_counter()

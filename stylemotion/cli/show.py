@@ -70,15 +70,6 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def _first_frames(motion, n: int):
-    """``motion``'s first ``n`` frames (at least one: a RobotMotion is never empty)."""
-    from stylemotion.motion import RobotMotion
-    n = max(int(n), 1)
-    return RobotMotion(rate_hz=motion.rate_hz, base_pos=motion.base_pos[:n],
-                       base_quat=motion.base_quat[:n], joint_names=motion.joint_names,
-                       q=motion.q[:n])
-
-
 def _capture_bpm(chor) -> float | None:
     from stylemotion.temporal.music import capture_bpm
     try:
@@ -162,30 +153,21 @@ def run(args) -> int:
                           initial_tempo=initial, realtime=True,
                           clock=FastForwardClock() if args.no_wait else None)
     try:
-        motion = session.run()
+        session.run()
     finally:
         if port is not None:
             port.close()
-    if stopped:
-        # the report is the show that played: the refused segment is named, not listed
-        sent = announced[-1]["first_frame"] + announced[-1]["n_frames"] if announced else 0
-        motion = _first_frames(motion, sent)
-        report = gen.report()
-        report["segments"] = report["segments"][:len(announced)]
-        report["duration_s"] = round(motion.duration_s, 6) if sent else 0.0
-        report["max_angle_ratio"] = (round(AngleLimit().max_ratio(motion, robot), 6)
-                                     if sent else 0.0)
-        report["max_velocity_ratio"] = (round(SpeedLimit().max_ratio(motion, robot), 6)
-                                        if sent else 0.0)
-    else:
-        report = gen.report()
+    # the report is the show that played: a refused segment is named, not listed
+    sent = len(announced)
+    report = gen.report(sent)
+    motion = gen.motion(sent) if sent else None
     report["project"] = project.name
     report["n_keyposes"] = gen.n_keyposes
     report["planning"] = args.planning
     report["tempo_source"] = f"midi:{args.midi}" if args.midi else "stdin"
     report["total_s"] = round(time.perf_counter() - started, 4)
     report["segments_sent"] = len(announced)
-    report["faults"] = ([] if stopped and not announced else
+    report["faults"] = ([] if motion is None else
                         [f.to_dict(motion.rate_hz) for f in
                          AngleLimit().find_faults(motion, robot)
                          + SpeedLimit().find_faults(motion, robot)])

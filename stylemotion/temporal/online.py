@@ -537,17 +537,20 @@ class OnlineGenerator:
         T = (min(end_src, src_b) - src_a) * scale_
         return float(np.clip(T, 0.1, max(tempo_len, 0.1)))
 
-    def motion(self) -> RobotMotion:
-        """The grafted motion so far."""
-        if not self._parts:
+    def motion(self, n_segments: int | None = None) -> RobotMotion:
+        """The grafted motion so far (or of its first ``n_segments``: what a live show
+        sent before it stopped)."""
+        parts, segments = self._parts[:n_segments], self.segments[:n_segments]
+        if not parts:
             raise StylemotionError("no segment generated yet")
         m = RobotMotion(rate_hz=self.rate,
-                        base_pos=np.vstack([p.base_pos for p in self._parts]),
-                        base_quat=np.vstack([p.base_quat for p in self._parts]),
+                        base_pos=np.vstack([p.base_pos for p in parts]),
+                        base_quat=np.vstack([p.base_quat for p in parts]),
                         joint_names=self.robot.joint_names,
-                        q=np.vstack([p.q for p in self._parts]))
-        m.metadata.update({"robot": self.robot.name, "tempi": list(self.tempi),
-                           "segments": [s.to_dict() for s in self.segments]})
+                        q=np.vstack([p.q for p in parts]))
+        m.metadata.update({"robot": self.robot.name,
+                           "tempi": list(self.tempi[:n_segments]),
+                           "segments": [s.to_dict() for s in segments]})
         return m
 
     def run(self, tempo_for_segment) -> RobotMotion:
@@ -556,14 +559,17 @@ class OnlineGenerator:
             self.next_segment(tempo_for_segment(len(self.segments)))
         return self.motion()
 
-    def report(self) -> dict:
-        m = self.motion()
+    def report(self, n_segments: int | None = None) -> dict:
+        """The run's figures (of its first ``n_segments``; none: zeros)."""
+        segments = self.segments[:n_segments]
+        m = self.motion(n_segments) if segments else None
         return {"robot": self.robot.name, "tempo_map": [list(e) for e in self.tempo_map()],
-                "duration_s": round(m.duration_s, 6),
-                "segments": [s.to_dict() for s in self.segments],
-                "max_angle_ratio": round(AngleLimit().max_ratio(m, self.robot), 6),
-                "max_velocity_ratio": round(SpeedLimit().max_ratio(m, self.robot), 6),
-                "compute_s": round(sum(s.compute_s for s in self.segments), 4)}
+                "duration_s": round(m.duration_s, 6) if m else 0.0,
+                "segments": [s.to_dict() for s in segments],
+                "max_angle_ratio": round(AngleLimit().max_ratio(m, self.robot), 6) if m else 0.0,
+                "max_velocity_ratio": (round(SpeedLimit().max_ratio(m, self.robot), 6)
+                                       if m else 0.0),
+                "compute_s": round(sum(s.compute_s for s in segments), 4)}
 
 
 class _ShiftedSpline:
