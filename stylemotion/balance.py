@@ -29,6 +29,15 @@ from stylemotion.motion import Fault, RobotMotion
 FLIGHT_FORCE_FRACTION = 0.02
 # Algorithm 3.1's cubic may pass its knots by this much before PCHIP replaces it.
 OVERSHOOT_M = 0.03
+# A STAND at least LONG_STAND_S long (a pause between phrases, seconds of a wide stance)
+# rests the ZMP and the waist between the feet: they travel from the last stance foot
+# to the feet's midpoint in its first ZMP_TRANSFER_S and on to the next stance foot in
+# its last, instead of drifting across the whole STAND. (The thesis's dances step
+# every beat; over the Bandai dance's 2-6 s STANDs between two STEPs of the same foot
+# the plan kept the waist over the other foot for seconds, with the stepping foot
+# 0.63 m away: beyond TALOS's leg by 20 cm.) Shorter STANDs are as the thesis has them.
+LONG_STAND_S = 1.5
+ZMP_TRANSFER_S = 0.5
 
 
 def zmp_from_motion(motion: RobotMotion, robot, com_out: list | None = None) -> np.ndarray:
@@ -236,6 +245,19 @@ def _runs(mask: np.ndarray):
     return list(zip(edges[::2], edges[1::2]))
 
 
+def resting_stands(times: np.ndarray, swing: np.ndarray) -> list[tuple[int, int]]:
+    """(start, end) frame pairs of the STANDs between two STEPs that last at least
+    LONG_STAND_S: where the ZMP and the waist rest between the feet (see LONG_STAND_S)."""
+    times = np.asarray(times, float)
+    n = len(times)
+    if n < 2:
+        return []
+    dt = (times[-1] - times[0]) / (n - 1)
+    swing = np.asarray(swing, int)
+    return [(a, b) for a, b in _runs(swing == 0)
+            if a > 0 and b < n and (b - a) * dt >= LONG_STAND_S]
+
+
 # ----------------------------------------------------------------- desired ZMP
 
 
@@ -245,8 +267,9 @@ def desired_zmp(times: np.ndarray, left_xy: np.ndarray, right_xy: np.ndarray,
 
     swing (F,) int: 0 both feet down, 1 left foot swinging, 2 right foot swinging. While
     a foot swings the ZMP sits under the stance foot; during a STAND it travels smoothly
-    (eq. 3.14's quintic) from the previous stance foot to the next one; before the first
-    and after the last STEP it rests between the feet."""
+    (eq. 3.14's quintic) from the previous stance foot to the next one, by way of a rest
+    between the feet in a STAND of LONG_STAND_S or more; before the first and after the
+    last STEP it rests between the feet."""
     n = len(times)
     swing = np.asarray(swing, int)
     centre = 0.5 * (left_xy + right_xy)
@@ -258,11 +281,24 @@ def desired_zmp(times: np.ndarray, left_xy: np.ndarray, right_xy: np.ndarray,
                                                                centre))
     out = target.copy()
     feet = (left_xy, right_xy)
+    rests = set(resting_stands(times, swing))
+    dt = (times[-1] - times[0]) / max(n - 1, 1)
     for start, end in _runs(stance < 0):
         before = stance[start - 1] if start > 0 else -1
         after = stance[end] if end < n else -1
         a = feet[before][start:end] if before >= 0 else centre[start:end]
         b = feet[after][start:end] if after >= 0 else centre[start:end]
+        if (start, end) in rests:
+            # to the midpoint, a rest there, on to the next stance foot (LONG_STAND_S)
+            k = min(int(round(ZMP_TRANSFER_S / dt)), (end - start) // 2)
+            mid = centre[start:end]
+            u = np.clip(np.arange(1, end - start + 1) / (k + 1), 0.0, 1.0)
+            w = np.clip((end - start - np.arange(end - start)) / (k + 1), 0.0, 1.0)
+            ease_in = (6 * u ** 5 - 15 * u ** 4 + 10 * u ** 3)[:, None]
+            ease_out = (6 * w ** 5 - 15 * w ** 4 + 10 * w ** 3)[:, None]
+            out[start:end] = np.where(np.arange(end - start)[:, None] < (end - start) // 2,
+                                      a + ease_in * (mid - a), b + ease_out * (mid - b))
+            continue
         u = np.linspace(0.0, 1.0, end - start + 2)[1:-1]
         blend = 6 * u ** 5 - 15 * u ** 4 + 10 * u ** 3
         out[start:end] = a + blend[:, None] * (b - a)
@@ -273,12 +309,15 @@ def desired_zmp(times: np.ndarray, left_xy: np.ndarray, right_xy: np.ndarray,
 
 
 def initial_waist(times: np.ndarray, left_xy: np.ndarray, right_xy: np.ndarray,
-                  steps: list[tuple[float, float, str]], weight: float = 0.8) -> np.ndarray:
+                  steps: list[tuple[float, float, str]], weight: float = 0.8,
+                  rests: list[tuple[float, float]] = ()) -> np.ndarray:
     """Algorithm 3.1: the initial horizontal waist trajectory (F, 2).
 
     steps: (start_s, mid_s, swinging foot "left"|"right") per STEP. A cubic through the
     feet midpoint at the start, a point weighted ``weight`` toward the support foot (as
-    it was at the STEP's start) at each STEP's mid time, and the midpoint at the end."""
+    it was at the STEP's start) at each STEP's mid time, and the midpoint at the end.
+    rests: (start_s, end_s) of long STANDs (resting_stands, LONG_STAND_S): beyond the
+    thesis, two more knots at the feet midpoint, ZMP_TRANSFER_S inside each end."""
     t_last = float(times[-1])
     knots_t = [float(times[0])]
     kept = []
@@ -300,6 +339,16 @@ def initial_waist(times: np.ndarray, left_xy: np.ndarray, right_xy: np.ndarray,
     other = np.where(lefty, at["left"], at["right"])
     kp = np.concatenate([first[None], support * weight + other * (1 - weight),
                          (0.5 * (left_xy[-1] + right_xy[-1]))[None]])
+    if len(rests):
+        centre = 0.5 * (left_xy + right_xy)
+        extra = [t for a, b in rests for t in (a + ZMP_TRANSFER_S, b - ZMP_TRANSFER_S)
+                 if knots_t[0] + 1e-6 < t < t_last - 1e-6]
+        extra = [t for t in extra if min(abs(t - k) for k in knots_t) > 1e-6]
+        if extra:
+            mids = np.column_stack([np.interp(extra, times, centre[:, c]) for c in range(2)])
+            order = np.argsort(np.concatenate([knots_t, extra]), kind="stable")
+            knots_t = list(np.concatenate([knots_t, extra])[order])
+            kp = np.concatenate([kp, mids])[order]
     out = CubicSpline(knots_t, kp, bc_type="clamped")(times)
     # A clamped cubic through unevenly spaced knots (a long STAND next to quick steps)
     # can swing far past them (metres on the Bandai dance), leaving the waist off the

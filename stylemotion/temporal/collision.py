@@ -108,7 +108,12 @@ def _distances_and_jacobians(plan, feet, problems) -> list:
     return out
 
 
-def resolve(plan, ins, feet) -> bool:
+def resolve(plan, ins, feet, waist=None) -> bool:
+    """The minimal swing-foot translations for the collisions ``ins`` found, written
+    into the STEPs (see the module's docstring); False when nothing moved. ``waist``
+    (F, 2): the horizontal waist to measure under (default Algorithm 3.1's, as the
+    loop's passes inspect; a finished pass's balanced waist for scaling's
+    _collision_retry, whose collisions the balance brought)."""
     clearance = defaults.LEG_CLEARANCE_M
     target = 2.0 * clearance
     # the plan as this pass's refinement left it (durations, strides, dips)
@@ -125,7 +130,8 @@ def resolve(plan, ins, feet) -> bool:
         return False
     frames = np.concatenate([np.arange(a, b) for a, b, _, _ in runs])
     # the base and legs of the runs' frames only (the IK is per frame)
-    base_pos, base_rot, q, _ = plan.solve(now, plan.initial_waist(now), window=frames)
+    waist = plan.initial_waist(now) if waist is None else waist
+    base_pos, base_rot, q, _ = plan.solve(now, waist, window=frames)
     R, p, _ = plan.kin.joint_poses_cl(base_pos, base_rot, q, joints=plan.caps.joints)
     d = plan.caps.distances_cl(R, p)
     problems, row = [], 0

@@ -565,7 +565,9 @@ class _Plan:
                 continue
             t1, _ = p.middle(p.r0, p.rf)
             steps.append((p.t0, t1, p.foot))
-        waist = balance.initial_waist(self.times, c["left"], c["right"], steps)
+        rests = [(self.times[a], self.times[b - 1])
+                 for a, b in balance.resting_stands(self.times, feet.swing)]
+        waist = balance.initial_waist(self.times, c["left"], c["right"], steps, rests=rests)
         if self.cart_mask is not None:
             # around ZMP faults the ZMP filter left (see _zmp_retries): no faster than
             # the cart-table model lets the ZMP stay on its plan
@@ -979,7 +981,8 @@ def scale(choreography, robot, tempo, method: str = "styles", progress=None,
         # waist or levelled pelvis kept): what that retry bought the ZMP stays
         for start in [c] + candidates[1:][-1:]:
             candidates += _floor_retries(plan, start, zmp_delta)
-    return _finish_best(plan, candidates, tempo, started, iterations, stopped)
+    return _finish_best(plan, candidates, tempo, started, iterations, stopped,
+                        zmp_delta if zmp_history else None)
 
 
 class _Candidate(NamedTuple):
@@ -997,7 +1000,7 @@ class _Candidate(NamedTuple):
     roll: np.ndarray | None = None  # a roll retry's pelvis roll scale (_Plan.ease_roll)
 
 
-def _finish_best(plan, candidates, tempo, started, iterations, stopped):
+def _finish_best(plan, candidates, tempo, started, iterations, stopped, zmp_delta=None):
     """The loop's result finished (see _finish), with the modifications that close the
     loop (the waist lowered for reach, an early stop); with ZMP retries (_zmp_retries),
     each one finished too and the best report kept: a retry wins if its exported motion's
@@ -1009,10 +1012,15 @@ def _finish_best(plan, candidates, tempo, started, iterations, stopped):
     RETRY_SLACK_M, and legs never into each other that were not), no sole goes deeper
     under the floor than the best so far's or the floor bound (within RETRY_SLACK_M),
     and it has no more angle or speed faults. (A foot a few millimetres off its plan is
-    a far smaller fault than a robot whose ZMP leaves its feet.)"""
+    a far smaller fault than a robot whose ZMP leaves its feet.) If the best has its
+    legs into each other, one more candidate with them moved apart (_collision_retry,
+    given ``zmp_delta``) wins on the same terms if it clears them and costs the ZMP
+    no more than RETRY_SLACK_M."""
     mods = list(plan.mods)
     best = None
-    for c in candidates:
+    first = None
+
+    def finished(c):
         plan.mods = mods + list(c.mods)
         if c.reach_lowering_m > 1e-3:
             plan.mods.append({"task": "waist", "phase": "middle",
@@ -1027,25 +1035,39 @@ def _finish_best(plan, candidates, tempo, started, iterations, stopped):
                               "what": "made cart-table feasible around ZMP faults the "
                                       "filter left", "by": round(len(on) / plan.rate, 3),
                               "frames": [int(on[0]), int(on[-1])]})
-        result = _finish(plan, c.feet, c.base_pos, c.base_rot, c.q, c.ins, tempo, started,
-                         iterations, c.history)
-        figures = _fault_figures(result.report)
-        if best is None:
-            first = figures
-            best = (figures, result, plan.mods)
-            continue
+        return _finish(plan, c.feet, c.base_pos, c.base_rot, c.q, c.ins, tempo, started,
+                       iterations, c.history)
+
+    def better(figures) -> bool:
         zmp, held = figures["zmp"], best[0]["zmp"]
         legs_floor = min(first["legs"], defaults.LEG_CLEARANCE_M) - RETRY_SLACK_M
         if first["legs"] >= 0.0:
             legs_floor = max(legs_floor, 0.0)     # never into a collision
         higher = figures["floor"] > best[0]["floor"] + RETRY_SLACK_M
-        if (all(a <= b for a, b in zip(zmp, held)) and (zmp != held or higher)
-                and figures["legs"] >= legs_floor
+        # legs into each other cleared (_collision_retry), the ZMP within the slack
+        cleared = (best[0]["legs"] < 0.0 <= figures["legs"] and zmp[0] <= held[0]
+                   and zmp[1] <= held[1] + RETRY_SLACK_M)
+        return ((cleared or (all(a <= b for a, b in zip(zmp, held)) and (zmp != held or higher)))
+                and figures["legs"] >= (0.0 if cleared else legs_floor)
                 and figures["reach"] <= max(first["reach"], ZMP_RETRY_REACH_M) + RETRY_SLACK_M
                 and figures["floor"] >= (min(best[0]["floor"], -defaults.FLOOR_TOLERANCE_M)
                                          - RETRY_SLACK_M)
-                and figures["bounds"] <= first["bounds"]):
-            best = (figures, result, plan.mods)
+                and figures["bounds"] <= first["bounds"])
+
+    for c in candidates:
+        result = finished(c)
+        figures = _fault_figures(result.report)
+        if best is None:
+            first = figures
+            best = (figures, result, plan.mods, c)
+        elif better(figures):
+            best = (figures, result, plan.mods, c)
+    if zmp_delta is not None and best[0]["legs"] < 0.0:
+        for c in _collision_retry(plan, best[3], zmp_delta):
+            result = finished(c)
+            figures = _fault_figures(result.report)
+            if better(figures):
+                best = (figures, result, plan.mods, c)
     plan.mods = best[2]
     result = best[1]
     result.report["compute_s"] = round(time.perf_counter() - started, 4)
@@ -1227,6 +1249,51 @@ def _floor_retries(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
     for sp, (alpha, removed) in zip(plan.steps, saved[2]):
         sp.alpha, sp.removed = alpha, removed
     return out
+
+
+def _collision_retry(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
+    """Legs into each other in the best candidate (the balanced waist brings them: a
+    pass that used up the loop's budget finds collisions it can no longer refine, the
+    Bandai dance's thighs 0.1 mm into each other at a lift-off): the minimal swing-foot
+    translation (collision.resolve, measured under this candidate's waist) applied, and
+    only the frames whose foot plan it moved solved again, the base kept: a candidate
+    for _finish_best (kept if it clears the legs and costs the ZMP no more than
+    RETRY_SLACK_M). A whole pass again would change the dance everywhere (the loop is
+    that sensitive) and bring collisions of its own. plan.mods and the STEP plans are
+    left as they were. (zmp_delta: unused, the waist is the candidate's.)"""
+    del zmp_delta
+    if result.ins.distances.size == 0 or result.ins.distances.min() >= 0.0:
+        return []
+    saved = (plan.mods, [(sp.target.copy(), sp.mid_shift.copy()) for sp in plan.steps])
+    plan.mods = list(result.mods)
+    out = []
+    try:
+        if not collision_mod.resolve(plan, result.ins, result.feet,
+                                     waist=result.base_pos[:, :2]):
+            return out
+        feet = plan.feet()
+        moved = np.zeros(len(plan.times), bool)
+        for side in ("left", "right"):
+            moved |= (feet.pos[side] != result.feet.pos[side]).any(axis=1)
+            moved |= (feet.rot(side) != result.feet.rot(side)).any(axis=(1, 2))
+        idx = np.flatnonzero(moved)
+        if not len(idx):
+            return out
+        bp, br = result.base_pos[idx], result.base_rot[idx]
+        pos = {s: feet.pos[s][idx] for s in ("left", "right")}
+        rot = {s: feet.rot(s)[idx] for s in ("left", "right")}
+        qi, ri = plan.ik.solve(bp, br, pos, rot, result.q[idx], iterations=20)
+        qi, ri = plan._relax_swing(feet, bp, br, pos, rot, feet.contact[idx], qi, ri)
+        q, resid = result.q.copy(), result.ins.resid.copy()
+        q[idx], resid[idx] = qi, ri
+        out.append(result._replace(
+            feet=feet, q=q, mods=plan.mods,
+            ins=_inspect(plan, result.base_pos, result.base_rot, q, resid)))
+        return out
+    finally:
+        plan.mods = saved[0]
+        for sp, (target, mid_shift) in zip(plan.steps, saved[1]):
+            sp.target, sp.mid_shift = target, mid_shift
 
 
 def _near(frames: np.ndarray, half: int) -> np.ndarray:
