@@ -51,6 +51,37 @@ def test_desired_zmp_sits_under_stance_foot_and_travels_during_stand():
     assert np.allclose(zmp[0], [0, 0], atol=1e-4) and np.allclose(zmp[-1], [0, 0], atol=1e-4)
 
 
+def test_a_long_stand_rests_the_zmp_and_the_waist_between_the_feet():
+    """A 3 s STAND between two STEPs of the left foot (the right supports both): the ZMP
+    went to the right foot and stayed there for all 3 s, the waist with it, the left
+    foot of a wide stance beyond the leg. Now: to the midpoint in ZMP_TRANSFER_S, a
+    rest there, back to the right foot in the STAND's last ZMP_TRANSFER_S."""
+    t = np.arange(0, 5, 1 / 120)
+    left = np.tile([0.0, 0.3], (len(t), 1))
+    right = np.tile([0.0, -0.3], (len(t), 1))
+    swing = np.zeros(len(t), int)
+    swing[(t > 0.5) & (t < 1.0)] = 1          # left swings, right supports
+    swing[(t > 4.0) & (t < 4.5)] = 1          # again, after a 3 s STAND
+    assert balance.resting_stands(t, swing) == [(int(np.flatnonzero(t >= 1.0)[0]),
+                                                 int(np.flatnonzero(t > 4.0)[0]))]
+    zmp = balance.desired_zmp(t, left, right, swing)
+    rest = (t > 1.0 + balance.ZMP_TRANSFER_S + 0.01) & (t < 4.0 - balance.ZMP_TRANSFER_S - 0.01)
+    assert np.allclose(zmp[rest], [0.0, 0.0])
+    assert zmp[np.searchsorted(t, 1.02), 1] < -0.29 and zmp[np.searchsorted(t, 3.98), 1] < -0.29
+    assert np.abs(np.diff(zmp[:, 1])).max() < 0.01          # eased, no jump
+    waist = balance.initial_waist(t, left, right, [(0.5, 0.75, "left"), (4.0, 4.25, "left")],
+                                  rests=[(1.0, 4.0)])
+    plain = balance.initial_waist(t, left, right, [(0.5, 0.75, "left"), (4.0, 4.25, "left")])
+    mid = np.searchsorted(t, [1.5, 2.5, 3.5])
+    assert np.abs(waist[mid, 1]).max() < 0.01                # over the feet's midpoint
+    assert plain[mid, 1].max() < -0.15                # Algorithm 3.1 alone: 0.8 to the right
+    # a STAND shorter than LONG_STAND_S travels from foot to foot as before
+    short = np.zeros(len(t), int)
+    short[(t > 0.5) & (t < 1.0)] = 1
+    short[(t > 2.0) & (t < 2.5)] = 1
+    assert balance.resting_stands(t, short) == []
+
+
 def test_initial_waist_leans_toward_the_support_foot_at_step_mid_times():
     t = np.arange(0, 3, 1 / 120)
     left = np.tile([0.0, 0.1], (len(t), 1))
