@@ -31,7 +31,12 @@ def run(args) -> int:
     from stylemotion.retarget.report import build_report
     from stylemotion.robot import load_robot
 
+    from stylemotion.export.atomic import check_outputs, check_writable
+
     check_rate(args.rate, "--rate")
+    outputs = {"-o": args.output, "--report": args.report}
+    check_outputs(outputs, inputs=[args.capture])
+    check_writable(outputs)
     robot = load_robot(args.robot)
     capture = load(args.capture)
     notes = list((capture.metadata or {}).get("notes", []))

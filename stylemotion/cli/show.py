@@ -80,7 +80,7 @@ def _capture_bpm(chor) -> float | None:
 
 def run(args) -> int:
     from stylemotion import pipeline
-    from stylemotion.export.atomic import check_outputs, writable_path
+    from stylemotion.export.atomic import check_outputs, check_writable
     from stylemotion.export.csv_motion import write_csv
     from stylemotion.export.report import write_report
     from stylemotion.robot.limits import AngleLimit, SpeedLimit
@@ -107,9 +107,7 @@ def run(args) -> int:
     # the project's own files too (-o over its capture), and every output writable
     # before the show starts, not found out after it has played
     check_outputs(outputs, inputs=[args.input, *project.files()])
-    for path in outputs.values():
-        if path is not None:
-            writable_path(path)
+    check_writable(outputs)
     if args.segments is not None:
         try:
             args.segments.mkdir(parents=True, exist_ok=True)

@@ -23,6 +23,10 @@ def writable_path(path) -> Path:
         suffix = path.suffix if path.suffix.lower() in _FILE_SUFFIXES else ".csv"
         raise StylemotionError(f"{path} is a folder: give a file name in it, e.g. "
                                f"{path / ('motion' + suffix)}")
+    blocker = next((a for a in path.parents if a.exists()), None)
+    if blocker is not None and not blocker.is_dir():
+        raise StylemotionError(f"cannot write {path}: {blocker} is a file, not a folder; "
+                               "choose another folder")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         if not os.access(path.parent, os.W_OK):
@@ -52,6 +56,15 @@ def check_outputs(outputs: dict, inputs=()) -> None:
                 raise StylemotionError(f"{option} and {written[k]} name the same file ({p}): "
                                        "one would overwrite the other")
             written[k] = option
+
+
+def check_writable(outputs: dict) -> None:
+    """writable_path for every output (option -> path, or -> list of paths; None
+    skipped), before a command does its work: a report that cannot be written was found
+    only after the motion had been written, which then stayed behind alone."""
+    for paths in outputs.values():
+        for p in ([paths] if isinstance(paths, (str, os.PathLike)) else paths or []):
+            writable_path(p)
 
 
 @contextlib.contextmanager

@@ -48,6 +48,11 @@ def resample(motion: RobotMotion, rate_hz: float) -> RobotMotion:
     check_rate(rate_hz)
     t_src = motion.times
     n_out = int(np.floor(motion.duration_s * rate_hz + 1e-9)) + 1
+    if n_out < 2 <= motion.n_frames:
+        # a one-row file every reader (ours too) refuses
+        raise StylemotionError(
+            f"at {rate_hz:g} Hz the {motion.duration_s:.3g} s motion has one frame; a motion "
+            f"needs at least two: export at {1.0 / motion.duration_s:.3g} Hz or more")
     t = np.arange(n_out) / rate_hz
 
     def interp(values):
@@ -117,7 +122,8 @@ def read_csv(path) -> RobotMotion:
     """Read a CSV motion file and check it against the contract."""
     path = Path(path)
     try:
-        with open(path, encoding="utf-8") as handle:
+        # utf-8-sig: a spreadsheet's export starts with a byte-order mark
+        with open(path, encoding="utf-8-sig") as handle:
             header = handle.readline().strip().split(",")
     except UnicodeDecodeError:
         raise StylemotionError("not a text file: a motion CSV is text, a header row of column "

@@ -111,7 +111,16 @@ def assumed_beats(speed: np.ndarray, rate_hz: float, reason: str):
     times = deepest % period + np.arange(0.0, duration + period, period)
     times = times[times <= duration + 1e-9]
     if len(times) < 2:
+        # its two ends, when they are as far apart as the slowest-but-one beat a dance
+        # follows; shorter, no beat grid means anything (12 frames once met the beat
+        # check's "654.5 BPM ... are the times in seconds?", about beats nobody gave)
         times = np.array([0.0, max(duration, 1.0 / rate_hz)])
+        if 60.0 / times[1] > beats_mod.MAX_BPM:
+            raise StylemotionError(
+                f"the capture is {duration:.3g} s long ({len(speed)} frames): too short to "
+                f"find its tempo or keyposes in (a beat at {beats_mod.MAX_BPM:g} BPM, the "
+                f"fastest a dance follows, lasts {60.0 / beats_mod.MAX_BPM:.2g} s); record "
+                "or export a longer take")
     note = (f"{reason.rstrip('.')}: keyposes found on an assumed {ASSUMED_BPM:g} BPM grid "
             "through the motion's deepest stop (give the tempo or a beat list for real work)")
     return beats_mod.Beats(times, "motion", metadata={"assumed": note,

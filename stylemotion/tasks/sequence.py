@@ -105,6 +105,11 @@ def analyse(capture, beats=None, robot_motion=None, params: AnalysisParams | Non
     the source tempo (for the upper-body B-splines), or None. keyposes: an existing
     keypose list (the project's) used as it is; None or empty: detected."""
     p = params or AnalysisParams()
+    if capture.n_frames < 2:
+        meta = capture.metadata or {}
+        raise StylemotionError(f"the capture has {capture.n_frames} frame(s); a motion needs "
+                               "at least two",
+                               path=meta.get("source_path") or meta.get("source"))
     lower = detect_steps(capture, p.steps)
     exclude = np.zeros(capture.n_frames, bool)
     for u in lower.unsupported:
