@@ -196,6 +196,8 @@ class Beats:
 # a beat is shorter than a dance can mark (5000 BPM put a beat every 1.5 frames and the
 # keypose splines came out empty: a traceback).
 MIN_BPM, MAX_BPM = 10.0, 400.0
+# from_audio tracks the music with this much silence before it (see there)
+LEAD_PAD_S = 0.1
 
 
 def _check_times(times: np.ndarray, *, path=None, where="beats") -> None:
@@ -825,6 +827,12 @@ def from_audio(path, bpm_hint: float | None = None, beats_per_bar: int = 4,
         raise StylemotionError("the audio is silent: no beat to find", path=path)
     start_bpm = 120.0 if bpm_hint is None else _check_bpm(bpm_hint, "tempo hint")
     report(0.05)
+    # A beat on the file's first sample has no onset to rise from (the envelope is a
+    # difference from the frame before): tracked with LEAD_PAD_S of silence before it,
+    # the times then taken back (a click track lost its first beat, 29 of 30 found).
+    pad = int(round(LEAD_PAD_S * sr))
+    y = np.concatenate([np.zeros(pad, dtype=y.dtype), y])
+    duration_s += pad / sr
     hop = 256
     oenv = librosa.onset.onset_strength(y=y, sr=sr, hop_length=hop)
     report(0.3)
@@ -880,8 +888,18 @@ def from_audio(path, bpm_hint: float | None = None, beats_per_bar: int = 4,
     if len(times) < MIN_AUDIO_BEATS:
         raise StylemotionError(f"no regular beat found in the audio ({len(times)} beat(s) "
                                "in the whole file)", path=path)
+    times = times[times >= pad / sr - 0.02]       # none in the padding's silence
     downbeat = _first_downbeat(y, sr, times, beats_per_bar)
     clarity = pulse_clarity(oenv, sr / hop)
+    # back to the file's time (a beat on its first sample: within 20 ms of it)
+    times = np.maximum(times - pad / sr, 0.0)
+    duration_s -= pad / sr
+    y = y[pad:]
+    if len(times) > MIN_AUDIO_BEATS and times[0] < 0.03 and not _loud_at(y, sr, times):
+        # the step from the padding's silence into a noise floor is an onset too: a
+        # beat there is kept only if the audio is as loud as at the other beats
+        times = times[1:]
+        downbeat = (downbeat - 1) % beats_per_bar
     metadata = {"path": str(path), "duration_s": duration_s, "sr": sr, "passes": passes,
                 "bpm_hint": bpm_hint, "half_tempo_doubled": doubled,
                 "pulse_clarity": round(clarity, 4)}
@@ -893,6 +911,19 @@ def from_audio(path, bpm_hint: float | None = None, beats_per_bar: int = 4,
     report(1.0)
     return Beats(times, "audio", beats_per_bar=beats_per_bar, first_downbeat=downbeat,
                  metadata=metadata)
+
+
+def _loud_at(y: np.ndarray, sr: int, times: np.ndarray, window_s: float = 0.03) -> bool:
+    """Whether the audio's RMS over the window_s after times[0] is at least 30 % of the
+    median RMS after the other beats."""
+    w = max(int(window_s * sr), 1)
+
+    def rms(t):
+        a = int(t * sr)
+        seg = np.asarray(y[a:a + w], float)
+        return float(np.sqrt(np.mean(seg ** 2))) if len(seg) else 0.0
+    others = [rms(t) for t in times[1:]]
+    return rms(times[0]) >= 0.3 * float(np.median(others))
 
 
 def pulse_clarity(onset_envelope: np.ndarray, frame_rate: float) -> float:

@@ -80,3 +80,23 @@ class RobotMotion:
 
     def joint(self, name: str) -> np.ndarray:
         return self.q[:, self.joint_names.index(name)]
+
+    def with_lead_in(self, frames: int) -> "RobotMotion":
+        """The motion with its first frame held for ``frames`` frames before it: the
+        robot stands still until the dance starts (a dance set to music whose first
+        beat it must meet). Per-frame metadata arrays and the faults' frames move
+        with it."""
+        frames = int(frames)
+        if frames <= 0:
+            return self
+        n = self.n_frames
+
+        def hold(a):
+            a = np.asarray(a)
+            return np.concatenate([np.repeat(a[:1], frames, axis=0), a])
+        meta = {k: (hold(v) if isinstance(v, np.ndarray) and v.ndim and len(v) == n else v)
+                for k, v in self.metadata.items()}
+        faults = [Fault(f.kind, f.start_frame + frames, f.end_frame + frames, f.subject,
+                        f.value, f.bound, f.fixed, f.note) for f in self.faults]
+        return RobotMotion(self.rate_hz, hold(self.base_pos), hold(self.base_quat),
+                           self.joint_names, hold(self.q), faults, meta)

@@ -141,3 +141,88 @@ def test_a_project_input_keeps_its_own_files(command, capture, tmp_path, capsys)
     assert main([command[0], str(project), *command[1:], "-o", str(take)]) == 2
     assert "is an input of this command" in capsys.readouterr().err
     assert hashlib.sha256(take.read_bytes()).hexdigest() == before
+
+
+def _cut_bvh(source, path, frames):
+    """The first ``frames`` frames of a BVH file, as a capture that short would be."""
+    head, motion = source.read_text().split("MOTION\n", 1)
+    lines = motion.splitlines()
+    path.write_text(head + "MOTION\n" + f"Frames: {frames}\n" + lines[1] + "\n"
+                    + "\n".join(lines[2:2 + frames]) + "\n")
+    return path
+
+
+# found by an adversarial campaign on captures nobody had seen (2026-12-24)
+def test_too_short_captures_are_refused_in_words(capture, tmp_path, capsys):
+    one = _cut_bvh(capture, tmp_path / "one.bvh", 1)
+    assert main(["analyse", str(one)]) == 2         # was numpy's gradient traceback
+    assert "1 frame(s); a motion needs at least two" in capsys.readouterr().err
+    twelve = _cut_bvh(capture, tmp_path / "twelve.bvh", 12)
+    out = tmp_path / "x.csv"
+    assert main(["generate", str(twelve), "--tempo", "1", "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    # not "the beats are 0.0917 s apart (654.5 BPM) ... are the times in seconds?"
+    assert "too short to find its tempo or keyposes" in err and "BPM)" not in err, err
+    assert not out.exists()
+
+
+def test_retarget_checks_every_output_before_it_writes_one(capture, tmp_path, capsys):
+    blocker = tmp_path / "afile"
+    blocker.write_text("x")
+    out = tmp_path / "r.csv"
+    assert main(["retarget", str(capture), "-o", str(out), "--report",
+                 str(blocker / "r.json")]) == 2
+    assert f"{blocker} is a file, not a folder" in capsys.readouterr().err
+    assert not out.exists()             # the CSV was written, then the report failed
+
+
+def test_an_export_rate_that_leaves_one_frame_is_refused(capture, tmp_path, capsys):
+    short = _cut_bvh(capture, tmp_path / "short.bvh", 60)      # 0.49 s at 120 Hz
+    out = tmp_path / "r.csv"
+    assert main(["retarget", str(short), "--rate", "1", "-o", str(out)]) == 2
+    assert "has one frame; a motion needs at least two" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_a_motion_csv_with_a_byte_order_mark_reads(tmp_path):
+    import numpy as np
+
+    from stylemotion.export import write_csv
+    from stylemotion.export.csv_motion import read_csv
+    from stylemotion.motion import RobotMotion
+    from stylemotion.robot import load_robot
+    robot = load_robot("g1")
+    n = 10
+    q = np.tile(robot.default_q, (n, 1))
+    q[:, 0] += np.linspace(0, 0.1, n)
+    motion = RobotMotion(rate_hz=120.0, base_pos=np.tile([0, 0, 0.8], (n, 1)),
+                         base_quat=np.tile([1.0, 0, 0, 0], (n, 1)),
+                         joint_names=robot.joint_names, q=q)
+    plain = write_csv(motion, tmp_path / "m.csv")
+    excel = tmp_path / "excel.csv"      # as a spreadsheet saves it: BOM, CRLF
+    excel.write_bytes(b"\xef\xbb\xbf" + plain.read_bytes().replace(b"\n", b"\r\n"))
+    back = read_csv(excel)
+    assert np.abs(back.q - read_csv(plain).q).max() == 0.0
+
+
+def test_live_refuses_a_grafted_motion_with_a_sole_under_the_floor(capture, tmp_path,
+                                                                    monkeypatch):
+    """live checked the band and the speed bound only: a G1 turn's grafted motion, its
+    sole 16 mm under the floor, was written with "faults": [] (generate refused the
+    same capture). Here the grafted motion is sunk 2 cm: refused, the fault reported."""
+    import json
+
+    from stylemotion.temporal import online
+    real = online.OnlineGenerator.motion
+
+    def sunk(self, n_segments=None):
+        m = real(self, n_segments)
+        m.base_pos = m.base_pos - [0.0, 0.0, 0.02]
+        return m
+    monkeypatch.setattr(online.OnlineGenerator, "motion", sunk)
+    out, rep = tmp_path / "l.csv", tmp_path / "l.json"
+    assert main(["live", str(capture), "--robot", "talos", "--window", "-o", str(out),
+                 "--report", str(rep)]) == 1
+    floor = [f for f in json.loads(rep.read_text())["faults"] if f["kind"] == "floor"]
+    assert floor and min(f["value"] for f in floor) < -0.015
+    assert not out.exists()

@@ -33,9 +33,21 @@ def chor():
     return choreography_of(project)
 
 
+def true_start(chor, bpm_map):
+    """The music time the dance starts at: its grid's first beat (the project's offset,
+    0.3 s), danced at the music's first tempo, on the first music beat it can reach."""
+    from stylemotion.beats import from_tempo_map
+
+    choreography, _ = chor
+    first = float(np.asarray(choreography.beats_s)[0]) / (bpm_map[0][1] / CAPTURE_BPM)
+    music = from_tempo_map(bpm_map, 60.0, bpm_map[0][0]).times_s
+    return float(music[music >= first - 1e-9][0] - first)
+
+
 def true_keypose_times(chor, bpm_map):
-    """Output time of each keypose and of the end when the segment from each keypose on
-    plays at the true music tempo at that keypose's time (the lead-in at the first)."""
+    """Music time of each keypose and of the end when the dance starts at true_start
+    and the segment from each keypose on plays at the true music tempo at that
+    keypose's time (the lead-in at the first)."""
     choreography, _ = chor
     kp = np.sort(np.asarray(choreography.keyposes_s, float))
     anchors = np.concatenate([[0.0], kp, [choreography.duration_s]])
@@ -43,9 +55,10 @@ def true_keypose_times(chor, bpm_map):
     def ratio(t):
         return [b for s, b in bpm_map if s <= t][-1] / CAPTURE_BPM
 
-    times, tempi, t = [], [], 0.0
+    start = true_start(chor, bpm_map)
+    times, tempi, t = [], [], start
     for j in range(len(anchors) - 1):
-        r = ratio(t) if j else ratio(anchors[1] / ratio(0.0))
+        r = ratio(t) if j else ratio(start + anchors[1] / ratio(start))
         tempi.append(r)
         t += (anchors[j + 1] - anchors[j]) / r
         times.append(t)
@@ -105,7 +118,11 @@ def check_timing_and_bounds(chor, report, back, bpm_map):
     ref = reference(chor, bpm_map)
     ref_frames = np.round(np.array(ref.report["keyposes_output_s"]) * rate).astype(int)
     frames = np.round(times[:-1] * rate).astype(int)
-    assert np.abs(ref_frames - frames).max() <= 1
+    # the robot holds its first pose until the dance's start in the music
+    lead = report["music_lead_in_frames"]
+    assert abs(lead - true_start(chor, bpm_map) * rate) <= 1
+    assert np.abs(back.q[:lead] - back.q[0]).max() == 0.0
+    assert np.abs(ref_frames + lead - frames).max() <= 1
 
     def error(offset):
         return np.sqrt(np.mean((back.q[frames + offset] - ref.motion.q[ref_frames]) ** 2,
@@ -167,6 +184,45 @@ def test_live_and_generate_take_the_same_tempi_from_the_same_music(chor, changin
     assert np.abs(starts - np.array(report["keyposes_output_s"])).max() <= 1.0 / back.rate_hz
     assert live["capture_bpm"] == report["capture_bpm"]
     assert live["music_tempo_map"] == report["music_tempo_map"]
+
+
+def test_the_dance_starts_on_a_music_beat_after_the_musics_lead_in(chor, tmp_path):
+    """Music that starts after 2 s of silence, its beats where the capture's grid (first
+    beat at 0.3 s) danced at 1.2 falls half a beat off them if music and dance start
+    together: the robot holds its first pose until the dance's first beat meets a music
+    beat, and every keypose on the capture's grid lands within 30 ms of a music beat."""
+    choreography, _ = chor
+    audio = tmp_path / "late.wav"
+    truth = synth_clicks(audio, [(0.0, 1.2 * CAPTURE_BPM)], 24.0, offset_s=2.0)
+    out, rep = tmp_path / "late.csv", tmp_path / "late.json"
+    assert main(["generate", str(PROJECT), "--robot", "talos", "--audio", str(audio),
+                 "-o", str(out), "--report", str(rep)]) == 0
+    report, back = json.loads(rep.read_text()), read_csv(out)
+    grid = np.asarray(choreography.beats_s, float)
+    # the dance's first beat (0.25 s into it at 1.2) on the music's first (2.0 s)
+    assert report["music_start_s"] == pytest.approx(2.0 - grid[0] / 1.2, abs=0.03)
+    lead = report["music_lead_in_frames"]
+    assert np.abs(back.q[:lead] - back.q[0]).max() == 0.0
+    source = np.sort(np.asarray(choreography.keyposes_s, float))
+    on_grid = np.abs(source[:, None] - grid[None]).min(axis=1) <= 1.0 / choreography.rate_hz
+    assert on_grid.sum() >= 5
+    kp = np.asarray(report["keyposes_output_s"])[on_grid]
+    miss = np.abs(kp[:, None] - truth[None]).min(axis=1)
+    assert miss.max() <= 0.03, miss.round(4)
+    # the first dance beat itself on a music beat
+    first = report["music_start_s"] + grid[0] / report["tempo"]
+    assert np.abs(truth - first).min() <= 0.03
+
+
+def test_dance_start_meets_the_first_reachable_music_beat():
+    from stylemotion.temporal.music import dance_start
+    music = np.arange(20) * 0.5                 # 120 BPM from 0
+    assert dance_start(music, [0.3, 0.9, 1.5], 1.2) == pytest.approx(0.25)
+    assert dance_start(music, [0.0, 0.6], 1.2) == 0.0
+    assert dance_start(2.0 + music, [0.3, 0.9], 1.2) == pytest.approx(2.0 - 0.25)
+    # a grid beat later than the music's first: the first music beat at or after it
+    assert dance_start(music, [1.26], 1.2) == pytest.approx(1.5 - 1.05)
+    assert dance_start([], [0.3], 1.0) == 0.0
 
 
 def test_audio_and_tempo_together_are_refused(tmp_path, capsys):

@@ -85,9 +85,10 @@ def run(args) -> int:
     formats = formats_for(args.output, args.format)
     check_rate(args.rate, "--rate")
     from stylemotion.export import output_paths
-    from stylemotion.export.atomic import check_outputs
+    from stylemotion.export.atomic import check_outputs, check_writable
     outputs = {"-o": output_paths(output_stem(args.output), formats), "--report": args.report}
     check_outputs(outputs, inputs=[args.input, args.audio])
+    check_writable(outputs)
     project = pipeline.project_from_input(args.input, robot=args.robot)
     # a project's own files too: -o dance.bvh beside a project on dance.bvh replaced it
     check_outputs(outputs, inputs=[args.input, args.audio, *project.files()])
@@ -105,8 +106,13 @@ def run(args) -> int:
         tempo = music.keypose_tempo_map(chor.keyposes_s, chor.duration_s)
     result = pipeline.generate(project, tempo=tempo, method=args.method)
     report = dict(result.report)
+    motion = result.motion
     if music is not None:
+        from stylemotion.temporal.music import with_music_lead_in
+
         report.update(music.report())
+        # the robot stands in its first pose until the music reaches the dance's start
+        motion, report = with_music_lead_in(motion, report, music.start_s)
     report["compute_s"] = round(time.perf_counter() - started, 4)
     for note in report.get("capture_notes", []):
         print(f"stylemotion: note: {args.input}: {note}", file=sys.stderr)
@@ -117,7 +123,7 @@ def run(args) -> int:
         print(f"stylemotion: {refusal}", file=sys.stderr)
         return 1
     stem = output_stem(args.output)
-    written = export(result.motion, result.robot, stem, formats, rate_hz=args.rate)
+    written = export(motion, result.robot, stem, formats, rate_hz=args.rate)
     print(f"{', '.join(str(p) for p in written)}: tempo {_tempo_text(report.get('tempo'))}, "
           f"max angle ratio {report.get('max_angle_ratio', float('nan')):.3f}, "
           f"max speed ratio {report.get('max_velocity_ratio', float('nan')):.3f}")

@@ -76,39 +76,43 @@ def parse_schedule(text: str) -> list[tuple[int, float]]:
     return sorted(entries)
 
 
-def audio_feed(path, chor) -> tuple[list[tuple[float, float]], dict]:
-    """Timed tempo updates (time_s, ratio) from music, and what was measured
-    (stylemotion.temporal.music, shared with ``generate --audio``)."""
+def audio_feed(path, chor):
+    """The music's tempo for the dance (stylemotion.temporal.music.MusicTempo, shared
+    with ``generate --audio``): its ``feed`` of timed tempo updates, its report and
+    the dance's start in the music."""
     from stylemotion.temporal.music import music_tempo
 
     music = music_tempo(path, chor.beats_s)
     if music.warning:
         print(f"stylemotion: warning: {music.path}: {music.warning}", file=sys.stderr)
-    return music.feed, music.report()
+    return music
 
 
 def run(args) -> int:
     from stylemotion import pipeline
     from stylemotion.export.report import check_faults, write_report
-    from stylemotion.robot.limits import AngleLimit, SpeedLimit
+    from stylemotion.faults import default_limits
+    from stylemotion.robot.limits import find_faults
     from stylemotion.export.csv_motion import write_csv
     from stylemotion.temporal.live import LiveSession
     from stylemotion.temporal.online import OnlineGenerator, schedule_tempo
 
-    from stylemotion.export.atomic import check_outputs
+    from stylemotion.export.atomic import check_outputs, check_writable
 
     outputs = {"-o": args.output, "--report": args.report}
     check_outputs(outputs, inputs=[args.input, args.audio])
+    check_writable(outputs)
     project = pipeline.project_from_input(args.input, robot=args.robot)
     check_outputs(outputs, inputs=[args.input, args.audio, *project.files()])
     started = time.perf_counter()
     gen = OnlineGenerator(project, project.robot, max_change=args.max_change,
                           window=args.window)
-    extra = {}
+    extra, music = {}, None
     if args.audio is not None:
         if args.schedule is not None:
             raise StylemotionError("give --schedule or --audio, not both")
-        feed, extra = audio_feed(args.audio, gen.chor)
+        music = audio_feed(args.audio, gen.chor)
+        feed, extra = music.feed, music.report()
         motion = LiveSession(gen, feed, initial_tempo=feed[0][1]).run()
     else:
         if args.schedule is not None:       # "" is an empty schedule, said so
@@ -133,11 +137,17 @@ def run(args) -> int:
     report["n_keyposes"] = gen.n_keyposes
     report["planning"] = "window" if args.window else "full"
     report["total_s"] = round(time.perf_counter() - started, 4)
-    # safety first, as generate: a grafted motion outside the band or the speed bound
-    # is not written unless asked for
-    report["faults"] = [f.to_dict(motion.rate_hz) for f in
-                        AngleLimit().find_faults(motion, gen.robot)
-                        + SpeedLimit().find_faults(motion, gen.robot)]
+    # safety first, as generate: a grafted motion outside the band or the speed bound,
+    # with its ZMP off the feet, its legs into each other or a sole into the floor is
+    # not written unless asked for (each segment was planned inside them; the grafts
+    # and a window's edge are checked here, on the motion as it is written)
+    report["faults"] = [f.to_dict(motion.rate_hz)
+                        for f in find_faults(motion, gen.robot, default_limits())]
+    if music is not None:
+        from stylemotion.temporal.music import with_music_lead_in
+
+        # the robot stands in its first pose until the music reaches the dance's start
+        motion, report = with_music_lead_in(motion, report, music.start_s)
     refusal = check_faults(report, args.allow_faults)
     if args.report:
         write_report(report, args.report)
