@@ -340,6 +340,20 @@ def test_from_audio_constant_tempo(audio_dir, kind, bpm, ext):
     assert np.array_equal(down_det, down_truth)
 
 
+@pytest.mark.parametrize("kind,bpm", [("click", 120), ("drums", 100)])
+def test_from_audio_hears_a_beat_on_the_files_first_sample(audio_dir, kind, bpm):
+    """Music that starts on a beat at 0 s: that beat was lost (29 of 30 found; the
+    onset envelope has nothing before the first sample to rise from), and a dance set
+    to the music started a beat late. Every beat found, the first within 30 ms of 0."""
+    path = audio_dir / f"from_zero_{kind}_{bpm}.wav"
+    truth = B.synth_clicks(path, [(0.0, bpm)], 12.0, kind=kind, offset_s=0.0, seed=3)
+    det = B.from_audio(path)
+    assert abs(det.times_s[0]) <= 0.03, det.times_s[:3]
+    idx, near = det.nearest(truth)
+    assert np.abs(near - truth).max() <= 0.03
+    assert len(det.times_s) == len(truth)
+
+
 CHANGING = [
     ("click", [(0.0, 100.0), (15.3, 120.0)], "wav"),
     ("drums", [(0.0, 100.0), (15.3, 120.0)], "flac"),
