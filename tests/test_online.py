@@ -359,9 +359,12 @@ def test_cli_live_plays_a_capture_without_keyposes_as_one_segment(tmp_path):
 
     path = need_shared(BANDAI / "dataset-1_walk_active_001.bvh")
     out, rep = tmp_path / "walk.csv", tmp_path / "walk.json"
+    # (--allow-faults: a human walk's pace leaves TALOS's ZMP a few centimetres off its
+    # soles, a known gap that live, checking every limit generate does, now refuses)
     assert main(["live", str(path), "--robot", "talos", "--schedule", "0:1.2",
-                 "-o", str(out), "--report", str(rep)]) == 0
+                 "--allow-faults", "-o", str(out), "--report", str(rep)]) == 0
     report = json.loads(rep.read_text())
+    assert {f["kind"] for f in report["faults"]} <= {"zmp", "floor", "collision"}
     assert report["n_keyposes"] == 0
     assert [(s["tempo"], s["start_s"]) for s in report["segments"]] == [(1.2, 0.0)]
     back = read_csv(out)

@@ -16,7 +16,8 @@ the generator allows is approached in allowed steps.
 The report (``--report``) has ``segments``: [{first_keypose, last_keypose, tempo,
 start_s, end_s, compute_s, ...}] with times in the output motion, and
 ``max_angle_ratio`` / ``max_velocity_ratio`` of the whole grafted motion. As
-``generate``, a grafted motion outside the joint band or the speed bound is not
+``generate``, a grafted motion outside the joint band or the speed bound, with its ZMP
+outside the support polygon, its legs into each other or a sole under the floor is not
 written (exit 1, the faults in the report) unless ``--allow-faults`` is given.
 """
 from __future__ import annotations
@@ -45,8 +46,9 @@ def register(subparsers) -> None:
     p.add_argument("-o", "--output", type=Path, required=True, help="output CSV")
     p.add_argument("--report", type=Path, help="write the JSON report here")
     p.add_argument("--allow-faults", action="store_true",
-                   help="write the CSV even if the grafted motion leaves the joint band "
-                        "or the speed bound (written into the report)")
+                   help="write the CSV even if the grafted motion leaves the joint band, "
+                        "the speed bound, the ZMP bound, the legs' clearance or the floor "
+                        "(written into the report)")
     p.set_defaults(func=run)
 
 
