@@ -248,12 +248,12 @@ def test_proportional_baseline_exceeds_speed_bound_on_talos(setup, tempo):
 BANDAI_TEMPI = (1.2,)
 BANDAI_OPEN = ("issue 5 open: the Bandai dance is a floor/breakdance routine (pelvis tilted "
                "60-130 deg, spins at 600 deg/s, base down to 0.2 m, 31 unsupported "
-               "intervals held as STANDs); measured at 1.2: the legs clear (+1.1 mm), 148 "
-               "unfixed faults, the ZMP up to 0.23 m outside (0.73 m before long STANDs "
+               "intervals held as STANDs); measured at 1.2: the legs clear (+3.0 mm), 143 "
+               "unfixed faults, the ZMP up to 0.32 m outside (0.73 m before long STANDs "
                "rested the waist between wide feet, 1.8 m before the floor retries, 198 m "
                "before the pelvis turned no faster than its hip yaws) where deep SQUATs and "
-               "crouches put the feet beyond the legs' reach (feet up to 0.18 m off their "
-               "plans, soles up to 6.6 cm under the floor in 37 runs; the loop ends on its "
+               "crouches put the feet beyond the legs' reach (feet up to 0.16 m off their "
+               "plans, soles up to 6.6 cm under the floor in 40 runs; the loop ends on its "
                "12-pass budget); every such fault is in the report, unfixed; strict, so it "
                "is promoted when it passes")
 
@@ -319,7 +319,7 @@ def test_bandai_legs_do_not_collide(bandai):
     # since Phase 3a's swing floor; +0.046 m since standing feet keep their capsules apart;
     # +0.0006 m since the pelvis turns no faster than its hip yaws and lost leg-IK frames
     # are solved again (the dance changes chaotically; at 0.85 the thighs then cross by
-    # 1.8 cm in a split the legs cannot reach, reported as a collision fault); +0.0011 m
+    # 1.8 cm in a split the legs cannot reach, reported as a collision fault); +0.0030 m
     # since long STANDs rest the waist between the feet, its thighs 0.1 mm into each
     # other at a lift-off until the best candidate's swing foot was moved apart
     # (scaling._collision_retry)

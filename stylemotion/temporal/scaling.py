@@ -970,7 +970,8 @@ def scale(choreography, robot, tempo, method: str = "styles", progress=None,
         if not (ins.clean and zmp_on):
             stopped = f"iteration cap {cap} reached with faults left"
     candidates = [_Candidate(feet, base_pos, base_rot, q, ins, zmp_history,
-                             reach_lowering_m=getattr(plan, "reach_lowering_m", 0.0))]
+                             reach_lowering_m=getattr(plan, "reach_lowering_m", 0.0),
+                             steps=_step_state(plan))]
     if zmp_history:
         c = candidates[0]
         planned = _zmp_faults(plan, c.feet, c.base_pos, c.base_rot, c.q)
@@ -982,7 +983,7 @@ def scale(choreography, robot, tempo, method: str = "styles", progress=None,
         for start in [c] + candidates[1:][-1:]:
             candidates += _floor_retries(plan, start, zmp_delta)
     return _finish_best(plan, candidates, tempo, started, iterations, stopped,
-                        zmp_delta if zmp_history else None)
+                        retry_collisions=bool(zmp_history))
 
 
 class _Candidate(NamedTuple):
@@ -998,9 +999,11 @@ class _Candidate(NamedTuple):
     mods: tuple | list = ()
     reach_lowering_m: float = 0.0   # the waist lowered under the legs' reach (base_height)
     roll: np.ndarray | None = None  # a roll retry's pelvis roll scale (_Plan.ease_roll)
+    steps: tuple = ()               # the STEP plans its feet were built from (_step_state)
 
 
-def _finish_best(plan, candidates, tempo, started, iterations, stopped, zmp_delta=None):
+def _finish_best(plan, candidates, tempo, started, iterations, stopped,
+                 retry_collisions: bool = False):
     """The loop's result finished (see _finish), with the modifications that close the
     loop (the waist lowered for reach, an early stop); with ZMP retries (_zmp_retries),
     each one finished too and the best report kept: a retry wins if its exported motion's
@@ -1014,8 +1017,8 @@ def _finish_best(plan, candidates, tempo, started, iterations, stopped, zmp_delt
     and it has no more angle or speed faults. (A foot a few millimetres off its plan is
     a far smaller fault than a robot whose ZMP leaves its feet.) If the best has its
     legs into each other, one more candidate with them moved apart (_collision_retry,
-    given ``zmp_delta``) wins on the same terms if it clears them and costs the ZMP
-    no more than RETRY_SLACK_M."""
+    with ``retry_collisions``) wins on the same terms if it clears them and costs the
+    ZMP no more than RETRY_SLACK_M."""
     mods = list(plan.mods)
     best = None
     first = None
@@ -1062,8 +1065,8 @@ def _finish_best(plan, candidates, tempo, started, iterations, stopped, zmp_delt
             best = (figures, result, plan.mods, c)
         elif better(figures):
             best = (figures, result, plan.mods, c)
-    if zmp_delta is not None and best[0]["legs"] < 0.0:
-        for c in _collision_retry(plan, best[3], zmp_delta):
+    if retry_collisions and best[0]["legs"] < 0.0:
+        for c in _collision_retry(plan, best[3]):
             result = finished(c)
             figures = _fault_figures(result.report)
             if better(figures):
@@ -1132,7 +1135,8 @@ def _balanced_pass(plan, zmp_delta, mask=None) -> _Candidate:
     waist, history, _ = _balanced_waist(plan, feet, zmp_delta)
     base_pos, base_rot, q, resid = plan.solve(feet, waist)
     return _Candidate(feet, base_pos, base_rot, q, _inspect(plan, base_pos, base_rot, q, resid),
-                      history, mask, plan.mods, getattr(plan, "reach_lowering_m", 0.0))
+                      history, mask, plan.mods, getattr(plan, "reach_lowering_m", 0.0),
+                      steps=_step_state(plan))
 
 
 def _zmp_retries(plan, result: _Candidate, zmp_delta, planned) -> list[_Candidate]:
@@ -1251,31 +1255,48 @@ def _floor_retries(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
     return out
 
 
-def _collision_retry(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
+def _step_state(plan) -> tuple:
+    """The STEP plans' refinable parameters (stride scale, removal, landing target,
+    middle-point shift), as a candidate's feet were built from them."""
+    return tuple((sp.alpha, sp.removed, sp.target.copy(), sp.mid_shift.copy())
+                 for sp in plan.steps)
+
+
+def _set_step_state(plan, state: tuple) -> None:
+    for sp, (alpha, removed, target, mid_shift) in zip(plan.steps, state):
+        sp.alpha, sp.removed, sp.target, sp.mid_shift = (alpha, removed, target.copy(),
+                                                         mid_shift.copy())
+
+
+def _collision_retry(plan, result: _Candidate) -> list[_Candidate]:
     """Legs into each other in the best candidate (the balanced waist brings them: a
     pass that used up the loop's budget finds collisions it can no longer refine, the
     Bandai dance's thighs 0.1 mm into each other at a lift-off): the minimal swing-foot
-    translation (collision.resolve, measured under this candidate's waist) applied, and
-    only the frames whose foot plan it moved solved again, the base kept: a candidate
-    for _finish_best (kept if it clears the legs and costs the ZMP no more than
-    RETRY_SLACK_M). A whole pass again would change the dance everywhere (the loop is
-    that sensitive) and bring collisions of its own. plan.mods and the STEP plans are
-    left as they were. (zmp_delta: unused, the waist is the candidate's.)"""
-    del zmp_delta
+    translation (collision.resolve, measured under this candidate's waist, from the STEP
+    plans its feet were built from) applied, and only the frames whose foot plan it
+    moved solved again, the base kept: a candidate for _finish_best (kept if it clears
+    the legs and costs the ZMP no more than RETRY_SLACK_M). A whole pass again would
+    change the dance everywhere (the loop is that sensitive) and bring collisions of its
+    own. plan.mods and the STEP plans are left as they were."""
     if result.ins.distances.size == 0 or result.ins.distances.min() >= 0.0:
         return []
-    saved = (plan.mods, [(sp.target.copy(), sp.mid_shift.copy()) for sp in plan.steps])
+    saved = (plan.mods, _step_state(plan))
     plan.mods = list(result.mods)
     out = []
     try:
+        if result.steps:
+            _set_step_state(plan, result.steps)
+        before = plan.feet()
+        if any((before.pos[s] != result.feet.pos[s]).any() for s in ("left", "right")):
+            return out      # not the plans this candidate was built from: left alone
         if not collision_mod.resolve(plan, result.ins, result.feet,
                                      waist=result.base_pos[:, :2]):
             return out
         feet = plan.feet()
         moved = np.zeros(len(plan.times), bool)
         for side in ("left", "right"):
-            moved |= (feet.pos[side] != result.feet.pos[side]).any(axis=1)
-            moved |= (feet.rot(side) != result.feet.rot(side)).any(axis=(1, 2))
+            moved |= (feet.pos[side] != before.pos[side]).any(axis=1)
+            moved |= (feet.rot(side) != before.rot(side)).any(axis=(1, 2))
         idx = np.flatnonzero(moved)
         if not len(idx):
             return out
@@ -1287,13 +1308,12 @@ def _collision_retry(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
         q, resid = result.q.copy(), result.ins.resid.copy()
         q[idx], resid[idx] = qi, ri
         out.append(result._replace(
-            feet=feet, q=q, mods=plan.mods,
+            feet=feet, q=q, mods=plan.mods, steps=_step_state(plan),
             ins=_inspect(plan, result.base_pos, result.base_rot, q, resid)))
         return out
     finally:
         plan.mods = saved[0]
-        for sp, (target, mid_shift) in zip(plan.steps, saved[1]):
-            sp.target, sp.mid_shift = target, mid_shift
+        _set_step_state(plan, saved[1])
 
 
 def _near(frames: np.ndarray, half: int) -> np.ndarray:
