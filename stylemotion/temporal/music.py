@@ -5,8 +5,8 @@
 tempo, the median BPM of the choreography's beat grid ``beats_s``. The result,
 ``MusicTempo``, gives the tempo two ways, one per consumer:
 
-* ``feed``: timed updates ``[(time_s, ratio), ...]`` in performance time (music and
-  dance start together), what ``stylemotion.temporal.live.LiveSession`` reads
+* ``feed``: timed updates ``[(time_s, ratio), ...]`` in the dance's time (from its
+  start, ``start_s`` into the music), what ``stylemotion.temporal.live.LiveSession`` reads
   (``stylemotion live --audio``);
 * ``keypose_tempo_map(keyposes_s, duration_s)``: the keypose tempo map
   ``[(first_keypose, ratio), ...]`` that ``stylemotion.temporal.scale`` (through
@@ -59,8 +59,7 @@ class MusicTempo:
     path: str
     capture_bpm: float
     bpm_map: list              # [(time_s, bpm)], the music's tempo map as tracked
-    # (its first entry sits on the first beat; that tempo holds from 0: music and
-    # dance start together)
+    # in music time (its first entry sits on the first beat; that tempo holds from 0)
     music_beats_per_dance_beat: float = 1.0     # 2: half time, 0.5: double time
     warning: str | None = None                  # the beat tracker's (a faint beat)
     start_s: float = 0.0       # music time at which the dance (its time 0) starts
@@ -79,7 +78,7 @@ class MusicTempo:
         return out
 
     def ratio_at(self, t: float) -> float:
-        """The music's tempo at performance time ``t`` as a ratio to the capture's."""
+        """The music's tempo at music time ``t`` as a ratio to the capture's."""
         ratio = self.bpm_map[0][1]
         for start, bpm in self.bpm_map:
             if start <= t + 1e-9:
@@ -173,8 +172,9 @@ def with_music_lead_in(motion, report: dict, start_s: float):
 def dance_start(music_beats_s, dance_beats_s, ratio: float) -> float:
     """The music time at which a dance starts so that the first beat of its grid
     ``dance_beats_s`` (capture time), danced at tempo ``ratio``, falls on a music beat:
-    the first beat of ``music_beats_s`` at or after that beat's time in the dance
-    (so the dance never starts before the music). 0 without beats on either side."""
+    the first beat of ``music_beats_s`` at or after that beat's time in the dance (so
+    the dance never starts before the file does; it may start in a silent lead-in, its
+    first beat on the music's first). 0 without beats on either side."""
     music = np.asarray(music_beats_s, float)
     grid = np.asarray(dance_beats_s, float)
     grid = grid[grid >= 0.0]
