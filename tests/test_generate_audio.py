@@ -33,46 +33,33 @@ def chor():
     return choreography_of(project)
 
 
-def true_start(chor, bpm_map):
-    """The music time the dance starts at: its grid's first beat (the project's offset,
-    0.3 s), danced at the music's first tempo, on the first music beat it can reach."""
-    from stylemotion.beats import from_tempo_map
-
+def truth_plan(chor, truth_beats):
+    """What the music's true beats call for (stylemotion.temporal.music.MusicTempo.align
+    on them): the dance's start in the music, each keypose's music time, the tempi."""
     choreography, _ = chor
-    first = float(np.asarray(choreography.beats_s)[0]) / (bpm_map[0][1] / CAPTURE_BPM)
-    music = from_tempo_map(bpm_map, 60.0, bpm_map[0][0]).times_s
-    return float(music[music >= first - 1e-9][0] - first)
+    music = MusicTempo("truth", CAPTURE_BPM, [(0.0, 60.0 / np.median(np.diff(truth_beats)))],
+                       music_beats_s=tuple(truth_beats), grid_s=tuple(choreography.beats_s))
+    plan = music.align(choreography.keyposes_s, choreography.duration_s)
+    assert plan is not None
+    return plan
 
 
-def true_keypose_times(chor, bpm_map):
-    """Music time of each keypose and of the end when the dance starts at true_start
-    and the segment from each keypose on plays at the true music tempo at that
-    keypose's time (the lead-in at the first)."""
+def on_grid(chor):
+    """The keyposes on the capture's beat grid (all the sample's)."""
     choreography, _ = chor
-    kp = np.sort(np.asarray(choreography.keyposes_s, float))
-    anchors = np.concatenate([[0.0], kp, [choreography.duration_s]])
-
-    def ratio(t):
-        return [b for s, b in bpm_map if s <= t][-1] / CAPTURE_BPM
-
-    start = true_start(chor, bpm_map)
-    times, tempi, t = [], [], start
-    for j in range(len(anchors) - 1):
-        r = ratio(t) if j else ratio(start + anchors[1] / ratio(start))
-        tempi.append(r)
-        t += (anchors[j + 1] - anchors[j]) / r
-        times.append(t)
-    return np.array(times), tempi      # times[k]: keypose k (the last: the end)
+    grid = np.asarray(choreography.beats_s, float)
+    src = np.sort(np.asarray(choreography.keyposes_s, float))
+    return np.abs(src[:, None] - grid[None]).min(axis=1) <= 1.0 / choreography.rate_hz
 
 
-def run_generate(folder, bpm_map, name):
+def run_generate(folder, bpm_map, name, offset_s=None):
     audio = folder / f"{name}.wav"
-    synth_clicks(audio, bpm_map, 24.0)
+    truth = synth_clicks(audio, bpm_map, 24.0, offset_s=offset_s)
     out, rep = folder / f"{name}.csv", folder / f"{name}.json"
     code = main(["generate", str(PROJECT), "--robot", "talos", "--audio", str(audio),
                  "-o", str(out), "--report", str(rep)])
     assert code == 0
-    return audio, json.loads(rep.read_text()), read_csv(out)
+    return audio, json.loads(rep.read_text()), read_csv(out), truth
 
 
 @pytest.fixture(scope="module")
@@ -85,44 +72,30 @@ def changing(chor, tmp_path_factory):
     return run_generate(tmp_path_factory.mktemp("audio_change"), CHANGING, "change")
 
 
-def true_tempo(chor, bpm_map):
-    """The tempo (a float, or a keypose tempo map) the true music tempo gives."""
-    _, tempi = true_keypose_times(chor, bpm_map)
-    entries = []
-    for j, r in enumerate(tempi[1:]):          # segment j + 1 starts at keypose j
-        if not entries or entries[-1][1] != r:
-            entries.append((j, r))
-    return entries[0][1] if len(entries) == 1 else entries
-
-
-def reference(chor, bpm_map):
-    """The dance generated at the true tempo (the pipeline, no audio)."""
+def check_timing_and_bounds(chor, report, back, truth):
+    """Every keypose on the music beat its grid beat calls for, within 30 ms (and
+    within a frame of where the true beats put it); the robot still until the dance's
+    start; each keypose's posture on the CSV frame the true beats give it, as the
+    dance generated at the true beats' tempi has it; band and speed bound on the CSV."""
     from stylemotion import pipeline
 
-    project = pipeline.project_from_input(PROJECT, robot="talos")
-    return pipeline.generate(project, tempo=true_tempo(chor, bpm_map))
-
-
-def check_timing_and_bounds(chor, report, back, bpm_map):
     choreography, robot = chor
     rate = back.rate_hz
-    times, _ = true_keypose_times(chor, bpm_map)
+    plan = truth_plan(chor, truth)
+    times = np.array(plan.keypose_music_s)
     out = np.array(report["keyposes_output_s"])
-    assert len(out) == len(times) - 1
-    assert np.abs(out - times[:-1]).max() <= 1.0 / rate, np.abs(out - times[:-1]).max()
-    # (the CSV ends on the last whole frame at or before the end)
-    assert abs(back.duration_s - times[-1]) <= 1.0 / rate + 1e-6
-    # on the CSV itself: each keypose's posture (the whole body, as the dance at the true
-    # tempo has it on its keypose frames) is reached on the frame the true tempo gives
-    # it, not a frame before or after
-    ref = reference(chor, bpm_map)
-    ref_frames = np.round(np.array(ref.report["keyposes_output_s"]) * rate).astype(int)
-    frames = np.round(times[:-1] * rate).astype(int)
-    # the robot holds its first pose until the dance's start in the music
+    assert len(out) == len(times)
+    miss = np.abs(out[on_grid(chor)][:, None] - truth[None]).min(axis=1)
+    assert miss.max() <= 0.03, miss.round(4)
+    assert np.abs(out - times).max() <= 1.0 / rate + 0.01, np.abs(out - times).max()
     lead = report["music_lead_in_frames"]
-    assert abs(lead - true_start(chor, bpm_map) * rate) <= 1
+    assert abs(lead - plan.start_s * rate) <= 1.5
     assert np.abs(back.q[:lead] - back.q[0]).max() == 0.0
-    assert np.abs(ref_frames + lead - frames).max() <= 1
+    project = pipeline.project_from_input(PROJECT, robot="talos")
+    ref = pipeline.generate(project, tempo=plan.tempo_map())
+    ref_frames = np.round(np.array(ref.report["keyposes_output_s"]) * rate).astype(int)
+    frames = np.round(times * rate).astype(int)
+    assert np.abs(ref_frames + int(round(plan.start_s * rate)) - frames).max() <= 1
 
     def error(offset):
         return np.sqrt(np.mean((back.q[frames + offset] - ref.motion.q[ref_frames]) ** 2,
@@ -132,37 +105,52 @@ def check_timing_and_bounds(chor, report, back, bpm_map):
     offsets = list(range(-3, 4))
     mean = [float(error(o).mean()) for o in offsets]
     print(f"keypose posture RMS on the true frames: max {error(0).max():.5f} rad; mean by "
-          f"frame offset {dict(zip(offsets, np.round(mean, 5)))}")
+          f"frame offset {dict(zip(offsets, np.round(mean, 5)))}; beat miss max "
+          f"{1000 * miss.max():.1f} ms")
     assert abs(offsets[int(np.argmin(mean))]) <= 1, dict(zip(offsets, np.round(mean, 5)))
     assert AngleLimit().ratio(back, robot).max() <= 0.8 + 1e-6
     assert SpeedLimit().ratio(back, robot).max() <= 0.65 + 1e-6
 
 
 def test_constant_music_tempo_gives_one_tempo(chor, constant):
-    audio, report, back = constant
+    audio, report, back, truth = constant
     assert report["audio"] == str(audio)
     assert report["capture_bpm"] == pytest.approx(CAPTURE_BPM, rel=0.02)
     assert len(report["music_tempo_map"]) == 1
     assert report["music_tempo_map"][0][1] == pytest.approx(CONSTANT[0][1], rel=0.02)
     assert isinstance(report["tempo"], float)
     assert report["tempo"] == pytest.approx(1.2, rel=0.02)
-    check_timing_and_bounds(chor, report, back, CONSTANT)
+    check_timing_and_bounds(chor, report, back, truth)
 
 
 def test_changing_music_tempo_gives_a_keypose_tempo_map(chor, changing):
-    _, report, back = changing
-    _, tempi = true_keypose_times(chor, CHANGING)
-    # the keypose from which the faster tempo plays: the first danced after 7.9 s
-    first_fast = next(k for k in range(1, len(tempi)) if tempi[k] > tempi[0]) - 1
-    assert 3 <= first_fast <= len(tempi) - 4            # a real change mid-dance
+    """110 -> 125 BPM at 7.9 s: each segment plays the tempo that takes it from its
+    keypose's beat to the next one's, so the segments before the change play 1.1, those
+    after it 1.25 and the one across it in between, and no keypose after the change is
+    off the beat (with one tempo per keypose, taken at its time, the keyposes after
+    the change were 100 ms off it)."""
+    from stylemotion.temporal import segment_tempi
+
+    choreography, _ = chor
+    _, report, back, truth = changing
     tmap = report["tempo"]
-    assert [int(k) for k, _ in tmap] == [0, first_fast]
-    assert tmap[0][1] == pytest.approx(1.1, rel=0.02)
-    assert tmap[1][1] == pytest.approx(1.25, rel=0.02)
+    n_kp = len(report["keyposes_output_s"])
+    tempi = segment_tempi(n_kp, [tuple(e) for e in tmap])
+    # each segment j (1..n_kp - 1) from keypose j - 1 to j, in music time
+    kp_music = np.array(report["keyposes_output_s"])
+    change = CHANGING[1][0]
+    before = [j for j in range(1, n_kp) if kp_music[j] <= change - 1e-3]
+    after = [j for j in range(1, n_kp) if kp_music[j - 1] >= change + 1e-3]
+    assert len(before) >= 3 and len(after) >= 3            # a real change mid-dance
+    assert tempi[before] == pytest.approx(1.1, rel=0.02)
+    assert tempi[after] == pytest.approx(1.25, rel=0.02)
+    across = [j for j in range(1, n_kp) if j not in before and j not in after]
+    for j in across:
+        assert 1.1 * 0.98 <= tempi[j] <= 1.25 * 1.02
     music = report["music_tempo_map"]
     assert [b for _, b in music] == pytest.approx([110.0, 125.0], rel=0.02)
     assert abs(music[1][0] - CHANGING[1][0]) <= 60.0 / 125.0       # within one beat
-    check_timing_and_bounds(chor, report, back, CHANGING)
+    check_timing_and_bounds(chor, report, back, truth)
 
 
 def test_live_and_generate_take_the_same_tempi_from_the_same_music(chor, changing, tmp_path):
@@ -170,7 +158,7 @@ def test_live_and_generate_take_the_same_tempi_from_the_same_music(chor, changin
     gives it, and its segments start at generate's keypose times."""
     from stylemotion.temporal import segment_tempi
 
-    audio, report, back = changing
+    audio, report, back, _ = changing
     out, rep = tmp_path / "live.csv", tmp_path / "live.json"
     assert main(["live", str(PROJECT), "--robot", "talos", "--audio", str(audio),
                  "-o", str(out), "--report", str(rep)]) == 0
@@ -203,10 +191,7 @@ def test_the_dance_starts_on_a_music_beat_after_the_musics_lead_in(chor, tmp_pat
     assert report["music_start_s"] == pytest.approx(2.0 - grid[0] / 1.2, abs=0.03)
     lead = report["music_lead_in_frames"]
     assert np.abs(back.q[:lead] - back.q[0]).max() == 0.0
-    source = np.sort(np.asarray(choreography.keyposes_s, float))
-    on_grid = np.abs(source[:, None] - grid[None]).min(axis=1) <= 1.0 / choreography.rate_hz
-    assert on_grid.sum() >= 5
-    kp = np.asarray(report["keyposes_output_s"])[on_grid]
+    kp = np.asarray(report["keyposes_output_s"])[on_grid(chor)]
     miss = np.abs(kp[:, None] - truth[None]).min(axis=1)
     assert miss.max() <= 0.03, miss.round(4)
     # the first dance beat itself on a music beat

@@ -4,12 +4,13 @@ INPUT is a capture (BVH, C3D) or a project (.smproj). The motion goes through
 ``stylemotion.pipeline.generate``, the same path the app and batch export use.
 
 ``--audio FILE`` (instead of ``--tempo``) takes the tempo from music: the beats are
-tracked (stylemotion.beats.from_audio) and the segment from each keypose on plays at
-the music's tempo at the time that keypose is danced (music and dance start
-together), divided by the capture's own tempo (its beat grid's median BPM); see
-stylemotion.temporal.music, the same rule as ``live --audio``. The result is a keypose
-tempo map (one tempo when the music's is constant); the report adds ``audio``,
-``capture_bpm`` and ``music_tempo_map`` ([time_s, bpm] pairs).
+tracked (stylemotion.beats.from_audio) and each keypose lands on the music beat of its
+grid beat, each segment at the tempo (a ratio to the capture's own, its beat grid's
+median BPM) that takes it from its keypose's beat to the next; the robot holds its
+first pose until the dance's start in the music (stylemotion.temporal.music, the same
+rule as ``live --audio``). The result is a keypose tempo map (one tempo when the
+music's is steady); the report adds ``audio``, ``capture_bpm``, ``music_tempo_map``
+([time_s, bpm] pairs), ``music_start_s`` and ``music_lead_in_frames``.
 Safety first: a motion with a fault the inspector could not fix is not exported
 unless ``--allow-faults`` is given, and then the report says so.
 """
@@ -100,7 +101,7 @@ def run(args) -> int:
 
         # the pipeline's cached stages: generate below reuses this choreography
         chor, _ = choreography_of(project)
-        music = music_tempo(args.audio, chor.beats_s)
+        music = music_tempo(args.audio, chor.beats_s, chor.keyposes_s, chor.duration_s)
         if music.warning:
             print(f"stylemotion: warning: {music.path}: {music.warning}", file=sys.stderr)
         tempo = music.keypose_tempo_map(chor.keyposes_s, chor.duration_s)

@@ -6,10 +6,10 @@ from its first keypose on, grafted continuously. INPUT is a capture (BVH, C3D) o
 project (.smproj). ``--schedule`` pairs are "keypose index:tempo ratio".
 
 ``--audio FILE`` takes the tempo from music instead: the beats are tracked
-(stylemotion.beats.from_audio), and each segment plays at the music's tempo at the
-time the segment starts (music and dance start together) divided by the capture's own
-tempo (its beat grid's median BPM; stylemotion.temporal.music, the same rule as
-``generate --audio``); it runs through the live session
+(stylemotion.beats.from_audio), and each segment plays at the tempo that takes it
+from its keypose's music beat to the next one's (stylemotion.temporal.music, the same
+rule as ``generate --audio``; the robot holds its first pose until the dance's start
+in the music); it runs through the live session
 (stylemotion.temporal.live) fed with the audio's tempo map, so a change larger than
 the generator allows is approached in allowed steps.
 
@@ -84,7 +84,7 @@ def audio_feed(path, chor):
     the dance's start in the music."""
     from stylemotion.temporal.music import music_tempo
 
-    music = music_tempo(path, chor.beats_s)
+    music = music_tempo(path, chor.beats_s, chor.keyposes_s, chor.duration_s)
     if music.warning:
         print(f"stylemotion: warning: {music.path}: {music.warning}", file=sys.stderr)
     return music
