@@ -210,6 +210,36 @@ def test_dance_start_meets_the_first_reachable_music_beat():
     assert dance_start([], [0.3], 1.0) == 0.0
 
 
+def test_align_puts_each_keypose_on_the_music_beat_of_its_grid_beat():
+    """Music that starts at 1 s and speeds up beat by beat (0.5 -> 0.45 s a beat), a
+    100 BPM capture grid from 0.3 s, keyposes on grid beats 2, 5, 9 and 14 and one half
+    way between 16 and 17: each lands on music beat n (half way between 16 and 17); in
+    half time on music beat 2n; the dance never starts before the file."""
+    grid = 0.3 + 0.6 * np.arange(30)
+    music = np.cumsum(np.r_[1.0, np.linspace(0.5, 0.45, 45)])
+    kp = np.r_[grid[[2, 5, 9, 14]], 0.5 * (grid[16] + grid[17])]
+    m = MusicTempo("m", 100.0, [(1.0, 120.0)], music_beats_s=tuple(music),
+                   grid_s=tuple(grid))
+    plan = m.align(kp, 18.0)
+    np.testing.assert_allclose(plan.keypose_music_s[:4], music[[2, 5, 9, 14]])
+    assert plan.keypose_music_s[4] == pytest.approx(0.5 * (music[16] + music[17]))
+    assert m.start_s == plan.start_s >= 0.0
+    # the segments' tempi rise with the music's (a steady one would not land them)
+    assert len(plan.tempi) == 5 and all(np.diff(plan.tempi[:4]) > 0)
+    half = MusicTempo("m", 100.0, [(1.0, 240.0)], music_beats_per_dance_beat=2.0,
+                      music_beats_s=tuple(music), grid_s=tuple(grid))
+    plan = half.align(kp[:4], 18.0)
+    np.testing.assert_allclose(plan.keypose_music_s, music[[4, 10, 18, 28]])
+    # a music start too late for the lead-in: the keyposes move to later beats
+    late = MusicTempo("m", 100.0, [(0.0, 120.0)], music_beats_s=tuple(music - 1.0),
+                      grid_s=tuple(grid))
+    plan = late.align(kp[:4], 18.0)
+    assert plan.start_s >= 0.0
+    j0 = int(np.argmin(np.abs((music - 1.0) - plan.keypose_music_s[0]))) - 2
+    assert j0 >= 1
+    np.testing.assert_allclose(plan.keypose_music_s, (music - 1.0)[j0 + np.array([2, 5, 9, 14])])
+
+
 def test_audio_and_tempo_together_are_refused(tmp_path, capsys):
     code = main(["generate", str(PROJECT), "--audio", str(tmp_path / "x.wav"),
                  "--tempo", "1.2", "-o", str(tmp_path / "x.csv")])
