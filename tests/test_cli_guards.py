@@ -163,6 +163,7 @@ def test_too_short_captures_are_refused_in_words(capture, tmp_path, capsys):
     err = capsys.readouterr().err
     # not "the beats are 0.0917 s apart (654.5 BPM) ... are the times in seconds?"
     assert "too short to find its tempo or keyposes" in err and "BPM)" not in err, err
+    assert str(twelve) in err                       # which file
     assert not out.exists()
 
 

@@ -105,11 +105,11 @@ def analyse(capture, beats=None, robot_motion=None, params: AnalysisParams | Non
     the source tempo (for the upper-body B-splines), or None. keyposes: an existing
     keypose list (the project's) used as it is; None or empty: detected."""
     p = params or AnalysisParams()
+    meta = capture.metadata or {}
+    source = meta.get("source_path") or meta.get("source")
     if capture.n_frames < 2:
-        meta = capture.metadata or {}
         raise StylemotionError(f"the capture has {capture.n_frames} frame(s); a motion needs "
-                               "at least two",
-                               path=meta.get("source_path") or meta.get("source"))
+                               "at least two", path=source)
     lower = detect_steps(capture, p.steps)
     exclude = np.zeros(capture.n_frames, bool)
     for u in lower.unsupported:
@@ -118,7 +118,13 @@ def analyse(capture, beats=None, robot_motion=None, params: AnalysisParams | Non
     support = lower.contact.down["left"] & lower.contact.down["right"] & ~exclude
     middle = detect_squats(capture, p.squats, exclude=exclude, support=support)
     speed = _kp.body_speed(capture, p.keyposes.smooth_sigma_s)
-    b = _kp.resolve_beats(beats, capture, speed)
+    try:
+        b = _kp.resolve_beats(beats, capture, speed)
+    except StylemotionError as error:
+        if error.path is not None or beats is not None or source is None:
+            raise
+        # about the capture itself (too short for a tempo): said of its file
+        raise StylemotionError(error.message, path=source, where=error.where) from None
     inside = (np.asarray(b.times_s) >= -1e-9) & (np.asarray(b.times_s) <= capture.duration_s + 1e-9)
     if len(b.times_s) and inside.sum() < 2:
         # a beat list for another take (or in other units) found no keypose and said nothing
