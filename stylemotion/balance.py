@@ -20,6 +20,7 @@ from scipy.interpolate import CubicSpline, PchipInterpolator
 from scipy.linalg import solve_banded
 
 from stylemotion.defaults import GRAVITY
+from stylemotion.easing import minimum_jerk
 from stylemotion.motion import Fault, RobotMotion
 
 
@@ -292,10 +293,8 @@ def desired_zmp(times: np.ndarray, left_xy: np.ndarray, right_xy: np.ndarray,
             # to the midpoint, a rest there, on to the next stance foot (LONG_STAND_S)
             k = min(int(round(ZMP_TRANSFER_S / dt)), (end - start) // 2)
             mid = centre[start:end]
-            u = np.clip(np.arange(1, end - start + 1) / (k + 1), 0.0, 1.0)
-            w = np.clip((end - start - np.arange(end - start)) / (k + 1), 0.0, 1.0)
-            ease_in = (6 * u ** 5 - 15 * u ** 4 + 10 * u ** 3)[:, None]
-            ease_out = (6 * w ** 5 - 15 * w ** 4 + 10 * w ** 3)[:, None]
+            ease_in = minimum_jerk(np.arange(1, end - start + 1) / (k + 1))[:, None]
+            ease_out = minimum_jerk((end - start - np.arange(end - start)) / (k + 1))[:, None]
             out[start:end] = np.where(np.arange(end - start)[:, None] < (end - start) // 2,
                                       a + ease_in * (mid - a), b + ease_out * (mid - b))
             continue

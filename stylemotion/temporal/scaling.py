@@ -1212,8 +1212,7 @@ def _floor_retries(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
     or the ZMP gets better); plan.mods, the waist dips and the STEP plans are left as
     they were."""
     out = []
-    saved = (plan.mods, plan.dip.copy(),
-             [(sp.alpha, sp.removed) for sp in plan.steps])
+    saved = (plan.mods, plan.dip.copy(), _step_state(plan))
     kin, rate = plan.kin, plan.rate
     n = len(plan.times)
     c = result
@@ -1250,8 +1249,7 @@ def _floor_retries(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
         out.append(c)
     plan.mods, plan.dip, plan.cart_mask = saved[0], saved[1], None
     plan.roll_scale = np.ones(len(plan.times))
-    for sp, (alpha, removed) in zip(plan.steps, saved[2]):
-        sp.alpha, sp.removed = alpha, removed
+    _set_step_state(plan, saved[2])
     return out
 
 
