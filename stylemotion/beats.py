@@ -1144,17 +1144,39 @@ def _trim_and_extend(times: np.ndarray, fine: np.ndarray, fine_rate: float,
 
 
 def _first_downbeat(y: np.ndarray, sr: int, times: np.ndarray, beats_per_bar: int) -> int:
-    """Index (< beats_per_bar) of the first beat 1: the phase with the most bass energy."""
+    """Index (< beats_per_bar) of the first beat 1: the bar phase whose beats carry the
+    most bass energy (a kick, a bass note on the one); where no phase's bass stands
+    out from the next one's beyond the spread over the bars (a click track: its
+    accented click is higher, so it has no more bass than the others; a rock beat: a
+    kick on 1 and 3 alike), the loudest of those phases (the accent).
+
+    Both are means of per-beat log energies from 30 ms before each beat to 0.1 s after; a
+    phase stands out when it is ahead by more than two standard errors of the
+    difference of two phase means."""
     if beats_per_bar <= 1 or len(times) < 2 * beats_per_bar:
         return 0
     from scipy import signal
     sos = signal.butter(4, 200.0, "low", fs=sr, output="sos")
     low = signal.sosfilt(sos, y)
-    win = int(0.1 * sr)
-    energy = np.array([float(np.sum(low[max(0, int(t * sr)): int(t * sr) + win] ** 2))
-                       for t in times])
-    scores = [np.mean(energy[p::beats_per_bar]) for p in range(beats_per_bar)]
-    return int(np.argmax(scores))
+    # from 30 ms before each beat: a detected beat may be a few milliseconds late, and
+    # a click decays in less than that
+    win = int(0.13 * sr)
+    starts = [max(0, int((t - 0.03) * sr)) for t in times]
+    tiny = 1e-12
+
+    def phase_means(x):
+        e = np.log(np.array([float(np.sum(x[s:s + win] ** 2)) for s in starts]) + tiny)
+        means = np.array([e[p::beats_per_bar].mean() for p in range(beats_per_bar)])
+        spread = np.mean([e[p::beats_per_bar].std() for p in range(beats_per_bar)])
+        bars = len(e) // beats_per_bar
+        return means, 2.0 * spread * np.sqrt(2.0 / max(bars, 1))
+
+    bass, margin = phase_means(low)
+    near = np.flatnonzero(bass >= bass.max() - margin)
+    if len(near) == 1:
+        return int(near[0])
+    loud, _ = phase_means(y)
+    return int(near[np.argmax(loud[near])])
 
 
 # --------------------------------------------------------------------------- synthesis

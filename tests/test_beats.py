@@ -340,6 +340,26 @@ def test_from_audio_constant_tempo(audio_dir, kind, bpm, ext):
     assert np.array_equal(down_det, down_truth)
 
 
+def _downbeats_right(det, truth, beats_per_bar=4) -> bool:
+    idx, near = det.nearest(truth)
+    ok = np.abs(near - truth) <= 0.03
+    down_truth = (np.arange(len(truth)) % beats_per_bar == 0)[ok]
+    return np.array_equal(np.array([det.is_downbeat(i) for i in idx[ok]]), down_truth)
+
+
+# (kind, bpm, first beat s, seed): each put beat 1 on beat 2 or 3 of the bar before the
+# downbeat rule took the accent where the bass does not tell (a click track's accented
+# click is higher, so no bassier) and measured from just before each detected beat
+@pytest.mark.parametrize("kind,bpm,offset,seed", [
+    ("click", 120, 0.0, 120), ("click", 100, 0.0, 107), ("click", 128, 0.27, 137),
+    ("click", 66, 3.0, 103), ("drums", 140, 0.0, 147)])
+def test_from_audio_finds_the_downbeat_of_a_click_track(audio_dir, kind, bpm, offset, seed):
+    path = audio_dir / f"downbeat_{kind}_{bpm}_{offset}.wav"
+    truth = B.synth_clicks(path, [(0.0, bpm)], 16.0, kind=kind, offset_s=offset, seed=seed)
+    det = B.from_audio(path)
+    assert _downbeats_right(det, truth), (det.first_downbeat, det.times_s[:5])
+
+
 @pytest.mark.parametrize("kind,bpm", [("click", 120), ("drums", 100)])
 def test_from_audio_hears_a_beat_on_the_files_first_sample(audio_dir, kind, bpm):
     """Music that starts on a beat at 0 s: that beat was lost (29 of 30 found; the
