@@ -248,11 +248,12 @@ def test_proportional_baseline_exceeds_speed_bound_on_talos(setup, tempo):
 BANDAI_TEMPI = (1.2,)
 BANDAI_OPEN = ("issue 5 open: the Bandai dance is a floor/breakdance routine (pelvis tilted "
                "60-130 deg, spins at 600 deg/s, base down to 0.2 m, 31 unsupported "
-               "intervals held as STANDs); measured at 1.2: the legs clear (+3.0 mm), 143 "
-               "unfixed faults, the ZMP up to 0.32 m outside (0.73 m before long STANDs "
+               "intervals held as STANDs); measured at 1.2: the legs clear (+3.0 mm), 135 "
+               "unfixed faults, the ZMP up to 0.13 m outside (0.32 m before legs that miss "
+               "their feet were smoothed where they jumped, 0.73 m before long STANDs "
                "rested the waist between wide feet, 1.8 m before the floor retries, 198 m "
                "before the pelvis turned no faster than its hip yaws) where deep SQUATs and "
-               "crouches put the feet beyond the legs' reach (feet up to 0.16 m off their "
+               "crouches put the feet beyond the legs' reach (feet up to 0.15 m off their "
                "plans, soles up to 6.6 cm under the floor in 40 runs; the loop ends on its "
                "12-pass budget); every such fault is in the report, unfixed; strict, so it "
                "is promoted when it passes")
@@ -338,6 +339,27 @@ def test_bandai_pelvis_turns_no_faster_than_its_hip_yaw_joints(bandai):
     bound = gen.robot.safe_velocity[_hip_yaw_columns(gen.robot)].min()
     assert rate.max() <= bound * 1.001, rate.max() / bound
 
+def _exported_zmp_margins(gen, back):
+    robot, contact = gen.robot, gen.motion.metadata["contact"]
+    zmp = balance.zmp_from_motion(back, robot)
+    margins = balance.zmp_margins(zmp, balance.support_track(back, robot, contact=contact))
+    return margins[contact.any(axis=1)]
+
+
+def test_bandai_legs_that_miss_their_feet_do_not_jump_between_solutions(bandai):
+    # Where a leg cannot reach its foot, its IK solution jumped from frame to frame as
+    # the joints at their band edges changed (a hip pitch at 343 rad/s^2 for one frame
+    # at 47.24 s): the ZMP of the CSV 31.7 cm outside the soles there, 19 frames out in
+    # all. The kink retry (scaling._kink_retry) smooths such legs where it brings the
+    # ZMP back: 13.3 cm at worst, 10 frames.
+    tempo, gen, back = bandai
+    smoothed = [m for m in gen.report["modifications"] if "ZMP spikes" in m["what"]]
+    assert smoothed and all(m["task"].startswith("joint leg_") for m in smoothed)
+    margins = _exported_zmp_margins(gen, back)
+    assert margins.min() >= -0.15, margins.min()
+    assert (margins < -0.01).sum() <= 12
+
+
 @pytest.mark.xfail(strict=True, reason=BANDAI_OPEN)
 def test_bandai_zmp_inside_the_support_polygon(bandai):
     tempo, gen, back = bandai
@@ -422,6 +444,22 @@ def test_arm_acceleration_smoothing_bounds_qddot_and_keeps_quiet_frames():
     assert acc.max() <= 50.0 * 1.05, acc.max()
     quiet = (t < 0.5) | (t > 1.5)
     assert np.abs(out[quiet] - q[quiet]).max() < 1e-3
+    assert change[0] > 0.1
+
+
+def test_acceleration_smoothing_per_frame_bound_leaves_unbounded_frames_alone():
+    # the kink retry bounds a leg's acceleration only near the frames it misses its foot
+    from stylemotion.temporal.upper import limit_acceleration
+    rate = 120.0
+    t = np.arange(0, 3, 1 / rate)
+    q = np.column_stack([np.where(t < 1.0, 0.0, 0.4) + np.where(t < 2.0, 0.0, 0.4)] * 2)
+    amax = np.full(q.shape, np.inf)
+    amax[(t > 0.7) & (t < 1.3), 0] = 150.0          # only the first jump of column 0
+    out, change = limit_acceleration(q, amax, rate)
+    acc = np.abs(np.diff(out, 2, axis=0)) * rate ** 2
+    assert acc[(t[1:-1] > 0.8) & (t[1:-1] < 1.2), 0].max() <= 150.0 * 1.05
+    assert np.array_equal(out[:, 1], q[:, 1]) and change[1] == 0.0
+    assert np.array_equal(out[t > 1.6, 0], q[t > 1.6, 0])    # the second jump kept
     assert change[0] > 0.1
 
 

@@ -89,6 +89,16 @@ TILT_ACCEL = 10.0         # rad/s^2: the eased tilt limit's angular acceleration
 SWING_ACCEL_MAX = 20.0
 # Retries with the pelvis levelled where a foot hangs on a hip roll at its band
 # (_roll_retries), and the levelling's reach either side of the missed frames
+# A leg that cannot reach its foot can jump between IK solutions from one frame to the
+# next as the joints its band holds change (the Bandai dance: a hip pitch accelerating
+# at 340-650 rad/s^2 for a frame, the exported ZMP 13-32 cm out of the feet there). The
+# kink retry smooths each leg's joints where they accelerate beyond KINK_ACCELS within
+# KINK_NEAR_S of the frames it misses its foot; a candidate for _finish_best.
+KINK_ACCELS = (250.0, 150.0)   # rad/s^2, tried in turn: the best kept
+KINK_NEAR_S = 0.05
+KINK_WINDOW_S = 0.1
+KINK_FLOOR_SLACK_M = 0.005
+KINK_MISS_SLACK_M = 0.01
 ROLL_RETRIES = 2
 ROLL_EASE_HALF_S = 0.2
 # ... not tried where a foot is this far off its plan anywhere: that body is not the
@@ -1071,6 +1081,12 @@ def _finish_best(plan, candidates, tempo, started, iterations, stopped,
             figures = _fault_figures(result.report)
             if better(figures):
                 best = (figures, result, plan.mods, c)
+    if retry_collisions and (best[0]["zmp"][0] or best[0]["zmp"][1] > 0.0):
+        for c in _kink_retry(plan, best[3]):
+            result = finished(c)
+            figures = _fault_figures(result.report)
+            if better(figures):
+                best = (figures, result, plan.mods, c)
     plan.mods = best[2]
     result = best[1]
     result.report["compute_s"] = round(time.perf_counter() - started, 4)
@@ -1312,6 +1328,124 @@ def _collision_retry(plan, result: _Candidate) -> list[_Candidate]:
     finally:
         plan.mods = saved[0]
         _set_step_state(plan, saved[1])
+
+
+def _kink_retry(plan, result: _Candidate) -> list[_Candidate]:
+    """ZMP faults left in the best candidate: where a leg misses its foot (within
+    KINK_NEAR_S), its joints smoothed in time wherever they accelerate beyond
+    one of KINK_ACCELS (upper.limit_acceleration; the base, the upper body and the legs
+    elsewhere kept). A missed foot is not where its plan puts it in any case; a smooth
+    miss is one the floor can carry, a jump between two solutions is not (a frame's
+    acceleration spike is a ZMP spike). The smoothing is blended in around each run
+    of ZMP faults it reaches (KINK_WINDOW_S either side), the threshold that does best
+    there kept, and only if it
+    brings the exported motion's ZMP closer to the soles (its worst frame, and no more
+    frames outside the bound) with the feet no further off their plans nor lower under
+    the floor; the ZMP at a frame depends on its neighbours only, so each run is judged
+    on its own. The result is a candidate for _finish_best."""
+    near = int(round(KINK_NEAR_S * plan.rate))
+    missed = result.ins.resid > REACH_TOL_M
+    if not missed.any():
+        return []
+    smooths = []
+    for accel in KINK_ACCELS:
+        amax = np.full(result.q.shape, np.inf)
+        for s, side in enumerate(("left", "right")):
+            amax[np.ix_(_near(missed[:, s], near), plan.ik.legs[side][1])] = accel
+        smooths.append(upper.limit_acceleration(result.q, amax, plan.rate)[0])
+    moved = np.any([np.abs(s - result.q).max(axis=1) > 1e-6 for s in smooths], axis=0)
+    if not moved.any():
+        return []
+    n = len(result.q)
+    margins, _ = _exported_margins(plan, result.feet, result.base_pos, result.base_rot,
+                                   result.q)
+    tol = balance.ZmpLimit().tolerance_m
+    under = -defaults.FLOOR_TOLERANCE_M
+    half = int(round(KINK_WINDOW_S * plan.rate))
+    q, resid = result.q.copy(), result.ins.resid.copy()
+    kept = np.zeros(n, bool)
+    worst_miss = float(resid.max()) + RETRY_SLACK_M
+    for a, b in balance._runs(_near((margins < -tol) & moved, half)):
+        # full weight on the faults' frames, eased to none over the window's ends
+        u = np.arange(a, b, dtype=float)
+        ramp = np.clip(np.minimum(u - a + 1, b - u) / half, 0.0, 1.0)
+        w = (ramp * ramp * (3 - 2 * ramp))[:, None]
+        rows = slice(max(a - 3, 0), min(b + 3, n))
+        inner = slice(a - rows.start, b - rows.start)
+        m0, low0 = _exported_margins(plan, result.feet, result.base_pos, result.base_rot,
+                                     q[rows], rows)
+        m0, low0 = m0[inner], low0[inner]
+        best = None
+        for smooth in smooths:
+            trial = q[a:b] + w * (smooth[a:b] - q[a:b])
+            q_try = q[rows].copy()
+            q_try[inner] = trial
+            m1, low1 = _exported_margins(plan, result.feet, result.base_pos,
+                                         result.base_rot, q_try, rows)
+            m1, low1 = m1[inner], low1[inner]
+            if not (m1.min() > m0.min() and (m1 < -tol).sum() <= (m0 < -tol).sum()):
+                continue
+            if best is not None and m1.min() <= best[0]:
+                continue
+            # no sole newly under the floor; one already under it at most
+            # KINK_FLOOR_SLACK_M deeper (the ZMP has come back into the feet)
+            if (((low1 < under - RETRY_SLACK_M) & (low0 >= under)).any()
+                    or low1.min() < min(float(low0.min()), under) - KINK_FLOOR_SLACK_M):
+                continue
+            too_far = plan.ik.too_far
+            try:
+                # the feet where the smoothed legs put them (no iteration: the misses at q)
+                _, r1 = plan.ik.solve(
+                    result.base_pos[a:b], result.base_rot[a:b],
+                    {s: result.feet.pos[s][a:b] for s in ("left", "right")},
+                    {s: result.feet.rot(s)[a:b] for s in ("left", "right")}, trial,
+                    iterations=0)
+            finally:
+                plan.ik.too_far = too_far
+            # a foot that misses its plan there may miss it by up to KINK_MISS_SLACK_M
+            # more, never by more than the worst miss of the whole motion
+            if r1.max() > min(resid[a:b].max() + KINK_MISS_SLACK_M, worst_miss):
+                continue
+            best = (float(m1.min()), trial, r1)
+        if best is not None:
+            q[a:b], resid[a:b], kept[a:b] = best[1], best[2], True
+    if not kept.any():
+        return []
+    mods = list(result.mods)
+    on = np.flatnonzero(kept)
+    for k in np.flatnonzero(np.abs(q - result.q).max(axis=0) > 1e-4):
+        mods.append({"task": f"joint {plan.robot.joint_names[k]}", "phase": "lower",
+                     "what": "smoothed where the leg misses its foot and accelerates "
+                             f"beyond {min(KINK_ACCELS):g}-{max(KINK_ACCELS):g} rad/s^2 "
+                             "(ZMP spikes)",
+                     "by": round(float(np.abs(q[:, k] - result.q[:, k]).max()), 4),
+                     "frames": [int(on[0]), int(on[-1])]})
+    return [result._replace(q=q, mods=mods, ins=_inspect(plan, result.base_pos,
+                                                           result.base_rot, q, resid))]
+
+
+def _exported_margins(plan, feet, base_pos, base_rot, q, rows: slice = slice(None)
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Over the frames ``rows`` (q holds only those): the ZMP's margin inside the
+    support polygon of the soles where this motion puts them, as _report measures it
+    (-inf where a foot is down and the floor would have to pull, +inf where no foot is
+    down), and the lowest sole corner."""
+    motion = RobotMotion(rate_hz=plan.rate, base_pos=base_pos[rows],
+                         base_quat=matrix_to_quat(base_rot[rows]),
+                         joint_names=plan.robot.joint_names, q=q)
+    zmp = balance.zmp_from_motion(motion, plan.robot)
+    finite = np.isfinite(zmp).all(axis=1)
+    from stylemotion.faults import foot_poses, lowest_sole_corner
+    poses = foot_poses(plan.kin, plan.robot, motion)
+    contact = feet.contact[rows]
+    soles = _Soles({side: pf for side, (_, pf) in poses.items()},
+                   {side: yaw_of(Rf) for side, (Rf, _) in poses.items()}, contact, None)
+    margins = support_margins(np.where(finite[:, None], zmp, 0.0), soles, plan.robot,
+                              hull_inside=True)
+    lowest = np.min([lowest_sole_corner(plan.robot, *poses[side])
+                     for side in ("left", "right")], axis=0)
+    margins = np.where(contact.any(axis=1), np.where(finite, margins, -np.inf), np.inf)
+    return margins, lowest
 
 
 def _near(frames: np.ndarray, half: int) -> np.ndarray:

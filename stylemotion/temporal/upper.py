@@ -206,7 +206,8 @@ def limit_acceleration(q: np.ndarray, amax: np.ndarray, rate_hz: float,
     from the whip keep their posture. Returns (q, per-column max change)."""
     from scipy.ndimage import gaussian_filter1d, maximum_filter1d
     out = np.array(q, float, copy=True)
-    amax = np.broadcast_to(np.asarray(amax, float), out.shape[1:])
+    # per column (N,) or per frame and column (F, N) (np.inf: never smoothed there)
+    amax = np.broadcast_to(np.asarray(amax, float), out.shape)
     n = len(out)
     if n < 5:
         return out, np.zeros(out.shape[1])
