@@ -139,6 +139,11 @@ class Pipeline:
             options["up_axis"] = project.capture_options.up_axis
         if project.capture_options.mapping:
             options["mapping"] = dict(project.capture_options.mapping)
+        if project.capture_options.subject:
+            if path.suffix.lower() != ".c3d":
+                raise StylemotionError("capture.subject picks a performer of a C3D file; "
+                                       "this capture is not one", path=path)
+            options["subject"] = project.capture_options.subject
         key = (str(path.resolve()), path.stat().st_mtime_ns,
                json.dumps(options, sort_keys=True, default=str))
         return key, self._captures.get(key, lambda: capture_mod.load(path, **options))

@@ -53,6 +53,7 @@ class CaptureOptions:
     units: str | None = None
     up_axis: str | None = None
     mapping: dict[str, str] = field(default_factory=dict)
+    subject: str | None = None      # C3D: the performer of a file with several
 
 
 @dataclass
@@ -157,6 +158,8 @@ class Project:
                 "units": self.capture_options.units,
                 "up_axis": self.capture_options.up_axis,
                 "mapping": dict(self.capture_options.mapping),
+                **({"subject": self.capture_options.subject}
+                   if self.capture_options.subject is not None else {}),
             },
             "robot": self.robot,
             "method": self.method,
@@ -468,7 +471,8 @@ class _Reader:
                               choices=UP_AXES),
             mapping={self.text(k, "capture.mapping key"): self.text(v, f"capture.mapping.{k}")
                      for k, v in self.mapping(capture.get("mapping", {}) or {},
-                                              "capture.mapping").items()})
+                                              "capture.mapping").items()},
+            subject=self.text(capture.get("subject"), "capture.subject", optional=True))
         keyposes = []
         for i, item in enumerate(self.listing(doc.get("keyposes", []), "keyposes")):
             where = f"keyposes[{i}]"

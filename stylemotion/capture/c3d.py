@@ -46,12 +46,15 @@ BODY_SIZE_M = (0.4, 3.0)
 
 
 def load(path, mapping=None, max_gap_s: float = MAX_GAP_S, *, units: str | None = None,
-         up_axis: str | None = None, rate_hz: float | None = None, **options) -> Capture:
+         up_axis: str | None = None, rate_hz: float | None = None,
+         subject: str | None = None, **options) -> Capture:
     """Read a C3D marker capture into the common configuration.
 
     mapping: a marker-set mapping TOML (default: the bundled preset that covers the
     file's labels). max_gap_s: longest gap (seconds) filled by cubic interpolation.
-    units / up_axis: override POINT:UNITS and the detected vertical axis.
+    units / up_axis: override POINT:UNITS and the detected vertical axis. subject: the
+    performer whose markers are read, by the labels' prefix ("Anna" for "Anna:LASI"),
+    in a file with several (default: the most complete one, said in the notes).
     """
     path = Path(path)
     if options:
@@ -63,10 +66,11 @@ def load(path, mapping=None, max_gap_s: float = MAX_GAP_S, *, units: str | None 
         raise StylemotionError(f"max_gap_s must be a number of seconds, not {max_gap_s!r}",
                                path=path) from None
     with reader_errors("C3D", path):
-        return _load(path, mapping, max_gap_s, units, up_axis, rate_hz or normalise.RATE_HZ)
+        return _load(path, mapping, max_gap_s, units, up_axis, rate_hz or normalise.RATE_HZ,
+                     subject)
 
 
-def _load(path: Path, mapping, max_gap_s, units, up_axis, rate_hz) -> Capture:
+def _load(path: Path, mapping, max_gap_s, units, up_axis, rate_hz, subject=None) -> Capture:
     info = check(path)
     labels_from_params = (info.strings("POINT", "LABELS") or [])
 
@@ -100,16 +104,28 @@ def _load(path: Path, mapping, max_gap_s, units, up_axis, rate_hz) -> Capture:
     if not np.isfinite(source_rate) or source_rate <= 0:
         raise StylemotionError(f"the C3D point rate {source_rate} Hz is not usable", path=path)
 
+    # One performer's markers only: a partner's labels differ only in their prefix
+    # ("Anna:L_FLE", "Ben:L_FLE"), and a marker one lacks must not be taken from the other.
+    notes = []
+    subjects = _subjects(labels)
+    chosen = _choose_subject(subject, subjects, mapping, labels, path)
+    if chosen is not None and subject is None:
+        named = [s for s in subjects if s]
+        notes.append(f"the file holds {len(named)} performers ({', '.join(named)}): "
+                     f"{chosen}'s markers are read, the most complete set (another: "
+                     "capture.subject in a project)")
+    by_name = _names(labels, subjects[chosen] if chosen is not None else range(len(labels)))
     # Mapping: the user's file, or the preset that covers most of the labels.
-    by_name = {}
-    for k, label in enumerate(labels):
-        by_name.setdefault(norm_name(label), k)
-    spec, preset_name = _choose_mapping(mapping, by_name, labels, path)
+    try:
+        spec, preset_name = _choose_mapping(mapping, by_name, labels, path)
+    except StylemotionError as error:
+        if chosen is None:
+            raise
+        raise StylemotionError(error.message, path=path, where=f"subject {chosen}") from None
 
     # Units (POINT:UNITS unless it makes no person), metres, z-up.
     used = sorted({k for k in _required_markers(spec, by_name, path, labels)[1]})
     xyz = np.where(valid[..., None], xyz, np.nan)
-    notes = []
     if units is None:
         try:
             unit_text = str(c3d["parameters"]["POINT"]["UNITS"]["value"][0])
@@ -167,6 +183,16 @@ def _load(path: Path, mapping, max_gap_s, units, up_axis, rate_hz) -> Capture:
             f"gap-fill limit ({max_gap_s:g} s) throughout. Fill the gaps in the capture "
             "software and export again (from Python, stylemotion.capture.load(path, "
             "max_gap_s=...) sets the limit)", path=path)
+    if stop - start < n_frames:
+        # said, not only kept in the metadata: the dance is shorter than the file
+        outside = np.ones(n_frames, bool)
+        outside[start:stop] = False
+        lost = [COMMON_JOINTS[j] for j in np.flatnonzero((~known[outside]).any(axis=0))]
+        notes.append(f"only frames {start}-{stop - 1} ({start / source_rate:.2f}-"
+                     f"{(stop - 1) / source_rate:.2f} s) of the file's {n_frames} are read: "
+                     f"outside them {', '.join(lost)} cannot be placed (marker gaps longer "
+                     f"than the {max_gap_s:g} s gap-fill limit); fill the gaps in the capture "
+                     "software to keep the rest")
     positions = joints[start:stop]
 
     foot = []
@@ -193,6 +219,7 @@ def _load(path: Path, mapping, max_gap_s, units, up_axis, rate_hz) -> Capture:
         "up_axis_detected": up_detected,
         "joint_map": joint_map,
         "preset": preset_name,
+        "subject": chosen,
         "estimated": estimated,
         "gaps_filled": filled,
         "gaps_unfilled": unfilled,
@@ -214,6 +241,52 @@ def _load(path: Path, mapping, max_gap_s, units, up_axis, rate_hz) -> Capture:
 
 
 # ---------------------------------------------------------------- mapping
+
+def _subjects(labels) -> dict[str, list[int]]:
+    """Marker indices per subject, in file order: the label's prefix before its last
+    colon ("Anna" for "Anna:LASI"), "" for labels without one."""
+    out: dict[str, list[int]] = {}
+    for k, label in enumerate(labels):
+        name = str(label).strip()
+        out.setdefault(name.rsplit(":", 1)[0].strip() if ":" in name else "", []).append(k)
+    return out
+
+
+def _names(labels, indices) -> dict[str, int]:
+    by_name: dict[str, int] = {}
+    for k in indices:
+        by_name.setdefault(norm_name(labels[k]), k)
+    return by_name
+
+
+def _choose_subject(subject, subjects, mapping, labels, path) -> str | None:
+    """The performer to read: ``subject`` if given, else, in a file with two or more
+    prefixed subjects, the one whose markers cover the mapping (or the best preset)
+    most completely (the first of equals); None: every label (one performer)."""
+    named = [s for s in subjects if s]
+    if subject is not None:
+        subject = str(subject).strip()
+        if subject not in named:
+            listed = (f"its subjects are {', '.join(named)}" if named
+                      else "its marker labels have no subject prefix (\"Name:label\")")
+            raise StylemotionError(f"no subject '{subject}' in this C3D file: {listed}",
+                                   path=path)
+        return subject
+    if len(named) < 2:
+        return None
+    specs = [mapping_spec(mapping)] if mapping is not None else list(presets("c3d_"))
+
+    def cover(name):
+        by_name = _names(labels, subjects[name])
+        best = 0.0
+        for spec in specs:
+            missing, found = _required_markers(spec, by_name, None, labels)
+            total = len(missing) + len(set(found))
+            best = max(best, len(set(found)) / total if total else 0.0)
+        return best
+    covers = [cover(name) for name in named]
+    return named[int(np.argmax(covers))]
+
 
 def _choose_mapping(mapping, by_name, labels, path) -> tuple[dict, str]:
     if mapping is not None:

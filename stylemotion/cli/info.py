@@ -14,6 +14,9 @@ def register(subparsers) -> None:
     parser.add_argument("--units", metavar="U", help="length unit of the file (m, cm, mm, inch)")
     parser.add_argument("--up-axis", metavar="A", help="vertical axis of the file (y or z)")
     parser.add_argument("--mapping", metavar="M", help="joint / marker mapping file (TOML)")
+    parser.add_argument("--subject", metavar="NAME",
+                        help="C3D with several performers: whose markers to read (the "
+                             "labels' prefix, e.g. Anna for Anna:LASI)")
     parser.set_defaults(func=run)
 
 
@@ -38,7 +41,8 @@ def summary(capture) -> dict:
         # frame lines, an implausible height): the user must hear it, not find it later.
         "notes": list(meta.get("notes", [])),
     }
-    for key in ("gaps_unfilled", "used_frames", "file_frames", "units_declared", "units_from",
+    for key in ("subject", "gaps_unfilled", "used_frames", "file_frames", "units_declared",
+                "units_from",
                 "ignored_extra_frame_lines", "height_warning"):
         if key in meta:
             out[key] = meta[key]
@@ -55,6 +59,8 @@ def run(args) -> int:
         options["up_axis"] = args.up_axis
     if args.mapping:
         options["mapping"] = args.mapping
+    if args.subject:
+        options["subject"] = args.subject
     capture = load(args.capture, **options)
     info = summary(capture)
     if args.json:
