@@ -25,6 +25,7 @@ from stylemotion.beats import MAX_BPM, MIN_BPM
 from stylemotion.defaults import TEMPO_RANGE
 from stylemotion.errors import StylemotionError
 from stylemotion.export.atomic import atomic_write
+from stylemotion.export.csv_motion import MAX_RATE_HZ, MIN_RATE_HZ
 
 FORMAT_VERSION = 2
 SUFFIX = ".smproj"
@@ -161,7 +162,7 @@ class Project:
                 **({"subject": self.capture_options.subject}
                    if self.capture_options.subject is not None else {}),
             },
-            "robot": self.robot,
+            "robot": rel(self.robot) if is_robot_path(self.robot) else self.robot,
             "method": self.method,
             "keyposes": [{"time_s": k.time_s, "source": k.source, "locked": k.locked}
                          for k in self.keyposes],
@@ -347,6 +348,12 @@ def save_project(project: Project, path=None) -> Path:
     if not str(path) or path == Path(""):
         raise StylemotionError("the project has no file yet: choose where to save it")
     base = Path(os.path.abspath(path)).parent
+    target = Path(os.path.abspath(path))
+    for read in _inputs(project):
+        if Path(os.path.abspath(read)) == target:
+            raise StylemotionError("the project would be saved over a file it reads (its "
+                                   "capture, music, style or robot file): save it under "
+                                   "another name, e.g. with the .smproj suffix", path=path)
     # Validate what we are about to write (the same checks as loading): a bad value
     # set through the API is refused now, not discovered by the next person who opens it.
     document = project.to_dict(base_dir=base)
@@ -418,10 +425,14 @@ class _Reader:
                maximum=None, optional=False):
         if value is None and optional:
             return None
-        if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                or not math.isfinite(value):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
             self.fail(where, f"must be {what}")
-        value = float(value)
+        try:
+            value = float(value)        # an integer of 400 digits is no float
+        except OverflowError:
+            value = math.inf
+        if not math.isfinite(value):
+            self.fail(where, f"must be {what}")
         if positive and value <= 0:
             self.fail(where, f"must be {what} greater than 0, not {value:g}")
         if minimum is not None and value < minimum:
@@ -458,6 +469,11 @@ class _Reader:
             p = self.base / p
         return Path(os.path.normpath(p))
 
+    def robot(self, value) -> str:
+        """A robot name, or a robot.toml (or its folder) relative to the project file."""
+        text = self.text(value, "robot")
+        return str(self.file_path(text, "robot")) if is_robot_path(text) else text
+
     # the document
     def project(self, document) -> Project:
         self.mapping(document, "the project")
@@ -492,7 +508,7 @@ class _Reader:
             name=name,
             capture=self.file_path(capture.get("path"), "capture.path", optional=True),
             capture_options=options,
-            robot=self.text(doc.get("robot", "talos"), "robot"),
+            robot=self.robot(doc.get("robot", "talos")),
             keyposes=keyposes,
             beats=self.beats(doc.get("beats", {}) or {}),
             tempo=self.tempo(doc.get("tempo", 1.0), "tempo"),
@@ -549,7 +565,11 @@ class _Reader:
             lambda_limits=self.number(styles.get("lambda_limits"), "styles.lambda_limits",
                                       "a weight", minimum=0.0, optional=True),
             weights={self.text(k, "styles.weights key"):
-                     self.number(v, f"styles.weights.{k}", "a weight", minimum=0.0)
+                     self.number(v, f"styles.weights.{k}",
+                                 # the blend is a fraction from the first style to the second
+                                 "a blend from 0 (the first style) to 1 (the second)"
+                                 if k == STYLE_BLEND_KEY else "a weight", minimum=0.0,
+                                 maximum=1.0 if k == STYLE_BLEND_KEY else None)
                      for k, v in self.mapping(styles.get("weights", {}) or {},
                                               "styles.weights").items()})
 
@@ -600,7 +620,8 @@ class _Reader:
                 name=self.text(item.get("name"), f"{where}.name"),
                 formats=formats,
                 rate_hz=self.number(item.get("rate_hz"), f"{where}.rate_hz",
-                                    "a frame rate in Hz", positive=True, optional=True),
+                                    "a frame rate in Hz", minimum=MIN_RATE_HZ,
+                                    maximum=MAX_RATE_HZ, optional=True),
                 tempos=[self.tempo(t, f"{where}.tempos[{j}]")
                         for j, t in enumerate(self.listing(item.get("tempos", []),
                                                            f"{where}.tempos"))],
@@ -615,14 +636,33 @@ class _Reader:
 
 
 def _seconds(value, what) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) \
-            or not math.isfinite(value) or value < 0:
-        raise StylemotionError(f"{what} must be a number of seconds from 0, not {value!r}")
-    return float(value)
+    try:
+        seconds = float(value) if isinstance(value, (int, float)) \
+            and not isinstance(value, bool) else math.nan
+    except OverflowError:       # an integer of 400 digits is no float
+        seconds = math.inf
+    if not math.isfinite(seconds) or seconds < 0:
+        shown = repr(value) if len(repr(value)) < 40 else repr(value)[:37] + "..."
+        raise StylemotionError(f"{what} must be a number of seconds from 0, not {shown}")
+    return seconds
 
 
 def _as_text(path) -> str:
     return Path(path).as_posix()
+
+
+def is_robot_path(robot: str) -> bool:
+    """A project's robot is a file (robot.toml, or its folder) rather than a built-in
+    name when it has a folder in it or the .toml suffix."""
+    return "/" in robot or "\\" in robot or robot.lower().endswith(".toml")
+
+
+def _inputs(project) -> list[Path]:
+    """The files a project reads (a save must never write over one of them)."""
+    files = [project.capture, project.beats.audio, *project.styles.files]
+    if is_robot_path(project.robot):
+        files.append(Path(project.robot))
+    return [Path(f) for f in files if f is not None]
 
 
 def _relative(path, base_dir) -> str:
