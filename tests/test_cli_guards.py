@@ -36,6 +36,9 @@ def _digest(path):
     (["live", "{capture}", "--schedule", "0:1,0:1.2", "-o", "{tmp}/x.csv"],
      "keypose 0 more than one tempo"),
     (["live", "{capture}", "--schedule=", "-o", "{tmp}/x.csv"], "the schedule is empty"),
+    # a schedule without keypose 0 played the whole dance at its first tempo, unsaid
+    (["live", "{capture}", "--schedule", "2:1.2", "-o", "{tmp}/x.csv"],
+     "starts at keypose 2"),
     # an offset of -1e9 s asked for 12 GB of beats; NaN failed in numpy
     (["analyse", "{capture}", "--bpm", "100", "--offset=-1e9"], "not a time within"),
     (["analyse", "{capture}", "--bpm", "100", "--offset", "nan"], "not a time within"),

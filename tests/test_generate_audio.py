@@ -291,3 +291,18 @@ def test_generate_with_fast_music_dances_half_time(chor, tmp_path):
     assert music.music_beats_per_dance_beat == 2.0
     assert music.keypose_tempo_map(chor.keyposes_s, chor.duration_s) == pytest.approx(
         0.88, rel=0.02)
+
+
+def test_music_shorter_than_the_dance_is_said(chor, tmp_path):
+    # a 6 s file under a 21 s dance was danced to its end in silence without a word
+    from stylemotion.temporal.music import music_tempo
+    chor, _ = chor
+    short, full = tmp_path / "short.wav", tmp_path / "full.wav"
+    synth_clicks(short, CONSTANT, 6.0)
+    synth_clicks(full, CONSTANT, 24.0)
+    music = music_tempo(short, chor.beats_s, chor.keyposes_s, chor.duration_s)
+    assert music.warning and "the music ends at 6.0 s" in music.warning
+    assert music.plan.end_s == pytest.approx(chor.duration_s / 1.2 + music.plan.start_s,
+                                             abs=0.05)
+    whole = music_tempo(full, chor.beats_s, chor.keyposes_s, chor.duration_s)
+    assert not (whole.warning and "music ends" in whole.warning)

@@ -75,7 +75,13 @@ def parse_schedule(text: str) -> list[tuple[int, float]]:
     if twice:
         raise StylemotionError(f"the schedule gives keypose {twice[0]} more than one tempo; "
                                "give each keypose once")
-    return sorted(entries)
+    entries = sorted(entries)
+    if entries[0][0] != 0:
+        # "2:1.2" alone played the whole dance at 1.2 without a word
+        k, s = entries[0]
+        raise StylemotionError(f"the schedule starts at keypose {k}: say the tempo from the "
+                               f"start too, e.g. \"0:1.0,{k}:{s:g}\"")
+    return entries
 
 
 def audio_feed(path, chor):

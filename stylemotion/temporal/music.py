@@ -111,14 +111,16 @@ class MusicTempo:
         else:
             return None
         start = max(start, 0.0)
+        end = float(times[-1])
         if len(kp) >= 2:
             one = (kp[-1] - kp[0]) / (times[len(kp) - 1] - times[0])
             landed = times[0] - kp[0] / one + kp / one
             if np.abs(landed - times[:len(kp)]).max() <= ONE_TEMPO_TOL_S and \
                     times[0] - kp[0] / one >= 0.0:
                 tempi, start = [float(one)], float(times[0] - kp[0] / one)
+                end = start + float(duration_s) / one
         self.plan = BeatPlan(start_s=start, keypose_music_s=tuple(times[:len(kp)]),
-                             tempi=tuple(float(r) for r in tempi))
+                             tempi=tuple(float(r) for r in tempi), end_s=end)
         self.start_s = start
         return self.plan
 
@@ -201,6 +203,15 @@ def music_tempo(path, beats_s, keyposes_s=None, duration_s: float | None = None
     out.start_s = dance_start(music.times_s, beats_s, out.ratio_at(0.0))
     if keyposes_s is not None and duration_s is not None:
         out.align(keyposes_s, duration_s)
+        length = float(music.metadata.get("duration_s") or np.inf)
+        end = out.plan.end_s if out.plan is not None else np.nan
+        if end > length + 60.0 / bpm:
+            # the beats past the file's end are its last period carried on: said, as the
+            # dance then goes on in silence
+            short = (f"the music ends at {length:.1f} s and the dance at {end:.1f} s of "
+                     f"it: its last {end - length:.1f} s are danced on the last beats' "
+                     "period, in silence")
+            out.warning = f"{out.warning}; {short}" if out.warning else short
     return out
 
 
@@ -217,6 +228,7 @@ class BeatPlan:
     start_s: float
     keypose_music_s: tuple
     tempi: tuple
+    end_s: float = float("nan")     # music time of the dance's end
 
     def tempo_map(self):
         """The keypose tempo map (segment j + 1, from keypose j, plays tempi[j]); one
