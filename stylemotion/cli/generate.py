@@ -117,6 +117,13 @@ def run(args) -> int:
     report["compute_s"] = round(time.perf_counter() - started, 4)
     for note in report.get("capture_notes", []):
         print(f"stylemotion: note: {args.input}: {note}", file=sys.stderr)
+    over = report.get("upper_torque_over_limit") or []
+    if over:
+        worst = over[0]
+        print(f"stylemotion: warning: the plan asks {worst['joint']} for "
+              f"{worst['ratio']:.2f}x its URDF effort limit ({len(over)} joint(s) above the "
+              "legs over theirs, in the report's upper_torque_over_limit): the servos will "
+              "lag there; run simulate before a robot dances it", file=sys.stderr)
     refusal = check_faults(report, args.allow_faults)
     if args.report:
         write_report(report, args.report)

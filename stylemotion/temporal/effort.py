@@ -66,6 +66,43 @@ def upper_torques(robot, base_rot: np.ndarray, q: np.ndarray, rate_hz: float,
     return out
 
 
+def contact_free_columns(robot) -> list[int]:
+    """Columns of the joints whose subtree carries no foot (the torso, arms and head):
+    their torques are the subtree's inverse dynamics alone, whatever the floor's forces
+    and however they split between the feet."""
+    model = robot.model
+    feet = {int(model.frames[robot.frame_id(robot.role_frame(f"{side}_foot"))].parentJoint)
+            for side in ("left", "right")}
+    return [c for c in range(robot.n_joints)
+            if not feet & {int(j) for j in model.subtrees[c + 2]}]
+
+
+def planned_torques(robot, motion, columns: list[int]) -> np.ndarray:
+    """(F, len(columns)) inverse-dynamics torques of ``columns`` over ``motion``, the
+    base's own motion included (pinocchio rnea; velocities and accelerations by finite
+    differences on the configuration manifold). Exact for contact-free columns."""
+    model = robot.model
+    data = model.createData()
+    n = motion.n_frames
+    out = np.zeros((n, len(columns)))
+    if n < 3:
+        return out
+    idx = 6 + np.asarray(columns, int)
+    config = np.array([robot.configuration(motion.base_pos[k], motion.base_quat[k],
+                                           motion.q[k]) for k in range(n)])
+    dt = 1.0 / motion.rate_hz
+    # v between frames k and k+1, then central values at the frames
+    step = np.array([pin.difference(model, config[k], config[k + 1])
+                     for k in range(n - 1)]) / dt
+    v = np.vstack([step[:1], 0.5 * (step[1:] + step[:-1]), step[-1:]])
+    a = np.vstack([np.zeros((1, model.nv)), np.diff(step, axis=0) / dt,
+                   np.zeros((1, model.nv))])
+    a[0], a[-1] = a[1], a[-2]
+    for k in range(n):
+        out[k] = pin.rnea(model, data, config[k], v[k], a[k])[idx]
+    return out
+
+
 def subtree_columns(robot, column: int, among: list[int]) -> list[int]:
     """Columns of ``among`` that are ``column``'s joint or carried by it."""
     model = robot.model

@@ -1089,8 +1089,35 @@ def _finish_best(plan, candidates, tempo, started, iterations, stopped,
                 best = (figures, result, plan.mods, c)
     plan.mods = best[2]
     result = best[1]
+    result.report.update(torque_report(plan.robot, result.motion))
     result.report["compute_s"] = round(time.perf_counter() - started, 4)
     return result
+
+
+def torque_report(robot, motion) -> dict:
+    """The planned torques of the joints above the legs (effort.planned_torques: exact
+    there, whatever the floor's forces) against each URDF effort limit. A figure, not a
+    bound the planner holds (beyond the thesis' angle and speed bounds; the upper body's
+    gravity torque is one, temporal.effort): TALOS's shoulders (22.3 N m) are asked for
+    more on fast arm swings. The legs' torques depend on how the feet share the load,
+    which the physics check (stylemotion.sim) models."""
+    cols = [c for c in effort.contact_free_columns(robot)
+            if robot.model.effortLimit[6 + c] > 0]
+    if not cols or motion.n_frames < 3:
+        return {}
+    tau = effort.planned_torques(robot, motion, cols)
+    ratio = np.abs(tau) / np.asarray(robot.model.effortLimit[6:], float)[cols]
+    over = []
+    for j in np.argsort(-ratio.max(axis=0)):
+        frames = np.flatnonzero(ratio[:, j] > 1.0)
+        if len(frames):
+            over.append({"joint": robot.joint_names[cols[j]],
+                         "ratio": round(float(ratio[:, j].max()), 4),
+                         "frames": int(len(frames)),
+                         "start_s": round(frames[0] / motion.rate_hz, 4),
+                         "end_s": round(frames[-1] / motion.rate_hz, 4)})
+    return {"max_upper_torque_ratio": round(float(ratio.max()), 4),
+            "upper_torque_over_limit": over}
 
 
 def _fault_figures(report) -> dict:
@@ -1661,4 +1688,5 @@ def _proportional(chor, robot, warp, tempo, started) -> ScalingResult:
     motion.metadata["contact"] = contact
     motion.metadata["robot"] = robot.name
     report = _report(chor, robot, motion, feet, warp, tempo, "proportional", [], 0, started)
+    report.update(torque_report(robot, motion))
     return ScalingResult(motion=motion, report=report)
