@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import copy
 import importlib.metadata
+import os
 import tomllib
 from pathlib import Path
 
@@ -49,19 +50,27 @@ def deep_merge(base: dict, extra: dict | None) -> dict:
     return out
 
 
+def _looks_like_path(text: str) -> bool:
+    """A folder separator or a .toml suffix makes a robot argument a path."""
+    return any(sep in text for sep in ("/", "\\", os.sep)) or text.lower().endswith(".toml")
+
+
 def resolve_robot_toml(name_or_path) -> Path:
+    """robot.toml of a built-in robot's name, a robot.toml path or a folder holding one."""
     text = str(name_or_path)
+    # A bare built-in name wins over a folder of that name in the working directory
+    # (batch itself writes OUT/<project>/talos/); "./talos" still means the folder.
+    builtin = ROBOTS_DIR / text.lower() / "robot.toml"
+    if text and not _looks_like_path(text) and text not in (".", "..") and builtin.is_file():
+        return builtin
     candidate = Path(text)
-    if text.endswith(".toml") or candidate.is_dir() or candidate.is_file():
+    if _looks_like_path(text) or candidate.is_dir() or candidate.is_file():
         path = candidate / "robot.toml" if candidate.is_dir() else candidate
         if not path.is_file():
             raise StylemotionError("no robot description (robot.toml) here", path=path)
         return path
-    path = ROBOTS_DIR / text.lower() / "robot.toml"
-    if not path.is_file():
-        known = ", ".join(available_robots()) or "(none installed)"
-        raise StylemotionError(f"unknown robot '{text}': the known robots are {known}")
-    return path
+    known = ", ".join(available_robots()) or "(none installed)"
+    raise StylemotionError(f"unknown robot '{text}': the known robots are {known}")
 
 
 def load_config(name_or_path, overrides: dict | None = None) -> tuple[dict, Path]:
