@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import copy
 import importlib.metadata
+import math
 import os
 import tomllib
 from pathlib import Path
@@ -81,11 +82,164 @@ def load_config(name_or_path, overrides: dict | None = None) -> tuple[dict, Path
             config = tomllib.load(handle)
     except tomllib.TOMLDecodeError as error:
         raise StylemotionError(f"robot.toml is not valid TOML: {error}", path=path) from error
-    config = deep_merge(config, overrides)
-    for section in ("robot", "frames", "sole", "safety"):
-        if section not in config:
-            raise StylemotionError(f"robot.toml has no [{section}] section", path=path)
-    for key in ("name", "urdf", "root_link"):
-        if key not in config["robot"]:
-            raise StylemotionError(f"robot.toml [robot] has no '{key}'", path=path)
+    except (OSError, UnicodeDecodeError) as error:
+        raise StylemotionError(f"cannot read the robot description ({error})",
+                               path=path) from None
+    check_config(config, path)      # the file as written: its errors name it
+    if overrides:
+        config = deep_merge(config, overrides)
+        check_config(config, path, where="with the project's overrides")
     return config, path
+
+
+# ----------------------------------------------------------------------------- checks
+# Optional figures of robot.toml, read with float()/bool() where they are used (IK,
+# temporal scaling, physics): checked here so a wrong one is said at load, not as a
+# traceback minutes later. "min0": a number >= 0, "positive": > 0, "fraction": (0, 1].
+_OPTIONAL = {
+    "robot": {"height_m": "positive"},
+    "safety": {"angle_band": "fraction", "speed_fraction": "fraction"},
+    "retarget": {"swing_weight_factor": "min0", "posture_weight": "min0", "damping": "min0",
+                 "arm_reference_weight": "min0", "stance_weight_factor": "positive",
+                 "min_stance_width_m": "min0", "bound_rooted_base": "bool"},
+    "temporal": {"upper_accel_limit": "min0", "effort_fraction": "min0",
+                 "max_pelvis_tilt_rad": "positive", "step_height_m": "min0",
+                 "zmp_plan_margin_m": "min0", "zmp_inner_point": "bool",
+                 "ease_for_reach": "bool", "stride_for_reach": "bool"},
+    "sim": {"servo_full_effort_error_rad": "positive", "armature_per_nm": "positive"},
+}
+_JOINT_BOUNDS = {"angle_band": "fraction", "speed_fraction": "fraction", "lower": "any",
+                 "upper": "any", "velocity": "positive"}
+
+
+class _Checker:
+    def __init__(self, path, where):
+        self.path, self.where = path, where
+
+    def fail(self, key: str, what: str):
+        raise StylemotionError(f"{key} {what}", path=self.path, where=self.where)
+
+    def table(self, value, key: str, required: bool = False) -> dict:
+        if value is None and not required:
+            return {}
+        if not isinstance(value, dict):
+            self.fail(key, "is missing" if value is None else
+                      f"must be a table ({key}), not {value!r}")
+        return value
+
+    def tables(self, value, key: str) -> list:
+        """An array of tables ([[key]])."""
+        if value is None:
+            return []
+        if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+            self.fail(key, f"must be an array of tables ([[{key.strip('[]')}]]), not {value!r}")
+        return value
+
+    def text(self, value, key: str) -> str:
+        if not isinstance(value, str) or not value.strip():
+            self.fail(key, "is missing" if value is None else
+                      f"must be a string (in quotes), not {value!r}")
+        return value
+
+    def number(self, value, key: str, kind: str = "any") -> float:
+        if kind == "bool":
+            if not isinstance(value, bool):
+                self.fail(key, f"must be true or false, not {value!r}")
+            return float(value)
+        # TOML's true/false are ints to Python; nan and inf are valid TOML floats
+        if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                or not math.isfinite(value):
+            self.fail(key, "is missing" if value is None else
+                      f"must be a number, not {value!r}")
+        if kind == "min0" and value < 0:
+            self.fail(key, f"must be 0 or more, not {value!r}")
+        if kind == "positive" and value <= 0:
+            self.fail(key, f"must be above 0, not {value!r}")
+        if kind == "fraction" and not 0 < value <= 1:
+            self.fail(key, f"must be a fraction in (0, 1], not {value!r}")
+        return float(value)
+
+    def vector(self, value, key: str, kind: str = "any") -> None:
+        if not isinstance(value, list) or len(value) != 3:
+            self.fail(key, f"must be three numbers [x, y, z], not {value!r}")
+        for v in value:
+            self.number(v, key, kind)
+
+
+def check_config(config: dict, path=None, where: str | None = None) -> None:
+    """StylemotionError naming the table and key of the first wrong entry of a parsed
+    robot.toml: a missing table or key, a wrong type, an impossible figure. Names the
+    config uses (frames, joints, links) are checked against the URDF by RobotModel."""
+    c = _Checker(path, where)
+    for section in ("robot", "frames", "sole", "safety", "retarget"):
+        if section not in config:
+            c.fail("robot.toml", f"has no [{section}] section")
+    robot = c.table(config["robot"], "[robot]", True)
+    for key in ("name", "urdf", "root_link"):
+        if key not in robot:
+            c.fail("robot.toml", f"[robot] has no '{key}'")
+        c.text(robot[key], f"[robot] {key}")
+    if "display_name" in robot:
+        c.text(robot["display_name"], "[robot] display_name")
+    for section, keys in _OPTIONAL.items():
+        table = c.table(config.get(section), f"[{section}]")
+        for key, kind in keys.items():
+            if key in table:
+                c.number(table[key], f"[{section}] {key}", kind)
+    for role, frame in c.table(config["frames"], "[frames]", True).items():
+        c.text(frame, f"[frames] {role}")
+    sole = c.table(config["sole"], "[sole]", True)
+    for key in ("x_min", "x_max", "y_min", "y_max"):
+        c.number(sole.get(key), f"[sole] {key}")
+    for axis in "xy":
+        # an empty or inside-out rectangle crashed MuJoCo's sole boxes in render
+        if not sole[f"{axis}_min"] < sole[f"{axis}_max"]:
+            c.fail(f"[sole] {axis}_min", f"({sole[f'{axis}_min']}) must be below {axis}_max "
+                   f"({sole[f'{axis}_max']}): the sole rectangle in the foot frame, metres")
+    safety = c.table(config["safety"], "[safety]", True)
+    for joint, bounds in c.table(safety.get("joints"), "[safety.joints]").items():
+        for key, value in c.table(bounds, f"[safety.joints.{joint}]", True).items():
+            if key not in _JOINT_BOUNDS:
+                c.fail(f"[safety.joints.{joint}] {key}",
+                       f"is not a joint bound (use {', '.join(_JOINT_BOUNDS)})")
+            c.number(value, f"[safety.joints.{joint}] {key}", _JOINT_BOUNDS[key])
+    for joint, value in c.table(config.get("default_posture"), "[default_posture]").items():
+        c.number(value, f"[default_posture] {joint}")
+    for k, entry in enumerate(c.tables(config.get("extra_frames"), "[[extra_frames]]")):
+        name = c.text(entry.get("name"), f"[[extra_frames]] #{k + 1} name")
+        c.text(entry.get("parent"), f"[[extra_frames]] {name} parent")
+        for key in ("xyz", "rpy"):
+            if key in entry:
+                c.vector(entry[key], f"[[extra_frames]] {name} {key}")
+    retarget = c.table(config["retarget"], "[retarget]", True)
+    for key in ("leg_chain", "arm_chain"):
+        chain = retarget.get(key)
+        if not isinstance(chain, list) or len(chain) < 2:
+            c.fail(f"[retarget] {key}", "is missing" if chain is None else
+                   f"must list two frames or more, not {chain!r}")
+        for frame in chain:
+            c.text(frame, f"[retarget] {key}")
+    targets = c.tables(retarget.get("targets"), "[[retarget.targets]]")
+    if not targets:
+        # a file cut off here loaded and failed deep inside the IK (IndexError)
+        c.fail("robot.toml", "has no [[retarget.targets]]: the retargeting needs one per "
+               "body part it follows (is the file complete?)")
+    for k, entry in enumerate(targets):
+        joint = c.text(entry.get("joint"), f"[[retarget.targets]] #{k + 1} joint")
+        for key in ("frame", "kind"):
+            c.text(entry.get(key), f"[[retarget.targets]] {joint} {key}")
+        weight, key = entry.get("position_weight", 0.0), f"[[retarget.targets]] {joint} position_weight"
+        if isinstance(weight, list):
+            c.vector(weight, key, "min0")
+        elif isinstance(weight, bool) or not isinstance(weight, (int, float)):
+            c.fail(key, f"must be a number or [x, y, z], not {weight!r}")
+        else:
+            c.number(weight, key, "min0")
+        c.number(entry.get("orientation_weight", 0.0),
+                 f"[[retarget.targets]] {joint} orientation_weight", "min0")
+    for k, entry in enumerate(c.tables(config.get("capsules"), "[[capsules]]")):
+        name = c.text(entry.get("name"), f"[[capsules]] #{k + 1} name")
+        c.text(entry.get("link"), f"[[capsules]] {name} link")
+        c.number(entry.get("radius"), f"[[capsules]] {name} radius", "positive")
+        for key in ("a", "b"):
+            c.vector(entry.get(key), f"[[capsules]] {name} {key}")

@@ -65,9 +65,15 @@ class RobotModel:
         self.display_name = str(config["robot"].get("display_name", self.name))
         self.urdf_path = robot_data_dir() / config["robot"]["urdf"]
         if not self.urdf_path.is_file():
-            raise StylemotionError("the robot's URDF is not in example-robot-data",
-                                   path=self.urdf_path)
-        self.model = pin.buildModelFromUrdf(str(self.urdf_path), pin.JointModelFreeFlyer())
+            raise StylemotionError(
+                f"[robot] urdf: {self.urdf_path} is not a file (a relative path starts "
+                "from example-robot-data's robots folder)", path=self.source)
+        try:
+            self.model = pin.buildModelFromUrdf(str(self.urdf_path), pin.JointModelFreeFlyer())
+        except (ValueError, RuntimeError) as error:
+            reason = str(error).strip().splitlines()[0] if str(error).strip() else "unreadable"
+            raise StylemotionError(f"[robot] urdf: {self.urdf_path} is not a URDF pinocchio "
+                                   f"can read ({reason})", path=self.source) from None
         self._add_extra_frames(config.get("extra_frames", []))
         self.data = self.model.createData()
         model = self.model
@@ -86,9 +92,14 @@ class RobotModel:
             self.joint_names, self.lower, self.upper, self.velocity_limit,
             config.get("safety", {}))
         self.root_link = str(config["robot"]["root_link"])
+        root = next((f.name for f in model.frames
+                     if f.parentJoint == 1 and f.type == pin.FrameType.BODY), None)
+        if self.root_link != root:
+            raise StylemotionError(f"[robot] root_link '{self.root_link}' is not the root link "
+                                   f"of the URDF, which is '{root}'", path=self.source)
         self.frames: dict[str, str] = dict(config["frames"])
         for role, frame in self.frames.items():
-            self.frame_id(frame)  # fails early on a misspelt frame
+            self._check_frame(frame, f"[frames] {role}")  # fails early on a misspelt frame
         sole = config["sole"]
         self.sole = {k: float(sole[k]) for k in ("x_min", "x_max", "y_min", "y_max")}
         self.sole_corners_local = np.array([
@@ -97,8 +108,15 @@ class RobotModel:
         self.capsules: list[Capsule] = [capsule_mod.capsule_from_config(c)
                                         for c in config.get("capsules", [])]
         for capsule in self.capsules:
-            self.frame_id(capsule.link)
+            self._check_frame(capsule.link, f"[[capsules]] {capsule.name} link")
         self._capsules_by_name = {c.name: c for c in self.capsules}
+        # the retargeting's frames, misspelt, failed only once a capture was retargeted
+        rcfg = config.get("retarget", {})
+        for key in ("leg_chain", "arm_chain"):
+            for frame in rcfg.get(key, []):
+                self._check_frame(frame, f"[retarget] {key}")
+        for target in rcfg.get("targets", []):
+            self._check_frame(target["frame"], f"[[retarget.targets]] {target['joint']} frame")
         self.default_q = self._default_posture(config.get("default_posture", {}))
         self.standing_base_height = self._standing_height()
 
@@ -107,7 +125,8 @@ class RobotModel:
         for entry in entries:
             parent = self.model.getFrameId(entry["parent"])
             if parent >= len(self.model.frames):
-                raise StylemotionError(f"extra frame {entry['name']}: no frame {entry['parent']}",
+                raise StylemotionError(f"[[extra_frames]] {entry['name']} parent: robot "
+                                       f"{self.name} has no frame '{entry['parent']}'",
                                        path=self.source)
             pf = self.model.frames[parent]
             local = pin.SE3(pin.rpy.rpyToMatrix(*[float(v) for v in entry.get("rpy", [0, 0, 0])]),
@@ -121,6 +140,15 @@ class RobotModel:
             raise StylemotionError(f"default_posture names unknown joints: {', '.join(unknown)}",
                                    path=self.source)
         q = np.array([float(posture.get(n, 0.0)) for n in self.joint_names])
+        # a figure outside the URDF range is a wrong unit or joint, not a pose to clip
+        # to the band (60 rad for a knee was taken as its band edge)
+        out = np.flatnonzero((q < self.lower - 1e-9) | (q > self.upper + 1e-9))
+        out = [k for k in out if self.joint_names[k] in posture]
+        if out:
+            k = out[0]
+            raise StylemotionError(
+                f"[default_posture] {self.joint_names[k]} = {q[k]:g} rad is outside its URDF "
+                f"range [{self.lower[k]:.4g}, {self.upper[k]:.4g}] rad", path=self.source)
         return np.clip(q, self.safe_lower, self.safe_upper)
 
     def _standing_height(self) -> float:
@@ -130,6 +158,11 @@ class RobotModel:
         return float(-corners[:, 2].min())
 
     # ----------------------------------------------------------------- frames
+    def _check_frame(self, name: str, key: str) -> None:
+        if self.model.getFrameId(name) >= len(self.model.frames):
+            raise StylemotionError(f"{key}: robot {self.name} has no frame '{name}'",
+                                   path=self.source)
+
     def frame_id(self, name: str) -> int:
         fid = self.model.getFrameId(name)
         if fid >= len(self.model.frames):
