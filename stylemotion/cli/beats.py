@@ -13,6 +13,11 @@ from pathlib import Path
 from stylemotion.errors import StylemotionError
 
 LIST_SUFFIXES = {".txt", ".csv", ".json", ".tsv", ".lab"}
+# Test audio: an hour at most, at rates sound cards play, and no more samples than an
+# hour at 48 kHz (mixing takes ~11 bytes a sample: 1.9 GB; an hour at 192 kHz, 7.6 GB).
+MAX_SYNTH_DURATION_S = 3600.0
+MIN_SYNTH_SR, MAX_SYNTH_SR = 8000, 192000
+MAX_SYNTH_SAMPLES = 3600 * 48000
 
 
 def register(subparsers) -> None:
@@ -52,6 +57,20 @@ def run(args) -> int:
         if args.tempo_map is None or args.duration is None:
             raise StylemotionError("give --tempo-map (e.g. \"0:100,20:120\") and --duration "
                                    "in seconds", where="beats synth")
+        # unbounded, --duration 1e5 asked for 16 GiB of samples and --sr 2e9 for 164 GiB;
+        # --sr 0 failed in numpy
+        if not 0 < args.duration <= MAX_SYNTH_DURATION_S:
+            raise StylemotionError(f"--duration must be a number of seconds in (0, "
+                                   f"{MAX_SYNTH_DURATION_S:g}] (an hour at most), not "
+                                   f"{args.duration:g}", where="beats synth")
+        if not MIN_SYNTH_SR <= args.sr <= MAX_SYNTH_SR:
+            raise StylemotionError(f"--sr must be a sample rate from {MIN_SYNTH_SR} to "
+                                   f"{MAX_SYNTH_SR} Hz (22050, 44100, 48000, ...), not "
+                                   f"{args.sr}", where="beats synth")
+        if args.duration * args.sr > MAX_SYNTH_SAMPLES:
+            raise StylemotionError(f"{args.duration:g} s at {args.sr} Hz is more audio than an "
+                                   "hour at 48000 Hz: shorten --duration or lower --sr",
+                                   where="beats synth")
         tempo_map = B.parse_tempo_map(args.tempo_map)
         truth = B.synth_clicks(items[1], tempo_map, args.duration, sr=args.sr,
                                kind=args.kind, seed=args.seed, offset_s=args.offset,
