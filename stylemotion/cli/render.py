@@ -43,6 +43,8 @@ def run(args) -> int:
         raise StylemotionError("say where to write: -o OUT.png for a still or --video OUT.mp4")
     size = parse_size(args.size)
     motion = read_csv(args.motion)
+    if args.video:
+        _check_span(args.start, args.end, motion.duration_s)
     robot = load_robot(args.robot)
     try:
         motion = robot.in_joint_order(motion)
@@ -63,3 +65,18 @@ def run(args) -> int:
                             shadows=args.shadows or not args.video, **options)
         print(f"wrote {path}")
     return 0
+
+
+def _check_span(start: float, end: float | None, duration_s: float) -> None:
+    """--start/--end inside the motion, start before end (NaN and inf failed in numpy's
+    arange; a far end asked for millions of frames), as --time is checked."""
+    from stylemotion.errors import StylemotionError
+
+    span = f"the motion lasts {duration_s:.3f} s (0 .. {duration_s:.3f})"
+    for option, value in (("--start", start), ("--end", end)):
+        # a hair past the end is the last frame (times printed with 3 decimals)
+        if value is not None and not -1e-9 <= value <= duration_s + 1e-6:
+            raise StylemotionError(f"{option} {value:g} is a time outside the motion: {span}")
+    stop = f"--end ({end:g} s)" if end is not None else f"the end ({duration_s:.3f} s)"
+    if not start < (duration_s if end is None else end):
+        raise StylemotionError(f"--start ({start:g} s) must come before {stop}: {span}")
