@@ -416,10 +416,12 @@ def from_list(path_or_times, beats_per_bar: int = 4, first_downbeat: int = 0) ->
     """Beats from a list of times in seconds: an array, or a file.
 
     Files: ``.json`` (a list of numbers, an object with ``times_s``/``beats_s``/``beats``,
-    or a saved :meth:`Beats.to_dict`); ``.csv`` (the column named time/times_s/beat…,
-    else the first column; a header row is skipped); any other text: times one per line
-    or comma/space/tab separated (an Audacity label track works: its first column), with
-    ``#`` comments. Times must increase.
+    or a saved :meth:`Beats.to_dict`); ``.csv`` (one row of times, or the column named
+    time/times_s/beat…, else the first column; a header row is skipped; commas,
+    semicolons, tabs or spaces separate); any other text: times one per line or
+    comma/semicolon/space separated (an Audacity label track works: its first column),
+    with ``#`` comments. Decimals use a point ('0,3' is refused, said so). Times must
+    increase.
     """
     if isinstance(path_or_times, (str, Path)):
         path = Path(path_or_times)
@@ -491,21 +493,52 @@ def _times_from_json(text: str, path: Path) -> np.ndarray:
 
 
 def _times_from_csv(text: str, path: Path) -> np.ndarray:
-    rows = [r for r in csv.reader(io.StringIO(text))
-            if r and not r[0].lstrip().startswith("#") and any(c.strip() for c in r)]
-    if not rows:
+    lines = [line for line in text.splitlines()
+             if line.strip() and not line.lstrip().startswith("#")]
+    if not lines:
         return np.zeros(0)
+    # One row or one column of times, separated by commas, semicolons, tabs or spaces
+    # (a spreadsheet in a decimal-comma locale writes semicolons): a .csv in one row
+    # read as one beat, with semicolons as none.
+    for n, line in enumerate(lines, start=1):
+        _refuse_spaced_decimal_commas(line, path, "row", n)
+    joined = "\n".join(lines)
+    delimiter = next((d for d in (";", "\t", ",") if d in joined), None)
+    if delimiter is None:
+        rows = [line.split() for line in lines]
+    else:
+        rows = [[c.strip() for c in r]
+                for r in csv.reader(io.StringIO(joined), delimiter=delimiter)]
+    for n, row in enumerate(rows, start=1):
+        for cell in row:
+            if _decimal_comma(cell):
+                raise _decimal_comma_error("row", n, cell, path)
+    header = not _is_number(rows[0][0])
+    data = rows[1:] if header else rows
+    first = 2 if header else 1                     # the file row number of data[0]
+    # a header that names fewer columns than the rows have: the commas are decimal ones
+    if delimiter == "," and (not header or len(rows[0]) < 2):
+        _refuse_comma_pairs(lines[1:] if header else lines, path, "row", first,
+                            "the header names one column" if header else
+                            "two times in a row: '0, 3'" if len(data) == 1 else
+                            "whole numbers in two columns want a header row, e.g. "
+                            "time_s,strength")
+    if not data:
+        return np.zeros(0)
+    if not header and len(data) == 1:
+        cells = [c for c in data[0] if c]
+        for cell in cells:
+            if not _is_number(cell):
+                raise StylemotionError(f"row 1: {cell!r} is not a time in seconds",
+                                       path=path, where="beat list")
+        return np.asarray([float(c) for c in cells], dtype=float)
     col = 0
-    start = 0
-    if not _is_number(rows[0][0]):
-        header = [h.strip().lower() for h in rows[0]]
-        start = 1
-        for c, name in enumerate(header):
-            if name.startswith("time") or name.startswith("beat") or name in ("t", "s"):
-                col = c
-                break
+    if header:
+        names = [h.strip().lower() for h in rows[0]]
+        col = next((c for c, name in enumerate(names) if name.startswith("time")
+                    or name.startswith("beat") or name in ("t", "s")), 0)
     values = []
-    for n, row in enumerate(rows[start:], start=start + 1):
+    for n, row in enumerate(data, start=first):
         cell = row[col].strip() if col < len(row) else ""
         if not _is_number(cell):
             raise StylemotionError(f"row {n}: {cell!r} is not a time in seconds",
@@ -516,20 +549,59 @@ def _times_from_csv(text: str, path: Path) -> np.ndarray:
 
 def _times_from_text(text: str, path: Path) -> np.ndarray:
     values = []
-    for n, line in enumerate(text.splitlines(), start=1):
-        line = line.split("#", 1)[0].strip()
-        if not line:
-            continue
+    lines = [(n, line.split("#", 1)[0].strip()) for n, line in enumerate(text.splitlines(), 1)]
+    lines = [(n, line) for n, line in lines if line]
+    if lines:
+        _refuse_comma_pairs([line for _, line in lines], path, "line", lines[0][0],
+                            "two times on a line: '0, 3'")
+    for n, line in lines:
         if "\t" in line:   # label track: start, end, label — the start is the beat
-            fields = [line.split("\t")[0]]
+            fields = [line.split("\t")[0].strip()]
+        elif ";" in line:   # semicolons separate: a comma in a field is a decimal one
+            fields = [f.strip() for f in line.split(";") if f.strip()]
         else:
-            fields = [f for f in line.replace(",", " ").replace(";", " ").split() if f]
+            _refuse_spaced_decimal_commas(line, path, "line", n)
+            fields = [f for f in line.replace(",", " ").split() if f]
         for f in fields:
+            if _decimal_comma(f):
+                raise _decimal_comma_error("line", n, f, path)
             if not _is_number(f):
                 raise StylemotionError(f"line {n}: {f!r} is not a time in seconds",
                                        path=path, where="beat list")
             values.append(float(f))
     return np.asarray(values, dtype=float)
+
+
+def _decimal_comma(text: str) -> bool:
+    """'0,3', '-1,25': a number written with a decimal comma."""
+    whole, comma, decimals = text.strip().lstrip("+-").partition(",")
+    return bool(comma) and whole.isdigit() and decimals.isdigit()
+
+
+def _decimal_comma_error(unit: str, n: int, text: str, path: Path) -> StylemotionError:
+    return StylemotionError(f"{unit} {n}: {text!r} has a decimal comma; decimals must use a "
+                            f"point ({text.strip().replace(',', '.')})",
+                            path=path, where="beat list")
+
+
+def _refuse_spaced_decimal_commas(line: str, path: Path, unit: str, n: int) -> None:
+    """'0,3 0,9 1,5': spaces separate, so each comma is a decimal one."""
+    fields = line.split()
+    if len(fields) > 1:
+        bad = next((f for f in fields if _decimal_comma(f)), None)
+        if bad is not None:
+            raise _decimal_comma_error(unit, n, bad, path)
+
+
+def _refuse_comma_pairs(lines: list[str], path: Path, unit: str, first: int,
+                        hint: str) -> None:
+    """Every line two whole numbers joined by a comma ('0,3'): decimal commas, most
+    likely, which read as 0 s and 3 s ("beat 2 (0 s) does not come after beat 1 (0 s)")."""
+    if lines and all(_decimal_comma(line) for line in lines):
+        text = lines[0].strip()
+        raise StylemotionError(
+            f"{unit} {first}: {text!r} looks like {text.replace(',', '.')} s written with a "
+            f"decimal comma: decimals must use a point ({hint})", path=path, where="beat list")
 
 
 def _is_number(text: str) -> bool:

@@ -88,3 +88,57 @@ def test_render_a_span_inside_the_motion_still_writes(motion_csv, tmp_path):
     import imageio.v2 as imageio
     with imageio.get_reader(video) as reader:
         assert reader.count_frames() == 6       # 0.5, 0.6, ..., 1.0 s
+
+
+@pytest.mark.parametrize("name, text, times", [
+    # one row: was "only one beat time" (the same text in a .txt was fine)
+    ("row.csv", "0.3,0.9,1.5,2.1,2.7\n", [0.3, 0.9, 1.5, 2.1, 2.7]),
+    # semicolons: was "the beat list is empty"
+    ("semi.csv", "0.3;0.9;1.5;2.1\n", [0.3, 0.9, 1.5, 2.1]),
+    ("semi_col.csv", "time_s;strength\n0.3;1\n0.9;1\n1.5;0.5\n", [0.3, 0.9, 1.5]),
+    ("tabs.csv", "0.3\t0.9\t1.5\n", [0.3, 0.9, 1.5]),
+    ("spaces.csv", "0.3 0.9  1.5\n", [0.3, 0.9, 1.5]),
+    ("spaced.csv", "0.3, 0.9, 1.5,\n", [0.3, 0.9, 1.5]),
+    ("column.csv", "0.3\n0.9\n1.5\n", [0.3, 0.9, 1.5]),
+    ("header.csv", "time_s,strength\n0.3,1\n0.9,1\n1.5,1\n2.1,1\n", [0.3, 0.9, 1.5, 2.1]),
+    ("whole.csv", "time_s,strength\n1,1\n2,1\n3,1\n", [1.0, 2.0, 3.0]),
+    ("semi.txt", "0.3;0.9;1.5\n", [0.3, 0.9, 1.5]),
+])
+def test_a_beat_list_in_one_row_or_one_column(name, text, times, tmp_path, capsys):
+    import json
+    path = tmp_path / name
+    path.write_text(text)
+    assert main(["beats", str(path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["times_s"] == pytest.approx(times)
+
+
+@pytest.mark.parametrize("name, text, message", [
+    # read as 0, 3, 0, 9 s: "beat 2 (0 s) does not come after beat 1 (0 s)"
+    ("eu.csv", "0,3\n0,9\n1,5\n2,1\n",
+     "row 1: '0,3' looks like 0.3 s written with a decimal comma: decimals must use a point"),
+    ("eu.txt", "0,3\n0,9\n1,5\n2,1\n",
+     "line 1: '0,3' looks like 0.3 s written with a decimal comma: decimals must use a point"),
+    ("eu_one.csv", "0,3\n", "row 1: '0,3' looks like 0.3 s written with a decimal comma: "
+                            "decimals must use a point (two times in a row: '0, 3')"),
+    ("eu_header.csv", "time\n0,3\n0,9\n1,5\n", "row 2: '0,3' looks like 0.3 s"),
+    ("eu_semi.csv", "0,3;0,9;1,5\n", "row 1: '0,3' has a decimal comma; decimals must use a "
+                                     "point (0.3)"),
+    ("eu_semi_col.csv", "time_s;strength\n0,3;1\n0,9;1\n", "row 2: '0,3' has a decimal comma"),
+    ("eu_semi.txt", "0,3;0,9;1,5\n", "line 1: '0,3' has a decimal comma"),
+    ("eu_spaces.txt", "0,3 0,9 1,5\n", "line 1: '0,3' has a decimal comma"),
+    ("eu_tab.txt", "0,3\t0,3\tbeat\n0,9\t0,9\tbeat\n", "line 1: '0,3' has a decimal comma"),
+])
+def test_a_decimal_comma_is_said(name, text, message, tmp_path, capsys):
+    path = tmp_path / name
+    path.write_text(text)
+    assert main(["beats", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert f"{path} (beat list): {message}" in err and err.count("\n") == 1, err
+
+
+def test_analyse_reads_a_one_row_csv_as_its_txt_twin(tmp_path):
+    from stylemotion.beats import from_list
+    (tmp_path / "b.csv").write_text("0.3,0.9,1.5,2.1,2.7\n")
+    (tmp_path / "b.txt").write_text("0.3,0.9,1.5,2.1,2.7\n")
+    assert np.array_equal(from_list(tmp_path / "b.csv").times_s,
+                          from_list(tmp_path / "b.txt").times_s)
