@@ -106,8 +106,8 @@ _OPTIONAL = {
                  "max_pelvis_tilt_rad": "positive", "step_height_m": "min0",
                  "zmp_plan_margin_m": "min0", "zmp_inner_point": "bool",
                  "ease_for_reach": "bool", "stride_for_reach": "bool"},
-    "sim": {"servo_full_effort_error_rad": "positive", "armature_per_nm": "positive"},
 }
+# ([sim] is checked where the physics scene reads it, stylemotion.sim.scene._servo_settings.)
 _JOINT_BOUNDS = {"angle_band": "fraction", "speed_fraction": "fraction", "lower": "any",
                  "upper": "any", "velocity": "positive"}
 
