@@ -228,7 +228,8 @@ def check_config(config: dict, path=None, where: str | None = None) -> None:
         joint = c.text(entry.get("joint"), f"[[retarget.targets]] #{k + 1} joint")
         for key in ("frame", "kind"):
             c.text(entry.get(key), f"[[retarget.targets]] {joint} {key}")
-        weight, key = entry.get("position_weight", 0.0), f"[[retarget.targets]] {joint} position_weight"
+        weight = entry.get("position_weight", 0.0)
+        key = f"[[retarget.targets]] {joint} position_weight"
         if isinstance(weight, list):
             c.vector(weight, key, "min0")
         elif isinstance(weight, bool) or not isinstance(weight, (int, float)):
