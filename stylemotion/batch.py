@@ -323,12 +323,10 @@ def _check_tempos(tempos) -> None:
 
 
 def _check_robots(robots) -> None:
-    from stylemotion.robot.config import available_robots
-    known = available_robots()
+    # as the jobs will resolve them: a built-in name in any case, a robot.toml or its folder
+    from stylemotion.robot.config import resolve_robot_toml
     for robot in robots or []:
-        if robot not in known and not Path(robot).is_file():
-            raise StylemotionError(f"unknown robot '{robot}': use one of {', '.join(known)} or "
-                                   "a path to a robot.toml")
+        resolve_robot_toml(robot)
 
 
 def _size(path) -> float:

@@ -151,3 +151,16 @@ def test_the_cli_says_it_in_one_line_and_writes_nothing(command, tmp_path, capsy
     err = capsys.readouterr().err
     assert err.strip().count("\n") == 0 and "[sole] x_min (0.3) must be below" in err, err
     assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
+def test_batch_takes_the_robots_the_other_commands_take(tmp_path):
+    # batch refused a folder holding a robot.toml and an upper-case built-in name
+    import shutil
+    from stylemotion.batch import _check_robots
+    from stylemotion.robot.config import ROBOTS_DIR
+    folder = tmp_path / "my_g1"
+    folder.mkdir()
+    shutil.copy(ROBOTS_DIR / "g1" / "robot.toml", folder / "robot.toml")
+    _check_robots(["TALOS", "g1", str(folder), str(folder / "robot.toml")])
+    with pytest.raises(StylemotionError, match="unknown robot 'nao'"):
+        _check_robots(["talos", "nao"])
