@@ -90,6 +90,10 @@ TARGETS_START = TALOS_TOML.index("# Common-skeleton joint -> robot frame")
     ("radius = 0.095", "radius = 0", "[[capsules]] left_thigh radius must be above 0"),
     ("orientation_weight = 100.0", "orientation_weight = -1.0",
      "[[retarget.targets]] left_ankle orientation_weight must be 0 or more"),
+    # found only once a capture was retargeted ("the capture has no track for left_paw")
+    ('joint = "left_ankle"', 'joint = "left_paw"',
+     "[[retarget.targets]] #1 joint 'left_paw' is not a joint of the common skeleton"),
+    ('kind = "foot"', 'kind = "paw"', "[[retarget.targets]] left_ankle kind must be one of"),
 ])
 def test_a_wrong_robot_toml_is_said_at_load_with_the_file_and_the_key(old, new, message,
                                                                        tmp_path):

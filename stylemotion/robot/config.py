@@ -224,10 +224,20 @@ def check_config(config: dict, path=None, where: str | None = None) -> None:
         # a file cut off here loaded and failed deep inside the IK (IndexError)
         c.fail("robot.toml", "has no [[retarget.targets]]: the retargeting needs one per "
                "body part it follows (is the file complete?)")
+    from stylemotion.retarget.targets import KINDS
+    from stylemotion.skeleton import COMMON_JOINTS
     for k, entry in enumerate(targets):
         joint = c.text(entry.get("joint"), f"[[retarget.targets]] #{k + 1} joint")
+        if joint not in COMMON_JOINTS:
+            # else "the capture has no track for ..." blamed the capture
+            c.fail(f"[[retarget.targets]] #{k + 1} joint",
+                   f"'{joint}' is not a joint of the common skeleton "
+                   f"({', '.join(COMMON_JOINTS)})")
         for key in ("frame", "kind"):
             c.text(entry.get(key), f"[[retarget.targets]] {joint} {key}")
+        if entry["kind"] not in KINDS:
+            c.fail(f"[[retarget.targets]] {joint} kind",
+                   f"must be one of {', '.join(KINDS)}, not {entry['kind']!r}")
         weight = entry.get("position_weight", 0.0)
         key = f"[[retarget.targets]] {joint} position_weight"
         if isinstance(weight, list):
