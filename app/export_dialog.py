@@ -53,8 +53,9 @@ def check_export_outputs(settings: ExportSettings, inputs=()) -> None:
 
 def export_generation(generation, settings: ExportSettings, compute_s: float,
                       inputs=()) -> list[Path]:
-    """Write the report and files as the CLI does; refuse (StylemotionError) a motion
-    with faults left unless ``allow_faults``, which is then written into the report,
+    """Write the report and files as the CLI does; refuse (StylemotionError, nothing
+    written) a motion with faults left unless ``allow_faults``, which is then written
+    into the report,
     and any output that is one of the ``inputs`` (Project.files: a BVH export named
     after the capture in its folder replaced the capture) or another output."""
     from stylemotion.export.report import check_faults, write_report
@@ -69,15 +70,17 @@ def export_generation(generation, settings: ExportSettings, compute_s: float,
     except OSError as error:     # a file in the way, a read-only place
         raise StylemotionError(f"cannot make the export folder {settings.folder}: "
                                f"{error.strerror or error}; choose another folder") from None
-    written = []
-    if settings.report_path is not None:
-        write_report(report, settings.report_path)
-        written.append(settings.report_path)
     if refusal:
+        # nothing written: a report of this refused motion replaced the one beside an
+        # earlier export's files (and its record that it was exported despite faults)
         raise StylemotionError(
             refusal.replace("see the report, or pass --allow-faults",
                             "see the Faults panel, or tick 'Export despite faults' "
                             "(the report will say so)"))
+    written = []
+    if settings.report_path is not None:
+        write_report(report, settings.report_path)
+        written.append(settings.report_path)
     return written + export(generation.motion, generation.robot, settings.stem,
                             settings.formats, rate_hz=settings.rate_hz)
 

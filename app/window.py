@@ -359,6 +359,14 @@ class MainWindow(QMainWindow):
     def set_document(self, document: Document):
         old = self.document
         self.runner.cancel(quiet=True)
+        # the old project's beats, style imitation and plots are not the new one's: a
+        # result that arrived later was pushed onto (or shown as) the new project
+        style_running = self.style_runner.busy
+        for runner in (self.audio_runner, self.style_runner, self.zmp_runner):
+            runner.cancel(quiet=True)
+        self.imitation = None
+        if style_running:
+            self._set_busy(False)
         old.changed.disconnect(self._doc_changed)
         old.error.disconnect(self.show_error)
         old.undo_stack.cleanChanged.disconnect(self._clean_changed)

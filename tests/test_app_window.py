@@ -429,6 +429,14 @@ def test_export_from_the_app_matches_the_cli_byte_for_byte(window, workdir):
         r.pop("compute_s"), r.pop("timings_s")      # wall-clock figures
     assert reports[0] == reports[1]
     assert reports[0]["exported_despite_faults"] is True and reports[0]["faults_remaining"] > 0
+    # A refused export afterwards writes nothing: it rewrote the report beside these
+    # files, and lost its record that they were exported despite faults.
+    before = {p: p.read_bytes() for p in window.exported_files}
+    dialog.allow.setChecked(False)
+    window.export(dialog.settings())
+    assert window.export_runner.wait(300)
+    assert "refusing to export" in window.last_error
+    assert {p: p.read_bytes() for p in before} == before
 
 
 def test_export_never_writes_over_the_projects_own_files(window, tmp_path):
@@ -669,3 +677,26 @@ def test_a_resized_preview_gets_a_frame_of_its_new_size(window, qtbot):
     finally:
         window.resize(*SIZE)
         qtbot.waitUntil(fits, timeout=5000)
+
+
+def test_an_old_projects_music_beats_never_land_on_the_project_opened_after_it(window,
+                                                                               workdir):
+    # the beats of project A's music, found after project B was opened, were pushed
+    # onto B as an undoable edit (and A's style imitation shown as B's preview)
+    from PySide6.QtCore import QCoreApplication
+    from stylemotion.beats import synth_clicks
+    other = load_project(SAMPLE)
+    other.method, other.name = "proportional", "B"
+    save_project(other, workdir / "other.smproj")
+    song = workdir / "a_song.wav"
+    synth_clicks(song, [(0.0, 140.0)], 20.0)
+    home = window.project.path
+    window.document.undo_stack.setClean()
+    window.load_audio(song)
+    assert window.open_project(workdir / "other.smproj")
+    assert window.audio_runner.wait(120)
+    for _ in range(50):
+        QCoreApplication.processEvents()
+    assert window.project.name == "B" and window.project.beats.audio is None
+    assert window.document.undo_stack.count() == 0 and not window.document.dirty
+    assert window.open_project(home) and window.wait_generated(300)
