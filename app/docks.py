@@ -100,7 +100,9 @@ class TempoPanel(QWidget):
         self.grid_bpm.setDecimals(2)
         self.grid_bpm.setSpecialValueText("from the motion")
         self.grid_offset = QDoubleSpinBox()
-        self.grid_offset.setRange(0.0, 60.0)
+        # as wide as a project file may hold (a first beat before the capture's start,
+        # or after a minute, was shown as 0 / 60 s and written back by the next edit)
+        self.grid_offset.setRange(-3600.0, 3600.0)
         self.grid_offset.setDecimals(3)
         self.grid_offset.setSuffix(" s")
         self.audio_label = QLabel("no audio")

@@ -700,3 +700,20 @@ def test_an_old_projects_music_beats_never_land_on_the_project_opened_after_it(w
     assert window.project.name == "B" and window.project.beats.audio is None
     assert window.document.undo_stack.count() == 0 and not window.document.dirty
     assert window.open_project(home) and window.wait_generated(300)
+
+
+def test_the_first_beat_field_shows_and_keeps_a_first_beat_before_the_capture(window):
+    # the field's 0-60 s range showed -0.25 s as 0, and the next grid edit wrote 0 back
+    import copy
+    from app import commands
+    panel = window.tempo_panel
+    beats = copy.deepcopy(window.project.beats)
+    beats.offset_s = -0.25
+    assert window.document.try_push(commands.SetBeats(beats, "first beat before the start"))
+    assert panel.grid_offset.value() == -0.25
+    bpm = window.project.beats.tempo_bpm
+    panel.grid_bpm.setValue(bpm + 1.0)
+    assert window.project.beats.offset_s == -0.25
+    window.document.undo_stack.undo()
+    window.document.undo_stack.undo()
+    assert window.project.beats.tempo_bpm == bpm
