@@ -189,12 +189,20 @@ def _restore(data, received: dict) -> None:
 def child_main(argv=None) -> int:
     """``python -m app.generation_server ADDRESS`` with the auth key on stdin."""
     argv = sys.argv[1:] if argv is None else argv
-    key = bytes.fromhex(sys.stdin.readline().strip())
+    line = sys.stdin.readline().strip()
+    if not line:
+        return 0          # the app quit before it handed the key over
+    key = bytes.fromhex(line)
     if len(argv) > 1 and argv[1] == "background":
         os.nice(10)       # plot figures wait for the generation, never the other way
     from stylemotion.sim.gl import ensure_gl_backend
     ensure_gl_backend()
-    conn = Client(argv[0], family="AF_UNIX", authkey=key)
+    try:
+        conn = Client(argv[0], family="AF_UNIX", authkey=key)
+    except (FileNotFoundError, ConnectionError, EOFError):
+        # the app quit while this process was starting (its socket is gone): nothing
+        # to serve, and nobody to tell
+        return 0
     try:
         _serve(conn)
     finally:

@@ -155,3 +155,16 @@ def test_parts_that_did_not_change_are_sent_once_and_restored(qtbot, project):
     assert np.allclose(b.generation.sequence.keypose_times_s, local.sequence.keypose_times_s)
     assert np.array_equal(b.motion.q, local.motion.q)
     assert server()._received["sequence"] is b.generation.sequence
+
+
+def test_a_generation_server_child_whose_app_has_quit_exits_quietly(tmp_path, monkeypatch,
+                                                                     capsys):
+    # the app quit while the plot server's child was starting: its Client() to the gone
+    # socket printed a FileNotFoundError traceback to the terminal
+    import io
+    from app import generation_server
+    monkeypatch.setattr("sys.stdin", io.StringIO("00ff\n"))
+    assert generation_server.child_main([str(tmp_path / "gone.sock")]) == 0
+    monkeypatch.setattr("sys.stdin", io.StringIO(""))      # not even the key came
+    assert generation_server.child_main([str(tmp_path / "gone.sock")]) == 0
+    assert "Traceback" not in capsys.readouterr().err
