@@ -410,7 +410,10 @@ class MainWindow(QMainWindow):
                     document = recovered
             unmapped = _check_openable(document.project)
         except StylemotionError as error:
-            self.show_error(str(error))
+            auto = autosave_path(path) if path.suffix.lower() == SUFFIX else None
+            hint = (f" Its autosave {auto.name} may hold the work: open it with File > Open "
+                    "(the Autosaves filter)." if auto is not None and auto.exists() else "")
+            self.show_error(str(error) + hint)
             return False
         self.set_document(document)
         if unmapped:
@@ -465,9 +468,17 @@ class MainWindow(QMainWindow):
         recovered = load_project(auto)
         original = Path(str(auto)[:-len(AUTOSAVE_SUFFIX)])
         if original.exists() and auto != self.autosave_fallback:
-            base = Document(load_project(original), autosave_fallback=self.autosave_fallback)
-            base.push(_Recover(recovered))
-            return base
+            try:
+                saved = load_project(original)
+            except StylemotionError as error:
+                # a damaged project file is when its autosave is needed most: opened as
+                # an untitled project (saved, it may replace the damaged one)
+                self.show_error(f"the project file cannot be read ({error}); its autosave "
+                                "is open as an untitled project: save it to keep it")
+            else:
+                base = Document(saved, autosave_fallback=self.autosave_fallback)
+                base.push(_Recover(recovered))
+                return base
         recovered.path = None
         return Document(recovered, autosave_fallback=self.autosave_fallback)
 

@@ -717,3 +717,27 @@ def test_the_first_beat_field_shows_and_keeps_a_first_beat_before_the_capture(wi
     window.document.undo_stack.undo()
     window.document.undo_stack.undo()
     assert window.project.beats.tempo_bpm == bpm
+
+
+def test_the_autosave_of_a_damaged_project_file_still_opens(window, tmp_path):
+    # the project file cut in half, its autosave whole: File > Open on the autosave
+    # failed on the project file's JSON, when the autosave was all that was left
+    from app.document import autosave_path
+    damaged = tmp_path / "piece.smproj"
+    project = load_project(SAMPLE)
+    project.method = "proportional"
+    save_project(project, damaged)
+    project.tempo = 1.25
+    save_project(project, autosave_path(damaged))
+    cut = damaged.read_text()[:200]
+    damaged.write_text(cut)
+    home = window.project.path
+    window.document.undo_stack.setClean()
+    assert not window.open_project(damaged)
+    assert "piece.smproj.autosave may hold the work" in window.last_error
+    assert window.open_project(autosave_path(damaged))
+    assert window.project.tempo == 1.25 and window.project.path is None
+    assert "its autosave is open as an untitled project" in window.last_error
+    assert damaged.read_text() == cut           # untouched until the person saves
+    window.document.undo_stack.setClean()
+    assert window.open_project(home) and window.wait_generated(300)
