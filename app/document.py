@@ -100,6 +100,8 @@ class Document(QObject):
         self._saves = 0
         self.undo_stack.indexChanged.connect(lambda _i: self._edited())
         self.last_autosave: Path | None = None
+        self._beside_failed = False      # the project's folder refused an autosave
+        self._failure_said = False
         self._autosave_failed.connect(self.error)
 
     # -- editing ------------------------------------------------------------------
@@ -134,20 +136,58 @@ class Document(QObject):
 
     # -- files -----------------------------------------------------------------------
     def save(self, path=None) -> Path:
+        previous = self.project.path
         path = save_project(self.project, path)
         self.undo_stack.setClean()
         self._autosave.stop()
         with self._autosave_lock:        # after an autosave being written, never before
             self._saves += 1
-            stale = autosave_path(path)
-            if stale.exists():
-                stale.unlink()
+            # this file's autosave, the one of the name it was saved under before (a
+            # Save As left it to offer saved work back), and one written to the fallback
+            stale = [autosave_path(path)]
+            if previous is not None:
+                stale.append(autosave_path(previous))
+            if self.last_autosave is not None and self.last_autosave == self.autosave_fallback:
+                stale.append(self.last_autosave)
+            for old in stale:
+                if old.exists():
+                    old.unlink()
+            self._beside_failed = self._failure_said = False
         return Path(path)
 
     def autosave_target(self) -> Path | None:
-        if self.project.path is not None:
+        if self.project.path is not None and not self._beside_failed:
             return autosave_path(self.project.path)
         return self.autosave_fallback
+
+    def _write_autosave(self, project, target) -> Path | None:
+        """Write ``project`` to ``target``; where the project's folder refuses it (read
+        only), to the fallback file instead, said once; a failure there is said once
+        too (not a warning per edit)."""
+        try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            save_project(project, target)
+            self._failure_said = False
+            return target
+        except (StylemotionError, OSError) as err:
+            fallback = self.autosave_fallback
+            if not self._beside_failed and fallback is not None and target != fallback:
+                self._beside_failed = True
+                try:
+                    fallback.parent.mkdir(parents=True, exist_ok=True)
+                    save_project(project, fallback)
+                except (StylemotionError, OSError):
+                    pass
+                else:
+                    self._autosave_failed.emit(
+                        f"autosave: cannot write beside the project ({err}); autosaving to "
+                        f"{fallback} instead")
+                    return fallback
+            if not self._failure_said:
+                self._failure_said = True
+                self._autosave_failed.emit(f"autosave failed: {err} (said once; the edits "
+                                           "are not autosaved until it works again)")
+            return None
 
     def autosave(self) -> Path | None:
         """Write the project to PROJECT.smproj.autosave (atomically, through the core's
@@ -155,15 +195,11 @@ class Document(QObject):
         target = self.autosave_target()
         if target is None or not self.dirty:
             return None
-        target.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            with self._autosave_lock:
-                save_project(self.project.copy(), target)
-        except (StylemotionError, OSError) as err:
-            self.error.emit(f"autosave failed: {err}")
-            return None
-        self.last_autosave = target
-        return target
+        with self._autosave_lock:
+            written = self._write_autosave(self.project.copy(), target)
+        if written is not None:
+            self.last_autosave = written
+        return written
 
     def autosave_in_background(self) -> None:
         """The timer's autosave: the copy here, the JSON and the file in a thread (a
@@ -178,13 +214,9 @@ class Document(QObject):
             with self._autosave_lock:
                 if saves != self._saves:     # saved since: this copy is no news
                     return
-                try:
-                    target.parent.mkdir(parents=True, exist_ok=True)
-                    save_project(project, target)
-                except (StylemotionError, OSError) as err:
-                    self._autosave_failed.emit(f"autosave failed: {err}")
-                    return
-                self.last_autosave = target
+                written = self._write_autosave(project, target)
+                if written is not None:
+                    self.last_autosave = written
         threading.Thread(target=write, name="stylemotion-autosave", daemon=True).start()
 
     def discard_autosave(self) -> None:

@@ -162,6 +162,48 @@ def test_autosave_writes_a_loadable_copy_beside_the_project(doc, tmp_path):
     assert not written.exists() and load_project(path) == doc.project
 
 
+def test_an_autosave_the_projects_folder_refuses_goes_to_the_fallback_said_once(tmp_path):
+    # a read-only project folder opened a warning box per edit and autosaved nothing
+    from app import commands
+    from app.document import Document, autosave_path
+    fallback = tmp_path / "app" / "untitled.smproj.autosave"
+    doc = Document(load_project(SAMPLE), autosave_fallback=fallback)
+    blocker = tmp_path / "blocker"
+    blocker.write_text("a file where the project's folder should be")
+    doc.project.path = blocker / "piece.smproj"          # no autosave can go beside it
+    said = []
+    doc.error.connect(said.append)
+    for t in (0.5, 0.7, 0.9):
+        doc.push(commands.AddKeypose(t))
+        assert doc.autosave() == fallback
+    assert len(said) == 1 and "autosaving to" in said[0] and str(fallback) in said[0]
+    assert load_project(fallback) == doc.project
+    # the fallback refusing too is said once, not per edit
+    doc.autosave_fallback = tmp_path / "blocker" / "x.autosave"
+    for t in (1.1, 1.3):
+        doc.push(commands.AddKeypose(t))
+        assert doc.autosave() is None
+    assert len(said) == 2 and said[1].startswith("autosave failed")
+    # saved somewhere writable, the autosaves of both names are gone
+    fallback2 = tmp_path / "piece2.smproj"
+    doc.autosave_fallback = fallback
+    doc.save(fallback2)
+    assert not fallback.exists() and not autosave_path(fallback2).exists()
+
+
+def test_save_as_removes_the_autosave_of_the_name_it_had(doc, tmp_path):
+    # reopening the old name offered back changes already saved under the new one
+    from app import commands
+    from app.document import autosave_path
+    from stylemotion.project import save_project
+    old = tmp_path / "piece.smproj"
+    save_project(doc.project, old)
+    doc.push(commands.AddKeypose(0.5))
+    assert doc.autosave() == autosave_path(old)
+    doc.save(tmp_path / "renamed.smproj")
+    assert not autosave_path(old).exists()
+
+
 def test_the_timer_autosave_writes_in_the_background_and_a_save_removes_it(doc, tmp_path, qtbot):
     from app import commands
     from app.document import AUTOSAVE_DELAY_MS, autosave_path
