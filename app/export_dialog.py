@@ -102,6 +102,10 @@ def export_job(project, settings: ExportSettings, reuse=None):
             generation = pipeline.generate(snapshot, progress=lambda f, m: progress(0.9 * f, m),
                                            cancel=cancel)
             compute_s = time.perf_counter() - started
+        if cancel():
+            # a Cancel while the generation was reused (or just after it) came too late
+            # for the generation to hear: heard here, before any file is written
+            raise pipeline.Cancelled("export cancelled")
         progress(0.9, "writing the files")
         return export_generation(generation, settings, compute_s, inputs)
 

@@ -198,6 +198,11 @@ class MainWindow(QMainWindow):
         self.export_runner.finished.connect(self._exported)
         self.export_runner.failed.connect(lambda m: (self._set_busy(False), self.show_error(m)))
         self.export_runner.progress.connect(self._gen_progress)
+        # checked before any file is written (export_job): nothing was
+        self.export_runner.cancelled.connect(
+            lambda: self._set_busy(self.runner.busy, "export cancelled: nothing written"))
+        self.style_runner.cancelled.connect(
+            lambda: self._set_busy(self.runner.busy, "style imitation cancelled"))
         self.zmp_runner.finished.connect(self._zmp_ready)
         self.audio_runner.finished.connect(self._audio_beats)
         self.audio_runner.failed.connect(self.show_error)
@@ -705,8 +710,14 @@ class MainWindow(QMainWindow):
                             generation.robot.name)
 
     def cancel(self):
-        self.runner.cancel()
-        self.export_runner.cancel()
+        """The status bar's Cancel: the export or style imitation under way if there is
+        one (the regeneration of the edited dance goes on: cancelling it left the view
+        on a stale draft), else the regeneration."""
+        if self.export_runner.busy or self.style_runner.busy:
+            self.export_runner.cancel()
+            self.style_runner.cancel()
+        else:
+            self.runner.cancel()
 
     def _gen_started(self):
         self._set_busy(True, "generating…")

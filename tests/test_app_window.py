@@ -6,6 +6,7 @@ method so every regeneration is quick; the screenshot test runs the sample as sh
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -741,3 +742,30 @@ def test_the_autosave_of_a_damaged_project_file_still_opens(window, tmp_path):
     assert damaged.read_text() == cut           # untouched until the person saves
     window.document.undo_stack.setClean()
     assert window.open_project(home) and window.wait_generated(300)
+
+
+def test_cancel_stops_an_export_before_it_writes_and_leaves_the_dance_regenerating(window,
+                                                                                 tmp_path):
+    # Cancel did not stop an export that reused the shown motion (its files were written
+    # and the progress bar stayed), and it cancelled the regeneration of a tempo edit
+    from PySide6.QtCore import QCoreApplication
+    from app.export_dialog import ExportSettings
+    out = tmp_path / "out"
+    window.export(ExportSettings(folder=out, name="a", formats=["csv", "npz"],
+                                 allow_faults=True))
+    window.cancel()
+    for _ in range(200):
+        QCoreApplication.processEvents()
+        time.sleep(0.005)
+    assert not list(out.glob("a*")) and window.exported_files is None
+    assert not window.cancel_button.isVisible() and "export cancelled" in window.status_label.text()
+    before = window.generations
+    tempo = window.project.tempo
+    window.tempo_panel.ratio.setValue(tempo * 0.9)
+    window._regen_flush()
+    window.export(ExportSettings(folder=out, name="b", formats=["csv"], allow_faults=True))
+    window.cancel()                                  # the export's, not the edit's
+    assert window.wait_generated(300)
+    assert window.generations > before and window.view.project.tempo == window.project.tempo
+    window.document.undo_stack.undo()
+    _regenerated(window, window.generations)
