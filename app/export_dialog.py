@@ -9,7 +9,7 @@ from pathlib import Path
 
 from PySide6.QtWidgets import (QCheckBox, QDialog, QDialogButtonBox, QDoubleSpinBox,
                                QFileDialog, QFormLayout, QGridLayout, QGroupBox, QHBoxLayout,
-                               QLineEdit, QPushButton, QVBoxLayout)
+                               QLineEdit, QMessageBox, QPushButton, QVBoxLayout)
 
 from stylemotion.errors import StylemotionError
 from stylemotion.export import FORMATS
@@ -41,6 +41,11 @@ def check_export_outputs(settings: ExportSettings, inputs=()) -> None:
 
     if not settings.formats:
         raise StylemotionError("choose at least one format to export")
+    name = str(settings.name)
+    if not name.strip(". ") or any(sep in name for sep in ("/", "\\")):
+        # '..' wrote the hidden-looking '...csv'; a folder belongs in the Folder field
+        raise StylemotionError(f"'{name}' is not a file name: give one such as 'dance' "
+                               "(the folder goes in the Folder field)")
     try:
         check_outputs({"the export": output_paths(settings.stem, settings.formats),
                        "the report": settings.report_path}, inputs=inputs)
@@ -156,6 +161,25 @@ class ExportDialog(QDialog):
         layout.addWidget(self.report)
         layout.addWidget(self.allow)
         layout.addWidget(buttons)
+
+    def accept(self):
+        """Export only once the person has said yes to replacing files already there
+        (they were replaced without a word, unrelated ones too)."""
+        from stylemotion.export import output_paths
+        settings = self.settings()
+        paths = output_paths(settings.stem, settings.formats) if settings.formats else []
+        if settings.report_path is not None:
+            paths.append(settings.report_path)
+        there = [p for p in paths if Path(p).exists()]
+        if there:
+            names = ", ".join(Path(p).name for p in there[:4]) + (" …" if len(there) > 4 else "")
+            answer = QMessageBox.question(
+                self, "Replace files?",
+                f"{len(there)} file(s) of this export are already in {settings.folder}: "
+                f"{names}. Replace them?", QMessageBox.Yes | QMessageBox.No, QMessageBox.No)
+            if answer != QMessageBox.Yes:
+                return
+        super().accept()
 
     def _browse(self):
         folder = QFileDialog.getExistingDirectory(self, "Export folder", self.folder.text())

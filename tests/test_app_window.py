@@ -769,3 +769,25 @@ def test_cancel_stops_an_export_before_it_writes_and_leaves_the_dance_regenerati
     assert window.generations > before and window.view.project.tempo == window.project.tempo
     window.document.undo_stack.undo()
     _regenerated(window, window.generations)
+
+
+def test_the_export_dialog_asks_before_replacing_files_and_refuses_a_non_name(window,
+                                                                              tmp_path,
+                                                                              monkeypatch):
+    # an unrelated keep.csv in the folder was replaced without a word; '..' wrote '...csv'
+    from PySide6.QtWidgets import QDialog, QMessageBox
+    from app.export_dialog import ExportDialog, ExportSettings, check_export_outputs
+    from stylemotion.errors import StylemotionError
+    (tmp_path / "keep.csv").write_text("mine")
+    dialog = ExportDialog(ExportSettings(folder=tmp_path, name="keep"), window)
+    asked = []
+    monkeypatch.setattr(QMessageBox, "question",
+                        lambda *a, **k: asked.append(a[2]) or QMessageBox.No)
+    dialog.accept()
+    assert asked and "keep.csv" in asked[0] and dialog.result() != QDialog.Accepted
+    monkeypatch.setattr(QMessageBox, "question", lambda *a, **k: QMessageBox.Yes)
+    dialog.accept()
+    assert dialog.result() == QDialog.Accepted
+    for name in ("..", ".", "sub/dance"):
+        with pytest.raises(StylemotionError, match="is not a file name"):
+            check_export_outputs(ExportSettings(folder=tmp_path, name=name))
