@@ -568,6 +568,7 @@ def _to_capture(path: Path, h: Hierarchy, motion: Motion, *, units, up_axis, map
         "source_joints": len(h.names),
         "notes": [],
     }
+    metadata["notes"] += _joint_map_doubts(joint_map)
     if motion.extra_lines:
         # Exporters that miscount, or a take appended to another: say so, never silently.
         metadata["ignored_extra_frame_lines"] = int(motion.extra_lines)
@@ -634,6 +635,24 @@ def _motion_up(pos_src: np.ndarray) -> tuple[str, float]:
                         - (pos_src[:n, JOINT_INDEX["left_ankle"]] + pos_src[:n, JOINT_INDEX["right_ankle"]]) / 2,
                         axis=0)
     return normalise.axis_from_vector(vec)
+
+
+def _joint_map_doubts(joint_map: dict) -> list[str]:
+    """Notes on a joint map no skeleton explains (a hand-made one, in the Skeleton panel
+    or a mapping file): one source joint standing for two common joints, a pelvis on an
+    end site. Said, not refused: the person may mean it."""
+    notes = []
+    by_source: dict[str, list[str]] = {}
+    for joint, source in joint_map.items():
+        by_source.setdefault(source, []).append(joint)
+    for source, joints in by_source.items():
+        if len(joints) > 1:
+            notes.append(f"{' and '.join(joints)} {'both' if len(joints) == 2 else 'all'} "
+                         f"come from the source joint {source}: check the joint map")
+    if str(joint_map.get("pelvis", "")).endswith(END):
+        notes.append(f"the pelvis comes from an end site ({joint_map['pelvis']}), which "
+                     "has no rotation of its own: check the joint map")
+    return notes
 
 
 def joint_choices(path, mapping=None) -> tuple[list[str], dict, dict]:
