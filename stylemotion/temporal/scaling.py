@@ -87,8 +87,6 @@ TILT_ACCEL = 10.0         # rad/s^2: the eased tilt limit's angular acceleration
 # the swing foot's peak acceleration (m/s^2) Phase 3a's re-timing of other STEPs may
 # ask for (_swing_floor)
 SWING_ACCEL_MAX = 20.0
-# Retries with the pelvis levelled where a foot hangs on a hip roll at its band
-# (_roll_retries), and the levelling's reach either side of the missed frames
 # A leg that cannot reach its foot can jump between IK solutions from one frame to the
 # next as the joints its band holds change (the Bandai dance: a hip pitch accelerating
 # at 340-650 rad/s^2 for a frame, the exported ZMP 13-32 cm out of the feet there). The
@@ -99,6 +97,8 @@ KINK_NEAR_S = 0.05
 KINK_WINDOW_S = 0.1
 KINK_FLOOR_SLACK_M = 0.005
 KINK_MISS_SLACK_M = 0.01
+# Retries with the pelvis levelled where a foot hangs on a hip roll at its band
+# (_roll_retries), and the levelling's reach either side of the missed frames
 ROLL_RETRIES = 2
 ROLL_EASE_HALF_S = 0.2
 # ... not tried where a foot is this far off its plan anywhere: that body is not the
@@ -1265,7 +1265,7 @@ def _floor_retries(plan, result: _Candidate, zmp_delta) -> list[_Candidate]:
     for _ in range(FLOOR_RETRIES):
         low = _exported_soles(kin, plan.robot, RobotMotion(
             rate_hz=rate, base_pos=c.base_pos, base_quat=matrix_to_quat(c.base_rot),
-            joint_names=plan.robot.joint_names, q=c.q), c.feet).lowest
+            joint_names=plan.robot.joint_names, q=c.q), c.feet.contact).lowest
         deep = (low < -defaults.FLOOR_TOLERANCE_M) & c.feet.contact
         if not deep.any():
             break
@@ -1365,11 +1365,11 @@ def _kink_retry(plan, result: _Candidate) -> list[_Candidate]:
     miss is one the floor can carry, a jump between two solutions is not (a frame's
     acceleration spike is a ZMP spike). The smoothing is blended in around each run
     of ZMP faults it reaches (KINK_WINDOW_S either side), the threshold that does best
-    there kept, and only if it
-    brings the exported motion's ZMP closer to the soles (its worst frame, and no more
-    frames outside the bound) with the feet no further off their plans nor lower under
-    the floor; the ZMP at a frame depends on its neighbours only, so each run is judged
-    on its own. The result is a candidate for _finish_best."""
+    there kept, and only if it brings the exported motion's ZMP closer to the soles
+    (its worst frame, and no more frames outside the bound) with the feet no further
+    off their plans nor lower under the floor (within KINK_MISS_SLACK_M and
+    KINK_FLOOR_SLACK_M); the ZMP at a frame depends on its neighbours only, so each run
+    is judged on its own. The result is a candidate for _finish_best."""
     near = int(round(KINK_NEAR_S * plan.rate))
     missed = result.ins.resid > REACH_TOL_M
     if not missed.any():
@@ -1462,17 +1462,12 @@ def _exported_margins(plan, feet, base_pos, base_rot, q, rows: slice = slice(Non
                          joint_names=plan.robot.joint_names, q=q)
     zmp = balance.zmp_from_motion(motion, plan.robot)
     finite = np.isfinite(zmp).all(axis=1)
-    from stylemotion.faults import foot_poses, lowest_sole_corner
-    poses = foot_poses(plan.kin, plan.robot, motion)
     contact = feet.contact[rows]
-    soles = _Soles({side: pf for side, (_, pf) in poses.items()},
-                   {side: yaw_of(Rf) for side, (Rf, _) in poses.items()}, contact, None)
+    soles = _exported_soles(plan.kin, plan.robot, motion, contact)
     margins = support_margins(np.where(finite[:, None], zmp, 0.0), soles, plan.robot,
                               hull_inside=True)
-    lowest = np.min([lowest_sole_corner(plan.robot, *poses[side])
-                     for side in ("left", "right")], axis=0)
     margins = np.where(contact.any(axis=1), np.where(finite, margins, -np.inf), np.inf)
-    return margins, lowest
+    return margins, soles.lowest.min(axis=1)
 
 
 def _near(frames: np.ndarray, half: int) -> np.ndarray:
@@ -1581,11 +1576,11 @@ class _Soles(NamedTuple):
     lowest: np.ndarray
 
 
-def _exported_soles(kin, robot, motion, feet) -> _Soles:
+def _exported_soles(kin, robot, motion, contact) -> _Soles:
     from stylemotion.faults import foot_poses, lowest_sole_corner
     poses = foot_poses(kin, robot, motion)
     return _Soles({side: pf for side, (_, pf) in poses.items()},
-                  {side: yaw_of(Rf) for side, (Rf, _) in poses.items()}, feet.contact,
+                  {side: yaw_of(Rf) for side, (Rf, _) in poses.items()}, contact,
                   np.column_stack([lowest_sole_corner(robot, *poses[side])
                                    for side in ("left", "right")]))
 
@@ -1602,7 +1597,7 @@ def _report(chor, robot, motion, feet, warp, tempo, method, mods, iterations, st
     supported = feet.contact.any(axis=1)
     from stylemotion.faults import CollisionLimit, FloorLimit
     kin, _, caps = tools(robot)
-    soles = _exported_soles(kin, robot, motion, feet)
+    soles = _exported_soles(kin, robot, motion, feet.contact)
     # the support polygon of the soles where the exported motion puts them (a foot
     # that misses its plan moves its polygon), as any check of the CSV sees it
     margins = support_margins(np.where(finite[:, None], zmp, 0.0), soles, robot,
