@@ -197,6 +197,8 @@ class Project:
         """The files the project is made from (its own file, the capture, the music, the
         style files): no command may write its outputs over one of them."""
         found = [self.path, self.capture, self.beats.audio, *self.styles.files]
+        if is_robot_path(self.robot):
+            found.append(self.robot)
         return [Path(f) for f in found if f is not None]
 
     def copy(self) -> "Project":
@@ -349,8 +351,9 @@ def save_project(project: Project, path=None) -> Path:
         raise StylemotionError("the project has no file yet: choose where to save it")
     base = Path(os.path.abspath(path)).parent
     target = Path(os.path.abspath(path))
-    for read in _inputs(project):
-        if Path(os.path.abspath(read)) == target:
+    own = Path(os.path.abspath(project.path)) if project.path is not None else None
+    for read in project.files():
+        if Path(os.path.abspath(read)) == target != own:
             raise StylemotionError("the project would be saved over a file it reads (its "
                                    "capture, music, style or robot file): save it under "
                                    "another name, e.g. with the .smproj suffix", path=path)
@@ -655,14 +658,6 @@ def is_robot_path(robot: str) -> bool:
     """A project's robot is a file (robot.toml, or its folder) rather than a built-in
     name when it has a folder in it or the .toml suffix."""
     return "/" in robot or "\\" in robot or robot.lower().endswith(".toml")
-
-
-def _inputs(project) -> list[Path]:
-    """The files a project reads (a save must never write over one of them)."""
-    files = [project.capture, project.beats.audio, *project.styles.files]
-    if is_robot_path(project.robot):
-        files.append(Path(project.robot))
-    return [Path(f) for f in files if f is not None]
 
 
 def _relative(path, base_dir) -> str:
