@@ -123,6 +123,4 @@ def _robot_bars(motion, warp, source_bars) -> list:
 def project_tempo(project):
     """The tempo argument the pipeline uses for ``project``: its tempo map as
     [(first_keypose, ratio)], or its single ratio."""
-    if project.tempo_map:
-        return [(s.first_keypose, s.tempo) for s in project.tempo_map]
-    return project.tempo
+    return project.tempo_spec()

@@ -222,8 +222,7 @@ class Pipeline:
         choreography = self.choreography(sequence_key, sequence, source_motion, robot_model)
         lap("choreography")
         if tempo is None:
-            tempo = ([(s.first_keypose, s.tempo) for s in project.tempo_map]
-                     if project.tempo_map else project.tempo)
+            tempo = project.tempo_spec()
         check(0.6, "scaling to the tempo")
         result = scale(choreography, robot_model, tempo, method=method or project.method,
                        progress=_stage(check, 0.6, 1.0, "scaling to the tempo"), cancel=cancel)

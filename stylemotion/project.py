@@ -201,6 +201,17 @@ class Project:
             found.append(self.robot)
         return [Path(f) for f in found if f is not None]
 
+    def tempo_spec(self):
+        """The tempo the dance plays at: the tempo map as [(first_keypose, ratio), ...],
+        at the project's own tempo from keypose 0 until its first row (a map that starts
+        later played its first row's tempo from the start, unsaid); else the one ratio."""
+        if not self.tempo_map:
+            return self.tempo
+        spec = [(s.first_keypose, s.tempo) for s in self.tempo_map]
+        if spec[0][0] > 0:
+            spec.insert(0, (0, self.tempo))
+        return spec
+
     def copy(self) -> "Project":
         """An independent copy (for undo stacks and 'what if' edits)."""
         return copy.deepcopy(self)

@@ -86,3 +86,19 @@ def test_a_project_is_never_saved_over_its_own_capture(tmp_path):
     with pytest.raises(StylemotionError, match="over a file it reads"):
         save_project(new_project(capture), capture)
     assert capture.read_bytes() == SAMPLE_BVH.read_bytes()
+
+
+def test_a_tempo_map_that_starts_after_keypose_0_plays_the_projects_tempo_until_it():
+    # a map whose first row is keypose 2 (the app lets one delete row 0) played its
+    # first row's tempo from the start, without a word
+    from stylemotion import pipeline
+    from stylemotion.project import TempoSegment
+    project = load_project(ROOT / "projects" / "folk_dance.smproj")
+    project.tempo, project.tempo_map = 0.9, [TempoSegment(2, 1.2)]
+    assert project.tempo_spec() == [(0, 0.9), (2, 1.2)]
+    report = pipeline.generate(project, robot="talos").report
+    assert report["tempo"] == [[0.0, 0.9], [2.0, 1.2]]
+    kp_src, kp_out = report["keyposes_source_s"], report["keyposes_output_s"]
+    assert kp_out[1] == pytest.approx(kp_src[1] / 0.9, abs=1 / 120)
+    project.tempo_map = [TempoSegment(0, 1.1), TempoSegment(2, 1.2)]
+    assert project.tempo_spec() == [(0, 1.1), (2, 1.2)]

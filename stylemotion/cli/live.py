@@ -126,7 +126,7 @@ def run(args) -> int:
         if args.schedule is not None:       # "" is an empty schedule, said so
             schedule = parse_schedule(args.schedule)
         elif project.tempo_map:
-            schedule = [(s.first_keypose, s.tempo) for s in project.tempo_map]
+            schedule = project.tempo_spec()
         else:
             schedule = [(0, float(project.tempo))]
         # keypose 0 is the start of the schedule: a dance without keyposes is one
