@@ -668,7 +668,8 @@ def _as_text(path) -> str:
 def is_robot_path(robot: str) -> bool:
     """A project's robot is a file (robot.toml, or its folder) rather than a built-in
     name when it has a folder in it or the .toml suffix."""
-    return "/" in robot or "\\" in robot or robot.lower().endswith(".toml")
+    return (any(sep in robot for sep in ("/", "\\", os.sep))
+            or robot.lower().endswith(".toml"))
 
 
 def _relative(path, base_dir) -> str:

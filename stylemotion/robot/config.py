@@ -4,11 +4,12 @@ from __future__ import annotations
 import copy
 import importlib.metadata
 import math
-import os
 import tomllib
 from pathlib import Path
 
 from stylemotion.errors import StylemotionError
+# the one rule for "a path, not a robot's name" (projects keep such paths relative)
+from stylemotion.project import is_robot_path
 
 # robots/ sits at the project's top level, beside the package.
 ROBOTS_DIR = Path(__file__).resolve().parents[2] / "robots"
@@ -51,21 +52,16 @@ def deep_merge(base: dict, extra: dict | None) -> dict:
     return out
 
 
-def _looks_like_path(text: str) -> bool:
-    """A folder separator or a .toml suffix makes a robot argument a path."""
-    return any(sep in text for sep in ("/", "\\", os.sep)) or text.lower().endswith(".toml")
-
-
 def resolve_robot_toml(name_or_path) -> Path:
     """robot.toml of a built-in robot's name, a robot.toml path or a folder holding one."""
     text = str(name_or_path)
     # A bare built-in name wins over a folder of that name in the working directory
     # (batch itself writes OUT/<project>/talos/); "./talos" still means the folder.
     builtin = ROBOTS_DIR / text.lower() / "robot.toml"
-    if text and not _looks_like_path(text) and text not in (".", "..") and builtin.is_file():
+    if text and not is_robot_path(text) and text not in (".", "..") and builtin.is_file():
         return builtin
     candidate = Path(text)
-    if _looks_like_path(text) or candidate.is_dir() or candidate.is_file():
+    if is_robot_path(text) or candidate.is_dir() or candidate.is_file():
         path = candidate / "robot.toml" if candidate.is_dir() else candidate
         if not path.is_file():
             raise StylemotionError("no robot description (robot.toml) here", path=path)
