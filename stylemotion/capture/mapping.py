@@ -123,8 +123,10 @@ def explain_bvh(source_names: list[str], end_sites: set[str], *, mapping=None,
                 return hit, rank
         return None, -1
 
-    # Score each preset: a joint found by its first choice counts 1, by a fallback 0.5.
-    best, best_map, best_score = None, {}, -1.0
+    # Score each preset: first how many common joints it finds (a preset that explains
+    # every joint beats one that leaves the chest out, however exact the latter's
+    # names), then a joint found by its first choice counts 1, by a fallback 0.5.
+    best, best_map, best_score = None, {}, (-1, -1.0)
     for preset in presets("bvh_"):
         found, score = {}, 0.0
         for joint, value in preset.get("joints", {}).items():
@@ -132,8 +134,8 @@ def explain_bvh(source_names: list[str], end_sites: set[str], *, mapping=None,
             if hit is not None:
                 found[joint] = hit
                 score += 1.0 if rank == 0 else 0.5
-        if score > best_score:
-            best, best_map, best_score = preset, found, score
+        if (len(found), score) > best_score:
+            best, best_map, best_score = preset, found, (len(found), score)
 
     info = {"preset": best["name"] if best and best_map else None,
             "head_top_m": float(best.get("head_top_m", 0.10)) if best else 0.10,
