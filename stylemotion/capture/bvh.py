@@ -424,6 +424,20 @@ def _rest_positions(h: Hierarchy) -> np.ndarray:
     return pos
 
 
+# The head-to-ankle chain of an adult is about 1.5 m (0.86-0.95 of the height). People
+# shorter than that are common in captures (children), taller ones rare: a chain of
+# 0.9 m read in cm (a 1 m child) must win over the same numbers read in inches (2.3 m,
+# a 2.6 m giant), as the symmetric log distance did not. One sigma is 1.05 m below,
+# 1.74 m above.
+UNIT_CHAIN_M, UNIT_SIGMA_BELOW, UNIT_SIGMA_ABOVE = 1.5, 0.35, 0.15
+
+
+def _unit_cost(chain_m: float) -> float:
+    """How unlikely a head-to-ankle chain of ``chain_m`` is (the unit detection's score)."""
+    x = np.log(max(chain_m, 1e-300) / UNIT_CHAIN_M)
+    return float(-x / UNIT_SIGMA_BELOW if x < 0 else x / UNIT_SIGMA_ABOVE)
+
+
 def _chain_length(h: Hierarchy, a: int, b: int) -> float:
     """Bone-length sum along the tree path from joint a to joint b (pose-independent)."""
     def ancestors(j):
@@ -506,7 +520,7 @@ def _to_capture(path: Path, h: Hierarchy, motion: Motion, *, units, up_axis, map
         if info.get("unit_name") and info.get("unit_m"):
             unit_table[info["unit_name"]] = float(info["unit_m"])
             candidates.append(info["unit_name"])
-        unit = min(candidates, key=lambda u: abs(np.log(max(length, 1e-300) * unit_table[u] / 1.5)))
+        unit = min(candidates, key=lambda u: _unit_cost(length * unit_table[u]))
         metres = unit_table[unit]
         units_detected = True
     else:
