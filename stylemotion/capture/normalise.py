@@ -32,6 +32,12 @@ _TYPICAL_LENGTH_M = 1.5
 MAX_COORDINATE_M = 1.0e4
 # Standing heights (metres) of people who dance: outside, the axis or unit is wrong.
 PLAUSIBLE_HEIGHT_M = (0.8, 2.6)
+# The shortest adult legs, hip to ankle, in the captures here (the C3D gait trials 0.74 m,
+# the Bandai performers 0.80 m, the sample 0.87 m): a shorter performer's feet lift and
+# move proportionally less (performer_scale). Adults keep the thresholds as they are:
+# scaling them to 0.80 m legs moved the C3D trials' ZMP chaotically (Qualisys on G1
+# 3.8 -> 33.8 cm out, BTS 4.1 -> 3.0 cm).
+ADULT_LEG_M = 0.70
 
 FOOT_JOINTS = ("left_ankle", "left_toe", "right_ankle", "right_toe")
 
@@ -271,3 +277,20 @@ def snap_rate(rate: float) -> float:
     if nearest > 0 and abs(rate - nearest) < 1e-4 * rate:
         return float(nearest)
     return float(rate)
+
+
+def performer_scale(capture: Capture) -> float:
+    """How much smaller than an adult the performer is: 1 for anyone whose legs (hip to
+    knee to ankle, the median over the capture) are ``ADULT_LEG_M`` or longer, else their
+    ratio to it. The contact and step thresholds in metres and metres per second scale by
+    it, so a child's steps are found as an adult's are (a copy of an adult's dance at 0.6
+    of the size once lost its steps: its feet never rose 3.5 cm)."""
+    lengths = []
+    for side in ("left", "right"):
+        hip, knee, ankle = (capture.joint(f"{side}_{part}") for part in ("hip", "knee", "ankle"))
+        lengths.append(np.nanmedian(np.linalg.norm(hip - knee, axis=1))
+                       + np.nanmedian(np.linalg.norm(knee - ankle, axis=1)))
+    leg = float(np.mean(lengths))
+    if not np.isfinite(leg) or leg <= 0:
+        return 1.0
+    return min(1.0, leg / ADULT_LEG_M)

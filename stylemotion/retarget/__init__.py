@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from stylemotion.capture.normalise import performer_scale
 from stylemotion.motion import Fault, RobotMotion
 from stylemotion.retarget import contacts, ik, quality, targets as target_mod
 from stylemotion.retarget.contacts import ContactSettings
@@ -166,7 +167,9 @@ def retarget_with_details(capture, robot, progress=None, *,
                           ) -> tuple[RobotMotion, Retargeting]:
     """``retarget`` and the targets, contacts and tracking errors behind it."""
     started = time.perf_counter()
-    targets = target_mod.build(capture, robot, contact_settings or ContactSettings())
+    if contact_settings is None:    # thresholds for this performer's size
+        contact_settings = ContactSettings().scaled(performer_scale(capture))
+    targets = target_mod.build(capture, robot, contact_settings)
     result = ik.solve(robot, targets, solver_settings or SolverSettings(), progress=progress)
     base_pos = result.qfull[:, :3].copy()
     base_quat = np.column_stack([result.qfull[:, 6], result.qfull[:, 3:6]])

@@ -1,7 +1,7 @@
 """Foot-floor contact from a capture: foot height and speed, with hysteresis."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.ndimage import uniform_filter1d
@@ -19,6 +19,12 @@ class ContactSettings:
     min_contact_s: float = 0.05
     min_gap_s: float = 0.04
     floor_percentile: float = 2.0
+
+    def scaled(self, k: float) -> "ContactSettings":
+        """The thresholds for a performer ``k`` times an adult's size (lengths and
+        speeds; times unchanged): capture.normalise.performer_scale."""
+        return replace(self, height_on=self.height_on * k, height_off=self.height_off * k,
+                       speed_on=self.speed_on * k, speed_off=self.speed_off * k)
 
 
 def runs(mask: np.ndarray) -> list[tuple[int, int]]:

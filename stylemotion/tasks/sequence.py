@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from stylemotion.capture.normalise import performer_scale
 from stylemotion.errors import StylemotionError
 from stylemotion.tasks import bsplines as _bs
 from stylemotion.tasks import keyposes as _kp
@@ -104,7 +105,11 @@ def analyse(capture, beats=None, robot_motion=None, params: AnalysisParams | Non
     path, or None (estimated from the motion). robot_motion: the capture retargeted at
     the source tempo (for the upper-body B-splines), or None. keyposes: an existing
     keypose list (the project's) used as it is; None or empty: detected."""
-    p = params or AnalysisParams()
+    if params is None:
+        # thresholds in metres for this performer's size (a child's steps are smaller)
+        size = performer_scale(capture)
+        params = AnalysisParams(steps=StepParams().scaled(size), squats=SquatParams().scaled(size))
+    p = params
     meta = capture.metadata or {}
     source = meta.get("source_path") or meta.get("source")
     if capture.n_frames < 2:

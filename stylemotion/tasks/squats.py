@@ -11,7 +11,7 @@ the start, at the bottom and at the end, which are keypose instants in the thesi
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
@@ -28,6 +28,12 @@ class SquatParams:
     edge_eps_m: float = 0.002        # ... or within this many metres of standing
     standing_percentile: float = 98.0
     smooth_sigma_s: float = 0.01
+
+    def scaled(self, k: float) -> "SquatParams":
+        """The depths for a performer ``k`` times an adult's size
+        (capture.normalise.performer_scale)."""
+        return replace(self, min_depth_m=self.min_depth_m * k,
+                       prominence_m=self.prominence_m * k, edge_eps_m=self.edge_eps_m * k)
 
 
 @dataclass

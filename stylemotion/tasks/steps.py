@@ -18,7 +18,7 @@ which case the step is *stylistic* and uses the captured highest point.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, asdict
+from dataclasses import dataclass, field, asdict, replace
 
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -67,6 +67,14 @@ class StepParams:
     # (stylemotion.retarget.contacts.fill_supported_gaps).
     supported_gap_max_s: float = 0.25
     flight_accel_mps2: float = -2.5
+
+    def scaled(self, k: float) -> "StepParams":
+        """The thresholds for a performer ``k`` times an adult's size: every length
+        (``*_m``) and speed (``*_mps``); times, and the fall of a flight (gravity's), are
+        the same for anyone (capture.normalise.performer_scale)."""
+        changes = {name: value * k for name, value in asdict(self).items()
+                   if value is not None and (name.endswith("_m") or name.endswith("_mps"))}
+        return replace(self, **changes)
 
 
 @dataclass

@@ -1,0 +1,97 @@
+"""Captures of performers of other sizes and rigs nobody here recorded: a child's copy of
+the sample (every length x0.6), the same child written in centimetres, and a Mixamo rig
+whose chest is "Spine2" with no "Spine1"."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import BANDAI, need_shared
+from stylemotion.capture import load
+from stylemotion.capture.normalise import performer_scale
+from stylemotion.tasks import analyse
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "resources" / "samples" / "folk_dance.bvh"
+
+
+def scaled_bvh(src: Path, dst: Path, k: float) -> Path:
+    """``src`` with every length (offsets, position channels) times ``k``."""
+    out, channels, in_motion, header = [], [], False, 0
+    for line in src.read_text().splitlines():
+        words = line.split()
+        if not in_motion:
+            if words and words[0] == "OFFSET":
+                indent = line[:len(line) - len(line.lstrip())]
+                line = indent + "OFFSET " + " ".join(f"{k * float(x):.6f}" for x in words[1:4])
+            elif words and words[0] == "CHANNELS":
+                channels += words[2:]
+            elif words and words[0] == "MOTION":
+                in_motion = True
+            out.append(line)
+            continue
+        if header < 2:          # Frames: / Frame Time:
+            out.append(line)
+            header += 1
+            continue
+        if not words:
+            continue
+        values = np.array(words, float)
+        for i, name in enumerate(channels):
+            if name.endswith("position"):
+                values[i] *= k
+        out.append(" ".join(f"{v:.6f}" for v in values))
+    dst.write_text("\n".join(out) + "\n")
+    return dst
+
+
+def test_a_childs_copy_of_the_dance_keeps_its_steps(tmp_path):
+    # the sample's thresholds were absolute metres: at 0.6 of the size the feet rose
+    # less than the 4.5 cm a swing needed, and STEPs were lost
+    adult = load(SAMPLE)
+    child = load(scaled_bvh(SAMPLE, tmp_path / "child.bvh", 0.6))
+    assert child.metadata["height_m"] == pytest.approx(0.6 * adult.metadata["height_m"], rel=1e-3)
+    assert performer_scale(adult) == 1.0
+    assert performer_scale(child) == pytest.approx(0.6 * 0.87 / 0.70, abs=0.02)
+    steps = [analyse(c).steps for c in (adult, child)]
+    assert len(steps[1]) == len(steps[0]) == 16
+    for a, b in zip(*steps):
+        assert a.foot == b.foot
+        assert abs(a.start_s - b.start_s) <= 0.05 and abs(a.end_s - b.end_s) <= 0.05
+
+
+def test_a_child_recorded_in_centimetres_is_read_in_centimetres(tmp_path):
+    # a 0.91 m child's head-to-ankle chain is 0.87 m; the same numbers in inches would
+    # be a 2.3 m giant, which the symmetric log distance from 1.5 m preferred
+    child = load(scaled_bvh(SAMPLE, tmp_path / "child_cm.bvh", 55.0))
+    assert child.metadata["units"] == "cm"
+    assert child.metadata["height_m"] == pytest.approx(0.55 * 1.6605, rel=1e-3)
+    # an adult written in inches is still read in inches
+    adult_in = load(scaled_bvh(SAMPLE, tmp_path / "adult_in.bvh", 1 / 0.0254))
+    assert adult_in.metadata["units"] == "inch"
+    assert adult_in.metadata["height_m"] == pytest.approx(1.6605, rel=1e-3)
+
+
+MIXAMO_NAMES = {"Hips": "Hips", "Spine": "Spine", "Chest": "Spine2", "Neck": "Neck",
+                "Head": "Head", "UpperLeg_L": "LeftUpLeg", "LowerLeg_L": "LeftLeg",
+                "Foot_L": "LeftFoot", "Toes_L": "LeftToeBase", "UpperLeg_R": "RightUpLeg",
+                "LowerLeg_R": "RightLeg", "Foot_R": "RightFoot", "Toes_R": "RightToeBase",
+                **{f"{a}_{s}": f"{side}{b}" for s, side in (("L", "Left"), ("R", "Right"))
+                   for a, b in (("Shoulder", "Shoulder"), ("UpperArm", "Arm"),
+                                ("LowerArm", "ForeArm"), ("Hand", "Hand"))}}
+
+
+def test_a_mixamo_rig_without_spine1_is_read_with_the_mixamo_preset(tmp_path):
+    # CMU's preset (no chest) and Mixamo's found as many names; the first in file order
+    # won and the file was refused for want of a chest
+    text = need_shared(BANDAI / "dataset-1_bow_normal_001.bvh").read_text()
+    text = re.sub(r"^(\s*JOINT\s+)(\S+)", lambda m: m[1] + "mixamorig:" + MIXAMO_NAMES.get(m[2], m[2]),
+                  text, flags=re.M)
+    path = tmp_path / "mixamo.bvh"
+    path.write_text(text)
+    capture = load(path)
+    assert capture.metadata["preset"] == "mixamo"
+    assert capture.metadata["joint_map"]["chest"] == "mixamorig:Spine2"
