@@ -95,3 +95,55 @@ def test_a_mixamo_rig_without_spine1_is_read_with_the_mixamo_preset(tmp_path):
     capture = load(path)
     assert capture.metadata["preset"] == "mixamo"
     assert capture.metadata["joint_map"]["chest"] == "mixamorig:Spine2"
+
+
+def mirrored_bvh(src: Path, dst: Path) -> Path:
+    """``src`` reflected through its file's x = 0 plane, joint names kept (a left-handed
+    exporter's file): x offsets and positions negated, rotations about y and z too."""
+    out, channels, in_motion, header = [], [], False, 0
+    for line in src.read_text().splitlines():
+        words = line.split()
+        if not in_motion:
+            if words and words[0] == "OFFSET":
+                indent = line[:len(line) - len(line.lstrip())]
+                line = indent + f"OFFSET {-float(words[1]):.6f} {words[2]} {words[3]}"
+            elif words and words[0] == "CHANNELS":
+                channels += words[2:]
+            elif words and words[0] == "MOTION":
+                in_motion = True
+            out.append(line)
+            continue
+        if header < 2:
+            out.append(line)
+            header += 1
+            continue
+        if not words:
+            continue
+        values = np.array(words, float)
+        for i, name in enumerate(channels):
+            if name in ("Xposition", "Yrotation", "Zrotation"):
+                values[i] = -values[i]
+        out.append(" ".join(f"{v:.6f}" for v in values))
+    dst.write_text("\n".join(out) + "\n")
+    return dst
+
+
+def test_a_mirrored_file_is_read_back_as_the_performer_danced(tmp_path):
+    # read as it was, the robot's toes pointed backwards and its knees bent the wrong way
+    original = load(SAMPLE)
+    mirrored = load(mirrored_bvh(SAMPLE, tmp_path / "mirrored.bvh"))
+    assert mirrored.metadata.get("mirrored") and "mirrored" in " ".join(mirrored.metadata["notes"])
+    assert not original.metadata.get("mirrored")
+    np.testing.assert_allclose(mirrored.positions, original.positions, atol=1e-5)
+    assert mirrored.orientations is None       # left-handed joint frames, dropped
+
+
+@pytest.mark.parametrize("name", ["bandai/dataset-1_dance-short_normal_001.bvh",
+                                  "bandai/dataset-1_bow_proud_001.bvh",
+                                  "c3d/Qualisys.c3d", "c3d/BTS.c3d"])
+def test_real_captures_are_not_taken_for_mirrored(name):
+    from stylemotion.capture.normalise import handedness_evidence
+    capture = load(need_shared(BANDAI.parent / name))
+    share, counted = handedness_evidence(capture.positions)
+    assert counted > 100 and share < 0.05
+    assert not capture.metadata.get("mirrored")

@@ -114,6 +114,32 @@ def facing_yaw(positions: np.ndarray, rate_hz: float) -> float:
     return float(np.arctan2(forward[1], forward[0]))
 
 
+# A capture is read mirrored back when its toes point backwards of "left x up" in at
+# least this share of the frames where they point clearly one way (a person's toes
+# point forward of their hips' left-right axis and spine in any pose a dancer holds,
+# upside down or lying too: the axes are the body's own).
+MIRRORED_SHARE = 0.8
+
+
+def handedness_evidence(positions: np.ndarray) -> tuple[float, int]:
+    """(share of frames whose toes point backwards of left x up, frames counted) of
+    positions (F, J, 3); left from the hips, up along the spine. A mirrored file
+    (left-handed coordinates, as some exporters write: its left joints on the
+    performer's right) gives a share near 1, a person about 0 (the captures here at
+    most 0.011)."""
+    joint = lambda name: positions[:, JOINT_INDEX[name]]
+    left = joint("left_hip") - joint("right_hip")
+    forward = np.cross(left, joint("neck") - joint("pelvis"))
+    toes = sum(joint(f"{s}_toe") - joint(f"{s}_ankle") for s in ("left", "right"))
+    fwd_n, toes_n = np.linalg.norm(forward, axis=1), np.linalg.norm(toes, axis=1)
+    along = np.einsum("fi,fi->f", toes, forward) / np.maximum(fwd_n, 1e-12)
+    # frames whose toes point clearly along the body's forward axis, one way or the other
+    clear = (fwd_n > 1e-6) & (toes_n > 0.02) & (np.abs(along) > 0.5 * toes_n)
+    if not clear.any():
+        return 0.0, 0
+    return float((along[clear] < 0).mean()), int(clear.sum())
+
+
 def floor_height(positions: np.ndarray, rate_hz: float, extra_points: np.ndarray | None = None) -> float:
     """Height of the floor: the lowest foot point per frame over the first second.
 
@@ -222,6 +248,24 @@ def finish(positions: np.ndarray, source_rate: float, *, path, orientations: np.
     check_finite(positions, path=path)
     if head_top is None:
         head_top = positions[:, JOINT_INDEX["head"]]
+    meta = dict(metadata or {})
+    share, counted = handedness_evidence(positions)
+    if share >= MIRRORED_SHARE and counted >= 10:
+        # A left-handed file: reflect it back through a vertical plane (y -> -y; the
+        # heading is set below), so "left" is the performer's left. Its joint frames are
+        # left-handed too and no rotation makes them the performer's (which plane the
+        # exporter mirrored is unknown): they are dropped, the positions carry the dance.
+        flip = np.array([1.0, -1.0, 1.0])
+        positions = positions * flip
+        head_top = head_top * flip
+        if extra_foot_points is not None:
+            extra_foot_points = extra_foot_points * flip
+        orientations = None
+        meta["mirrored"] = True
+        meta.setdefault("notes", []).append(
+            f"the file is mirrored (left-handed coordinates: in {share:.0%} of the frames the "
+            "toes point backwards of its left-right axis, so its left joints are on the "
+            "performer's right); it was reflected back so left is the performer's left")
     yaw = facing_yaw(positions, source_rate)
     turn = Rotation.from_euler("z", -yaw)
     m = turn.as_matrix()
@@ -241,7 +285,6 @@ def finish(positions: np.ndarray, source_rate: float, *, path, orientations: np.
     out_quat = resample_orientations(orientations, source_rate, rate_hz) if orientations is not None else None
     check_finite(out_pos, path=path)
 
-    meta = dict(metadata or {})
     meta.setdefault("gaps_filled", [])
     meta.update({
         "source_frames": int(positions.shape[0]),
