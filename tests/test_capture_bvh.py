@@ -398,19 +398,20 @@ def test_extra_frame_lines_are_counted_in_the_metadata(tmp_path, synthetic):
     assert "ignored_extra_frame_lines" not in plain.metadata and plain.metadata["notes"] == []
 
 
-def test_rest_pose_y_up_with_z_up_motion_warns_that_the_performer_is_not_standing(tmp_path):
+def test_rest_pose_y_up_with_z_up_motion_is_read_z_up(tmp_path):
+    # An exporter that converted axes on the root's rotation alone: taken y-up from the
+    # rest pose (as it once was), the performer lay on the floor, 0.2 m tall
     path = tmp_path / "resty_motionz.bvh"
     expected = write_bvh(path, up="y", scale=1.0, order="XYZ", motion_z_up=True)
     cap = load(path)
-    # Taken y-up from the rest pose, the performer lies on the floor.
-    assert cap.metadata["up_axis"] == "y" and cap.metadata["height_m"] < 0.8
-    warning = cap.metadata["height_warning"]
-    assert f"{cap.metadata['height_m']:.2f} m" in warning
-    assert "up axis" in warning and "--up-axis z" in warning
-    assert warning in cap.metadata["notes"]
-    # The override the warning suggests gives the true standing performer.
-    fixed = load(path, up_axis="z")
-    assert fixed.metadata["height_m"] == pytest.approx(1.63, abs=0.005)
-    assert "height_warning" not in fixed.metadata
-    truth = transform_expected(expected, fixed)
-    assert np.abs(fixed.positions[::4] - truth).max() < 1e-6
+    assert cap.metadata["up_axis"] == "z" and "motion" in cap.metadata["up_axis_from"]
+    assert cap.metadata["height_m"] == pytest.approx(1.63, abs=0.005)
+    assert "height_warning" not in cap.metadata
+    truth = transform_expected(expected, cap)
+    assert np.abs(cap.positions[::4] - truth).max() < 1e-6
+    # Forced y-up, the performer lies down, and the warning says what to try.
+    lying = load(path, up_axis="y")
+    assert lying.metadata["height_m"] < 0.8
+    warning = lying.metadata["height_warning"]
+    assert f"{lying.metadata['height_m']:.2f} m" in warning and "up axis" in warning
+    assert warning in lying.metadata["notes"]

@@ -160,13 +160,14 @@ def test_info_warns_about_an_implausible_height(tmp_path, capsys):
     from test_capture_bvh import write_bvh
     path = tmp_path / "resty_motionz.bvh"
     write_bvh(path, up="y", scale=1.0, order="XYZ", motion_z_up=True)
-    info = run_json(capsys, path)
-    assert info["height_m"] < 0.8 and "--up-axis z" in info["height_warning"]
+    # read y-up (its rest pose's axis, not its motion's), the performer lies down
+    info = run_json(capsys, path, "--up-axis", "y")
+    assert info["height_m"] < 0.8 and "--up-axis" in info["height_warning"]
     assert info["height_warning"] in info["notes"]
-    assert main(["info", str(path)]) == 0
+    assert main(["info", str(path), "--up-axis", "y"]) == 0
     out = capsys.readouterr().out
     assert f"warning      the performer is {info['height_m']:.2f} m tall" in out
-    assert main(["info", str(path), "--up-axis", "z"]) == 0
+    assert main(["info", str(path)]) == 0          # detected: z, from the motion
     assert "warning" not in capsys.readouterr().out
 
 

@@ -634,6 +634,12 @@ def _detect_up(h: Hierarchy, pos_src: np.ndarray, joint_map: dict, index: dict) 
     feet = (rest_point(joint_map["left_ankle"]) + rest_point(joint_map["right_ankle"])) / 2
     axis, dominance = normalise.axis_from_vector(head - feet)
     if axis.lstrip("-") in ("y", "z") and dominance >= 0.8:
+        # ... unless the performer stands along another axis through the whole motion:
+        # an exporter that converted axes on the root's rotation alone leaves a y-up
+        # rest pose under a z-up dance (read as y-up, a 0.2 m performer lying down)
+        moving, moving_dominance = _motion_up(pos_src, pos_src.shape[0])
+        if moving != axis and moving.lstrip("-") in ("y", "z") and moving_dominance >= 0.8:
+            return moving, "the motion (its rest pose stands along another axis)"
         return axis, "rest pose"
     axis, dominance = _motion_up(pos_src)
     if dominance >= 0.5:
@@ -641,9 +647,10 @@ def _detect_up(h: Hierarchy, pos_src: np.ndarray, joint_map: dict, index: dict) 
     return "y", "default (BVH convention)"
 
 
-def _motion_up(pos_src: np.ndarray) -> tuple[str, float]:
-    """The source axis from the feet to the head over the first frames, and its dominance."""
-    n = min(pos_src.shape[0], 30)
+def _motion_up(pos_src: np.ndarray, frames: int = 30) -> tuple[str, float]:
+    """The source axis from the feet to the head over the first ``frames`` (the median),
+    and its dominance."""
+    n = min(pos_src.shape[0], frames)
     with np.errstate(all="ignore"):
         vec = np.median(pos_src[:n, JOINT_INDEX["head"]]
                         - (pos_src[:n, JOINT_INDEX["left_ankle"]] + pos_src[:n, JOINT_INDEX["right_ankle"]]) / 2,
