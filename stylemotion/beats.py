@@ -875,7 +875,10 @@ def from_audio(path, bpm_hint: float | None = None, beats_per_bar: int = 4,
     fine (2.9 ms) onset envelope. Then what the DP tracker gets wrong on fast or
     changing music is repaired: runs tracked at half tempo (the off-beats between
     the beats as strong as the beats) are doubled and tracked again along the doubled
-    grid (_double_half_tempo); at a large tempo change, a beat left on no onset is
+    grid (_double_half_tempo; an off-beat counts as a beat only if it has onsets below
+    300 Hz too, as a kick, a snare's body or a bass note has and a hi-hat has not), and
+    a grid whose every second beat has no such onset (eighth-note hats taken for beats)
+    is halved (_halve_double_tempo); at a large tempo change, a beat left on no onset is
     dropped and skipped beats put back (_repair_grid); a beat on no onset (a rest)
     sits evenly between the beats heard around it, and a rest one beat from either
     end does not end the grid (_trim_and_extend). The bar's first beat is the beat phase with the
@@ -922,6 +925,11 @@ def from_audio(path, bpm_hint: float | None = None, beats_per_bar: int = 4,
     fine_hop = 64
     fine = librosa.onset.onset_strength(y=y, sr=sr, hop_length=fine_hop, n_fft=512,
                                         n_mels=64, fmax=sr / 2)
+    # the same onsets below 300 Hz (kick, snare body, bass): what a beat has and a
+    # hi-hat has not (LOW_BAND_HZ); the same hop, so its frames are the fine ones
+    # (a 46 ms window: a longer one still holds the last kick when a fast snare comes)
+    low = librosa.onset.onset_strength(y=y, sr=sr, hop_length=fine_hop, n_fft=1024,
+                                       n_mels=12, fmax=LOW_BAND_HZ)
     times = _refine_to_onsets(librosa.frames_to_time(frames, sr=sr, hop_length=hop),
                               fine, sr / fine_hop)
     times = _trim_and_extend(times, fine, sr / fine_hop, duration_s)
@@ -947,7 +955,7 @@ def from_audio(path, bpm_hint: float | None = None, beats_per_bar: int = 4,
     passes = 1
     if len(times) >= 4 and (second := track_along(times)) is not None:
         times, passes = second, 2
-    times, doubled = _double_half_tempo(times, fine, sr / fine_hop, bpm_hint)
+    times, doubled = _double_half_tempo(times, fine, sr / fine_hop, bpm_hint, low)
     if doubled:
         # tracked again along the doubled grid: where the tracker itself switched
         # between half and full tempo, the beat at the switch was neither
@@ -955,6 +963,7 @@ def from_audio(path, bpm_hint: float | None = None, beats_per_bar: int = 4,
         if third is not None:
             times, passes = third, passes + 1
     times = _repair_grid(np.unique(times), fine, sr / fine_hop)
+    times, halved = _halve_double_tempo(times, low, sr / fine_hop, bpm_hint)
     report(0.9)
     times = np.unique(np.round(times, 6))
     if len(times) < MIN_AUDIO_BEATS:
@@ -974,6 +983,7 @@ def from_audio(path, bpm_hint: float | None = None, beats_per_bar: int = 4,
         downbeat = (downbeat - 1) % beats_per_bar
     metadata = {"path": str(path), "duration_s": duration_s, "sr": sr, "passes": passes,
                 "bpm_hint": bpm_hint, "half_tempo_doubled": doubled,
+                "double_tempo_halved": halved,
                 "pulse_clarity": round(clarity, 4)}
     if clarity < FAINT_PULSE:
         metadata["warning"] = (
@@ -1049,11 +1059,16 @@ MAX_DOUBLED_BPM = 240.0
 
 
 def _double_half_tempo(times: np.ndarray, fine: np.ndarray, fine_rate: float,
-                       bpm_hint: float | None) -> tuple[np.ndarray, bool]:
+                       bpm_hint: float | None, low: np.ndarray | None = None
+                       ) -> tuple[np.ndarray, bool]:
     """The beat grid with a beat inserted between each pair of beats that were tracked
     at half tempo (see HALF_TEMPO_RATIO), decided per interval over a run of about two
     bars, so a dance whose music speeds up past the tracker's range keeps both parts.
-    With a tempo hint, only towards it. Returns (times, whether any was inserted)."""
+    With a tempo hint, only towards it. ``low``: the low-band onset envelope
+    (LOW_BAND_HZ) on the fine frames; an off-beat as strong there as the beats is a beat
+    too (a snare between kicks, a bass note on every beat), one with nothing there is a
+    hi-hat, never a beat, however strong its flux. Returns (times, whether any was
+    inserted)."""
     if len(times) < HALF_TEMPO_RUN:
         return times, False
     ibi = np.diff(times)
@@ -1061,14 +1076,20 @@ def _double_half_tempo(times: np.ndarray, fine: np.ndarray, fine_rate: float,
     merged = np.empty(2 * len(times) - 1)
     merged[0::2], merged[1::2] = times, mids
     found = _refine_to_onsets(merged, fine, fine_rate)[1::2]
-    beat = _onset_strength_at(times, fine, fine_rate)
-    mid = _onset_strength_at(found, fine, fine_rate)
     from scipy import ndimage
-    local = ndimage.median_filter(0.5 * (beat[1:] + beat[:-1]), size=HALF_TEMPO_RUN,
-                                  mode="nearest")
+
+    def ratio_of(env):
+        beat = _onset_strength_at(times, env, fine_rate)
+        mid = _onset_strength_at(found, env, fine_rate)
+        local = ndimage.median_filter(0.5 * (beat[1:] + beat[:-1]), size=HALF_TEMPO_RUN,
+                                      mode="nearest")
+        return np.minimum(mid / np.maximum(local, 1e-12), 2.0)
+    strength = ratio_of(fine)
+    if low is not None and _carries_beats(low, times, fine_rate):
+        in_low = ratio_of(low)
+        strength = np.where(in_low < LOW_BAND_OFFBEAT, 0.0, np.maximum(strength, in_low))
     # an off-beat found away from the midpoint is no beat (syncopation, a flam)
-    ratio = np.where(np.abs(found - mids) < 0.1 * ibi,
-                     np.minimum(mid / np.maximum(local, 1e-12), 2.0), 0.0)
+    ratio = np.where(np.abs(found - mids) < 0.1 * ibi, strength, 0.0)
     # the mean over a run: a pattern whose every second off-beat is the strong one
     # (kick on 1, a quiet 3) is doubled throughout, not every other interval
     score = ndimage.uniform_filter1d(ratio, size=HALF_TEMPO_RUN, mode="nearest")
@@ -1083,6 +1104,82 @@ def _double_half_tempo(times: np.ndarray, fine: np.ndarray, fine_rate: float,
     if not half.any():
         return times, False
     return np.sort(np.concatenate([times, found[half]])), True
+
+
+# Beats carry low frequencies (a kick, a snare's body, a bass note), hi-hats do not: in
+# the onsets below LOW_BAND_HZ the eighth-note hats between the beats of a drum kit
+# reach at most 0.10 of their neighbours' strength (rock patterns 60-110 BPM, hats
+# -22 to -12 dB), a kit's own beats 0.7-1.4 of theirs (kick against snare) and a
+# click track's about 1. A grid whose every second beat is that weak is tracked at
+# twice the tempo (the hats taken for beats): it is halved. Measured on onsets in
+# log-power (librosa), where a quiet hat rises as far above silence as a kick does,
+# the full band could not tell them apart.
+LOW_BAND_HZ = 300.0
+LOW_BAND_OFFBEAT = 0.3     # below this share of the beats' low band: no beat
+MIN_HALVED_BPM = 40.0
+# The low band decides only where the beats stand out in it (their onsets this many
+# times the envelope's median): woodblocks or clicks leave it to noise.
+LOW_BAND_SALIENCE = 3.0
+
+
+def _carries_beats(low: np.ndarray, times: np.ndarray, fine_rate: float) -> bool:
+    at_beats = float(np.median(_onset_strength_at(times, low, fine_rate)))
+    return at_beats > LOW_BAND_SALIENCE * max(float(np.median(low)), 1e-12)
+
+
+def _halve_double_tempo(times: np.ndarray, low: np.ndarray, fine_rate: float,
+                        bpm_hint: float | None) -> tuple[np.ndarray, bool]:
+    """The beat grid without the beats of every run where each second beat has no
+    low-band onset beside its neighbours' (LOW_BAND_OFFBEAT) for at least two bars of
+    the halved tempo (4 weak beats in a row, every other beat; 2 at either end of the
+    grid). With a tempo hint, only
+    towards it. Returns (times, whether any was removed)."""
+    if len(times) < 9 or not _carries_beats(low, times, fine_rate):
+        return times, False
+    s = _onset_strength_at(times, low, fine_rate)
+    level = float(np.median(s))
+    if level <= 0:
+        return times, False
+    around = 0.5 * (s[:-2] + s[2:])
+    weak = np.zeros(len(times), bool)
+    # weak beside strong neighbours (each of them carrying a beat's low band)
+    weak[1:-1] = (s[1:-1] < LOW_BAND_OFFBEAT * around) \
+        & (np.minimum(s[:-2], s[2:]) >= LOW_BAND_OFFBEAT * level)
+    drop = np.zeros(len(times), bool)
+    for parity in (0, 1):
+        idx = np.arange(parity, len(times), 2)
+        w = weak[idx]
+        # runs of consecutive weak beats on this parity, the other parity not weak
+        k = 0
+        while k < len(idx):
+            if not w[k]:
+                k += 1
+                continue
+            e = k
+            while e + 1 < len(idx) and w[e + 1]:
+                e += 1
+            run = idx[k:e + 1]
+            others = np.clip(np.concatenate([run - 1, run + 1]), 0, len(times) - 1)
+            # (at either end of the grid, where the tracker is weakest, two are enough)
+            at_end = run[0] <= 1 or run[-1] >= len(times) - 2
+            if e - k + 1 >= (2 if at_end else 4) and not weak[others].any():
+                span = np.diff(times[run[0]:run[-1] + 1])
+                halved_bpm = 60.0 / (2.0 * float(np.median(span)))
+                towards = bpm_hint is None or abs(np.log2(halved_bpm / bpm_hint)) \
+                    < abs(np.log2(2.0 * halved_bpm / bpm_hint))
+                if halved_bpm >= MIN_HALVED_BPM and towards:
+                    drop[run] = True
+            k = e + 1
+    # an end beat half an interval from its neighbour with no low band: a hat after
+    # (or before) the last (first) beat
+    ibi = float(np.median(np.diff(times[~drop])))
+    for end, inner in ((0, 1), (len(times) - 1, len(times) - 2)):
+        if not drop[inner] and s[end] < LOW_BAND_OFFBEAT * s[inner] \
+                and abs(times[end] - times[inner]) < 0.75 * ibi:
+            drop[end] = True
+    if not drop.any():
+        return times, False
+    return times[~drop], True
 
 
 def _repair_grid(times: np.ndarray, fine: np.ndarray, fine_rate: float) -> np.ndarray:

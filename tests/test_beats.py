@@ -557,3 +557,91 @@ def test_cli_errors_exit_2(cli, tmp_path, capsys):
                 "--duration", "5"]) == 2
     assert cli(["beats", "synth", str(tmp_path / "x.wav")]) == 2
     assert "tempo-map" in capsys.readouterr().err
+
+
+# ------------------------------------------------ drum kits of another synthesiser
+
+def _kit_track(path, beats, *, hat_gain=0.25, bass_gain=0.0, sr=22050, seed=3):
+    """A rock kit not from the project's synthesiser: kick on beats 1 and 3, snare (noise
+    and a 190 Hz body) on 2 and 4, equal-level hi-hats on every eighth note, and with
+    ``bass_gain`` a bass note on every beat and a sustained chord per bar."""
+    rng = np.random.default_rng(seed)
+    dur = beats[-1] + 1.0
+    y = np.zeros(int(dur * sr))
+    t = np.arange(int(0.25 * sr)) / sr
+    kick = np.sin(2 * np.pi * np.cumsum(50 + 100 * np.exp(-t * 30)) / sr) * np.exp(-t * 12)
+    ts = t[: int(0.18 * sr)]
+    th = t[: int(0.05 * sr)]
+
+    def add(at, sound):
+        i = int(round(at * sr))
+        if 0 <= i < len(y):
+            n = min(len(y) - i, len(sound))
+            y[i:i + n] += sound[:n]
+    ibi = np.diff(beats, append=2 * beats[-1] - beats[-2])
+    for k, b in enumerate(beats):
+        if k % 2 == 0:
+            add(b, kick)
+        else:
+            add(b, 0.7 * (0.6 * rng.normal(size=len(ts)) * np.exp(-ts * 25)
+                          + 0.4 * np.sin(2 * np.pi * 190 * ts) * np.exp(-ts * 30)))
+        for half in (0.0, 0.5):
+            add(b + half * ibi[k], hat_gain * np.diff(rng.normal(size=len(th)), prepend=0.0)
+                * np.exp(-th * 80))
+        if bass_gain:
+            tb = np.arange(int(0.5 * ibi[k] * sr)) / sr
+            add(b, bass_gain * np.minimum(1, tb / 0.01) * np.exp(-tb * 4)
+                * np.sin(2 * np.pi * (55.0, 55.0, 82.4, 73.4)[k % 4] * tb))
+            if k % 4 == 0:
+                tc = np.arange(int(4 * ibi[k] * sr)) / sr
+                add(b, bass_gain * np.minimum(1, tc / 0.3) * np.exp(-tc * 0.3)
+                    * sum(np.sin(2 * np.pi * f * tc) for f in (220.0, 277.0, 330.0)))
+    sf.write(str(path), (0.8 * y / np.abs(y).max()).astype(np.float32), sr)
+
+
+def _precision(det, truth, tol=0.030):
+    return float(np.mean([np.abs(truth - d).min() <= tol for d in det.times_s]))
+
+
+@pytest.mark.parametrize("bpm,hat_gain", [(60, 0.08), (75, 0.25), (90, 0.25), (110, 0.25)])
+def test_eighth_note_hi_hats_are_not_taken_for_beats(audio_dir, bpm, hat_gain):
+    # in log-power onsets a quiet hat rises as far above silence as a kick: the grid came
+    # out at the eighth notes, twice the tempo (120 / 150 / 180 / 220 BPM), every second
+    # "beat" a hat; in the onsets below 300 Hz the hats are under 0.1 of the beats
+    truth = B.from_tempo_map([(0.0, bpm)], 30.0, 0.5).times_s
+    truth = truth[truth < 29.5]
+    path = audio_dir / f"kit_{bpm}.wav"
+    _kit_track(path, truth, hat_gain=hat_gain)
+    det = B.from_audio(path)
+    assert det.tempo_bpm == pytest.approx(bpm, rel=0.02)
+    assert _precision(det, truth) >= 0.97
+    idx, near = det.nearest(truth[1:-1])
+    assert np.abs(near - truth[1:-1]).max() <= 0.030
+
+
+def test_a_band_with_bass_and_chords_is_not_heard_at_half_tempo(audio_dir):
+    # bass on every beat and chords per bar over kick and snare at 120: tracked at 60
+    # (the snare and bass between the kicks under 0.6 of them in the full band's onsets)
+    truth = B.from_tempo_map([(0.0, 120.0)], 30.0, 0.5).times_s
+    truth = truth[truth < 29.5]
+    path = audio_dir / "band_120.wav"
+    _kit_track(path, truth, hat_gain=0.0, bass_gain=0.4)
+    det = B.from_audio(path)
+    assert [round(bpm) for _, bpm in det.tempo_map()] == [120]
+    assert _precision(det, truth) >= 0.97
+
+
+@pytest.mark.parametrize("segments", [[(0.0, 90.0), (15.0, 150.0)], [(0.0, 150.0), (15.0, 90.0)]])
+def test_a_large_tempo_step_on_a_kit_is_tracked_on_both_sides(audio_dir, segments):
+    # one side of the step was heard at half tempo (150 as 75) for the whole section
+    truth = B.from_tempo_map(segments, 30.0, 0.5).times_s
+    truth = truth[truth < 29.5]
+    path = audio_dir / f"kit_step_{segments[0][1]:g}.wav"
+    _kit_track(path, truth, hat_gain=0.0)
+    det = B.from_audio(path)
+    tm = det.tempo_map()
+    for _, bpm in tm:           # every section at one of the music's tempi
+        assert min(abs(bpm / b - 1) for _, b in segments) <= 0.02, tm
+    new = [t for t, bpm in tm if abs(bpm / segments[1][1] - 1) <= 0.02]
+    assert abs(new[0] - segments[1][0]) <= 60.0 / segments[1][1]
+    assert _precision(det, truth) >= 0.97
