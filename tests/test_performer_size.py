@@ -147,3 +147,20 @@ def test_real_captures_are_not_taken_for_mirrored(name):
     share, counted = handedness_evidence(capture.positions)
     assert counted > 100 and share < 0.05
     assert not capture.metadata.get("mirrored")
+
+
+@pytest.mark.parametrize("name", ["Qualisys.c3d", "BTS.c3d"])
+def test_a_mirrored_c3d_gives_the_joint_centres_of_the_lab_that_was_not(tmp_path, name):
+    # a left-handed lab (x negated): the pelvis frame's up axis, forward x left, pointed
+    # down, and the hip centres came out 16-20 cm above the pelvis
+    import ezc3d
+    c3d = ezc3d.c3d(str(need_shared(BANDAI.parent / "c3d" / name)))
+    points = c3d["data"]["points"]
+    points[0] *= -1.0
+    c3d["data"]["points"] = points
+    path = tmp_path / f"mirrored_{name}"
+    c3d.write(str(path))
+    original, mirrored = load(need_shared(BANDAI.parent / "c3d" / name)), load(path)
+    assert mirrored.metadata.get("mirrored") and not original.metadata.get("mirrored")
+    assert any("mirrored" in n for n in mirrored.metadata["notes"])
+    assert np.linalg.norm(mirrored.positions - original.positions, axis=2).max() < 0.005

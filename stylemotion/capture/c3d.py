@@ -165,6 +165,14 @@ def _load(path: Path, mapping, max_gap_s, units, up_axis, rate_hz, subject=None)
         up = "-" + up
         xyz = xyz @ flip.T
         joints, estimated = _joint_centres(spec, xyz, by_name, path)
+    mirrored, share = normalise.is_mirrored(joints)
+    if mirrored:
+        # A left-handed lab: the markers reflected back before the joint centres are
+        # built again (the pelvis frame's up axis, left x forward, pointed down, and the
+        # hip centres sat above the pelvis), not the finished joints
+        xyz = xyz * np.array([1.0, -1.0, 1.0])
+        joints, estimated = _joint_centres(spec, xyz, by_name, path)
+        notes.append(normalise.mirrored_note(share))
 
     known = np.isfinite(joints).all(axis=-1)                               # (F, J)
     never = [COMMON_JOINTS[j] for j in range(len(COMMON_JOINTS)) if not known[:, j].any()]
@@ -230,6 +238,8 @@ def _load(path: Path, mapping, max_gap_s, units, up_axis, rate_hz, subject=None)
         "head_top": f"head joint + {float(spec.get('head_top_m', 0.10)):g} m",
         "notes": notes,
     }
+    if mirrored:
+        metadata["mirrored"] = True
     capture = normalise.finish(positions, source_rate, path=path, head_top=head_top,
                                extra_foot_points=extra, metadata=metadata, rate_hz=rate_hz)
     unit_origin = "given" if units_from == "given" else f"from {units_from}"

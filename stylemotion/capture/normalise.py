@@ -121,6 +121,18 @@ def facing_yaw(positions: np.ndarray, rate_hz: float) -> float:
 MIRRORED_SHARE = 0.8
 
 
+def mirrored_note(share: float) -> str:
+    return (f"the file is mirrored (left-handed coordinates: in {share:.0%} of the frames the "
+            "toes point backwards of its left-right axis, so its left joints are on the "
+            "performer's right); it was reflected back so left is the performer's left")
+
+
+def is_mirrored(positions: np.ndarray) -> tuple[bool, float]:
+    """(whether joint positions (F, J, 3) are a mirrored file's, the evidence's share)."""
+    share, counted = handedness_evidence(positions)
+    return share >= MIRRORED_SHARE and counted >= 10, share
+
+
 def handedness_evidence(positions: np.ndarray) -> tuple[float, int]:
     """(share of frames whose toes point backwards of left x up, frames counted) of
     positions (F, J, 3); left from the hips, up along the spine. A mirrored file
@@ -249,8 +261,8 @@ def finish(positions: np.ndarray, source_rate: float, *, path, orientations: np.
     if head_top is None:
         head_top = positions[:, JOINT_INDEX["head"]]
     meta = dict(metadata or {})
-    share, counted = handedness_evidence(positions)
-    if share >= MIRRORED_SHARE and counted >= 10:
+    mirrored, share = is_mirrored(positions)
+    if mirrored:
         # A left-handed file: reflect it back through a vertical plane (y -> -y; the
         # heading is set below), so "left" is the performer's left. Its joint frames are
         # left-handed too and no rotation makes them the performer's (which plane the
@@ -262,10 +274,7 @@ def finish(positions: np.ndarray, source_rate: float, *, path, orientations: np.
             extra_foot_points = extra_foot_points * flip
         orientations = None
         meta["mirrored"] = True
-        meta.setdefault("notes", []).append(
-            f"the file is mirrored (left-handed coordinates: in {share:.0%} of the frames the "
-            "toes point backwards of its left-right axis, so its left joints are on the "
-            "performer's right); it was reflected back so left is the performer's left")
+        meta.setdefault("notes", []).append(mirrored_note(share))
     yaw = facing_yaw(positions, source_rate)
     turn = Rotation.from_euler("z", -yaw)
     m = turn.as_matrix()
