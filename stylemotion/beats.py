@@ -840,7 +840,7 @@ def load_audio(path, sr: int = _AUDIO_SR) -> tuple[np.ndarray, int]:
         with warnings.catch_warnings():
             # librosa warns when it falls back to audioread; the error below says why.
             warnings.simplefilter("ignore")
-            y, sr_out = librosa.load(str(path), sr=sr, mono=True)
+            y, sr_out = librosa.load(str(path), sr=sr, mono=False)
     except Exception as error:  # soundfile, audioread and decoder errors all land here
         if "not finite" in str(error):
             raise StylemotionError("the audio has samples that are not numbers (NaN or "
@@ -855,7 +855,20 @@ def load_audio(path, sr: int = _AUDIO_SR) -> tuple[np.ndarray, int]:
         raise StylemotionError(f"cannot read audio ({detail}); {hint}", path=path) from None
     if y.size == 0:
         raise StylemotionError("the audio file has no samples", path=path)
-    return y.astype(np.float32), int(sr_out)
+    return _mono(y).astype(np.float32), int(sr_out)
+
+
+def _mono(y: np.ndarray) -> np.ndarray:
+    """The channels' mean, without a constant (DC) offset; the loudest channel where
+    the mean cancels (channels in opposite polarity, a wiring fault any stereo player
+    still sounds: their mean was read as silence)."""
+    y = np.atleast_2d(np.asarray(y, float))
+    y = y - y.mean(axis=1, keepdims=True)
+    mono = y.mean(axis=0)
+    rms = np.sqrt(np.mean(y ** 2, axis=1))
+    if len(y) > 1 and np.sqrt(np.mean(mono ** 2)) < 0.1 * rms.max():
+        return y[int(np.argmax(rms))]
+    return mono
 
 
 def from_audio(path, bpm_hint: float | None = None, beats_per_bar: int = 4,
@@ -1228,7 +1241,54 @@ def _repair_grid(times: np.ndarray, fine: np.ndarray, fine_rate: float) -> np.nd
                 filled.extend(found)
                 break
         filled.append(times[i])
-    return _space_rests(np.asarray(filled), fine, fine_rate, level)
+    filled = _walk_into_gaps(np.asarray(filled), fine, fine_rate, HALF_TEMPO_RATIO * level)
+    return _space_rests(filled, fine, fine_rate, level)
+
+
+def _walk_into_gaps(times: np.ndarray, fine: np.ndarray, fine_rate: float,
+                    strong: float) -> np.ndarray:
+    """Beats put back in an interval longer than 1.5 times both neighbours' (the DP
+    tracker skipped them where the tempo changes): from each side, one neighbour's
+    interval at a time, while an onset of beat strength (``strong``) is heard within
+    10 % of an interval of where the next beat should be. A 150 -> 90 BPM step lost
+    the last two beats at 150, and the change was placed 0.9 s early."""
+    if len(times) < 4:
+        return times
+    out = [times[0]]
+    for i in range(1, len(times)):
+        a, b = times[i - 1], times[i]
+        left = times[i - 1] - times[i - 2] if i >= 2 else None
+        right = times[i + 1] - times[i] if i + 1 < len(times) else None
+        span = b - a
+        if left is None or right is None or span <= 1.5 * max(left, right):
+            out.append(b)
+            continue
+        added_left, added_right = [], []
+
+        def heard(guess, step):
+            t = _refine_to_onsets(np.array([guess - step, guess, guess + step]), fine,
+                                  fine_rate)[1]
+            ok = abs(t - guess) <= 0.1 * step and \
+                _onset_strength_at(np.array([t]), fine, fine_rate)[0] >= strong
+            return float(t) if ok else None
+        edge = a
+        while True:
+            t = heard(edge + left, left)
+            if t is None or t > b - 0.6 * min(left, right):
+                break
+            added_left.append(t)
+            edge = t
+        edge = b
+        limit = added_left[-1] if added_left else a
+        while True:
+            t = heard(edge - right, right)
+            if t is None or t < limit + 0.6 * min(left, right):
+                break
+            added_right.append(t)
+            edge = t
+        out.extend(added_left + added_right[::-1])
+        out.append(b)
+    return np.asarray(out)
 
 
 def _space_rests(times: np.ndarray, fine: np.ndarray, fine_rate: float,

@@ -158,9 +158,9 @@ def test_errors_for_tempo_and_files(tmp_path):
     sf.write(broken, np.full(22050 * 5, np.nan, np.float32), 22050, subtype="FLOAT")
     with pytest.raises(StylemotionError, match="not numbers"):
         B.from_audio(broken)
-    step = tmp_path / "dc.wav"          # a DC step gave 2 beats and 110 BPM
+    step = tmp_path / "dc.wav"          # a DC step gave 2 beats and 110 BPM (DC is inaudible)
     sf.write(step, np.full(22050 * 10, 0.5, np.float32), 22050)
-    with pytest.raises(StylemotionError, match="no regular beat"):
+    with pytest.raises(StylemotionError, match="silent"):
         B.from_audio(step)
     silent = tmp_path / "silent.wav"
     sf.write(silent, np.zeros(22050 * 5, np.float32), 22050)
@@ -645,3 +645,23 @@ def test_a_large_tempo_step_on_a_kit_is_tracked_on_both_sides(audio_dir, segment
     new = [t for t, bpm in tm if abs(bpm / segments[1][1] - 1) <= 0.02]
     assert abs(new[0] - segments[1][0]) <= 60.0 / segments[1][1]
     assert _precision(det, truth) >= 0.97
+
+
+def test_channels_in_opposite_polarity_and_a_dc_offset_still_give_the_beat(audio_dir):
+    # R = -L cancelled in the mono mix ("the audio is silent"); a DC offset of 0.6 under
+    # music peaking at 0.24 made the step out of the lead-in's padding an onset, and the
+    # tempo came out at half (65 for 130)
+    truth = B.from_tempo_map([(0.0, 130.0)], 20.0, 0.5).times_s
+    truth = truth[truth < 19.5]
+    mono = audio_dir / "kit_130.wav"
+    _kit_track(mono, truth, hat_gain=0.0)
+    y, sr = sf.read(str(mono))
+    stereo = audio_dir / "antiphase.wav"
+    sf.write(str(stereo), np.column_stack([y, -y]).astype(np.float32), sr)
+    offset = audio_dir / "dc.wav"
+    sf.write(str(offset), (0.3 * y + 0.6).astype(np.float32), sr)
+    for path in (stereo, offset):
+        det = B.from_audio(path)
+        assert det.tempo_bpm == pytest.approx(130.0, rel=0.02), path.name
+        idx, near = det.nearest(truth[1:-1])
+        assert np.abs(near - truth[1:-1]).max() <= 0.030, path.name
