@@ -177,10 +177,19 @@ def rollout(motion: RobotMotion, robot, feedforward: bool = True, *, fixed_base:
     # The plan in MuJoCo coordinates, lowered or raised so the first frame stands on
     # the floor exactly.
     plan = qpos_from_motion(model, motion)
+    planned = motion
     if not info.fixed_base:
         data.qpos[:] = plan[0]
         mujoco.mj_kinematics(model, data)
-        plan[:, 2] -= lowest_sole_point(model, data)
+        lift = lowest_sole_point(model, data)
+        plan[:, 2] -= lift
+        # the planned ZMP is the shifted plan's (the one played): the unshifted motion's
+        # depends on how high the file holds the robot (a base_z 0.3 m too low changed
+        # the ZMP error by 5 mm, 5 m too low by 234 mm, the simulation being the same)
+        base_pos = motion.base_pos.copy()
+        base_pos[:, 2] -= lift
+        planned = RobotMotion(motion.rate_hz, base_pos, motion.base_quat, motion.joint_names,
+                              motion.q, list(motion.faults), dict(motion.metadata))
     targets = plan[:, info.qpos_adr]
     plan_qvel, plan_qacc = _plan_derivatives(model, plan, motion.dt)
 
@@ -193,7 +202,7 @@ def rollout(motion: RobotMotion, robot, feedforward: bool = True, *, fixed_base:
         mujoco.mj_kinematics(model, scratch)
         plan_soles[k] = scratch.geom_xpos[sole_ids, :2]
     zmp_plan = (np.full((motion.n_frames, 2), np.nan) if info.fixed_base
-                else zmp_from_motion(motion, robot))
+                else zmp_from_motion(planned, robot))
 
     servos, motors = info.servo_actuators, info.feedforward_actuators
     lo = model.actuator_ctrlrange[servos, 0]
