@@ -147,7 +147,7 @@ def test_a_long_motion_and_rounded_frame_times_read_back(tmp_path):
     # a 120 Hz frame) and were refused as not uniform; a dropped frame still is
     rng = np.random.default_rng(2)
     n = 11001                                           # 1100 s at 10 Hz
-    long = RobotMotion(rate_hz=10.0, base_pos=rng.normal(size=(n, 3)),
+    long = RobotMotion(rate_hz=10.0, base_pos=rng.normal(scale=0.05, size=(n, 3)),
                        base_quat=np.tile([1.0, 0, 0, 0], (n, 1)), joint_names=("a", "b"),
                        q=rng.normal(size=(n, 2)))
     back = read_csv(write_csv(long, tmp_path / "long.csv"))

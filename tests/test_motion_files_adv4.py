@@ -31,6 +31,129 @@ def _write_table(path, times, motion: RobotMotion, time_format="%.9f"):
     return path
 
 
+# ------------------------------------------------------------------ bug12: rate bounds
+
+
+def test_motions_at_1_hz_and_2000_hz_read_back_at_their_rate(tmp_path):
+    # the fitted rate (0.9999999999999998 Hz through 3 frames at 1 Hz) was compared with
+    # the bounds unrounded: 288 of 796 valid files were refused as "1 frames per second,
+    # outside 1-2000 Hz"
+    refused = []
+    for rate, lengths in ((1.0, range(2, 60)), (2000.0, range(2, 200))):
+        for n in lengths:
+            path = write_csv(_motion(n, rate), tmp_path / "m.csv")
+            try:
+                back = read_csv(path)
+            except StylemotionError as error:
+                refused.append((rate, n, str(error)))
+                continue
+            assert back.rate_hz == rate and back.n_frames == n
+    assert refused == []
+    # outside the bounds is still refused
+    for rate in (0.5, 2040.0):
+        path = _write_table(tmp_path / "out.csv", np.arange(20) / rate, _motion(20, 100.0))
+        with pytest.raises(StylemotionError, match="frames per second, outside 1-2000 Hz"):
+            read_csv(path)
+
+
+# ------------------------------------------------------- bug10: millisecond rounding
+
+
+@pytest.mark.parametrize("rate", [240, 400, 480, 600])
+def test_times_rounded_to_the_millisecond_read_at_high_rates(tmp_path, rate):
+    # ms rounding is 0.12 (240 Hz) .. 0.3 (600 Hz) of a frame, over the 0.1-frame
+    # jitter: 240/400/480 Hz files written with 3 decimals were refused as "not evenly
+    # spaced (a dropped or repeated frame?)"
+    for n in (3, 8, 31, 97, 2 * rate):
+        motion = _motion(n, rate)
+        times = np.round(np.arange(n) / rate, 3)
+        back = read_csv(_write_table(tmp_path / "ms.csv", times, motion, "%.3f"))
+        assert back.n_frames == n
+        if n >= 97:        # the grid of a few frames fits other rates as well
+            assert back.rate_hz == rate
+        assert np.abs(back.q - motion.q).max() < 1e-8
+
+
+@pytest.mark.parametrize("rate", [120, 240, 480, 1000])
+def test_a_dropped_frame_is_still_refused_with_rounded_times(tmp_path, rate):
+    n = 2 * rate
+    motion = _motion(n + 1, rate)
+    keep = np.delete(np.arange(n + 1), n // 2)          # the middle frame dropped
+    one = RobotMotion(rate, motion.base_pos[keep], motion.base_quat[keep],
+                      motion.joint_names, motion.q[keep])
+    for fmt, times in (("%.3f", np.round(keep / rate, 3)), ("%.9f", keep / rate)):
+        path = _write_table(tmp_path / "dropped.csv", times, one, fmt)
+        with pytest.raises(StylemotionError, match="not evenly spaced.*dropped"):
+            read_csv(path)
+
+
+def test_times_not_rounded_keep_the_tenth_of_a_frame_jitter(tmp_path):
+    # the half millisecond is allowed to a column written to the millisecond only
+    rate, n = 480, 200
+    times = np.arange(n) / rate
+    times[100] += 0.15 / rate                           # 0.31 ms, not a whole ms
+    with pytest.raises(StylemotionError, match="line 102.*not evenly spaced"):
+        read_csv(_write_table(tmp_path / "jitter.csv", times, _motion(n, rate)))
+
+
+# ------------------------------------------------------- bug07: base in mm or cm
+
+
+def test_a_base_in_millimetres_or_centimetres_is_refused(tmp_path):
+    motion = _motion(240, 120.0)
+    assert read_csv(write_csv(motion, tmp_path / "m.csv")).base_pos[0, 2] == pytest.approx(1.05)
+    for scale, height in ((1000.0, "1050"), (100.0, "105")):
+        scaled = RobotMotion(120.0, motion.base_pos * scale, motion.base_quat,
+                             motion.joint_names, motion.q)
+        with pytest.raises(StylemotionError, match=f"line 2.*looks like millimetres or "
+                                                   f"centimetres, not metres: base_z is {height}"):
+            read_csv(write_csv(scaled, tmp_path / "mm.csv"))
+    # a base whose height is plausible but which moves 1.2 m a frame (144 m/s) all along
+    fast = motion.base_pos.copy()
+    fast[:, 0] = np.arange(240) * 1.2
+    with pytest.raises(StylemotionError, match="millimetres or centimetres.*faster than 20 m/s"):
+        read_csv(write_csv(RobotMotion(120.0, fast, motion.base_quat, motion.joint_names,
+                                       motion.q), tmp_path / "fast.csv"))
+    # one glitch frame (a retargeted capture's 16 m/s) is not a unit
+    glitch = motion.base_pos.copy()
+    glitch[100:, 0] += 0.5                              # 60 m/s for one frame
+    read_csv(write_csv(RobotMotion(120.0, glitch, motion.base_quat, motion.joint_names,
+                                   motion.q), tmp_path / "glitch.csv"))
+
+
+def test_simulate_and_render_refuse_a_base_in_millimetres_with_exit_2(tmp_path, capsys):
+    # simulate played it: "FELL", a 21 km foot slip, exit 1; render wrote a picture
+    from stylemotion.cli import main
+    from stylemotion.robot import load_robot
+
+    talos = load_robot("talos")
+    n = 24
+    motion = RobotMotion(120.0, np.tile([0.0, 0.0, 1053.0], (n, 1)),
+                         np.tile([1.0, 0, 0, 0], (n, 1)), talos.joint_names,
+                         np.zeros((n, talos.n_joints)))
+    csv = write_csv(motion, tmp_path / "mm.csv")
+    capsys.readouterr()
+    assert main(["simulate", str(csv), "--robot", "talos"]) == 2
+    assert "looks like millimetres or centimetres" in capsys.readouterr().err
+    assert main(["render", str(csv), "--robot", "talos", "-o", str(tmp_path / "x.png")]) == 2
+    assert not (tmp_path / "x.png").exists()
+
+
+# ------------------------------------------------------- bug06: time origin kept
+
+
+def test_a_time_column_starting_later_than_0_keeps_its_origin(tmp_path):
+    motion = _motion(600, 120.0)
+    times = 100.0 + np.arange(600) / 120.0
+    back = read_csv(_write_table(tmp_path / "cut.csv", times, motion))
+    assert back.rate_hz == 120.0 and back.duration_s == pytest.approx(599 / 120)
+    assert back.metadata["time_offset_s"] == 100.0
+    # written again, the file's times come back (they were written from 0)
+    again = np.loadtxt(write_csv(back, tmp_path / "again.csv"), delimiter=",", skiprows=1)
+    assert np.abs(again[:, 0] - times).max() < 1e-9
+    assert "time_offset_s" not in read_csv(write_csv(motion, tmp_path / "zero.csv")).metadata
+
+
 @pytest.fixture(scope="module")
 def talos():
     from stylemotion.robot import load_robot

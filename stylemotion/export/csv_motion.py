@@ -2,7 +2,8 @@
 
 Header: time,base_x,base_y,base_z,base_qw,base_qx,base_qy,base_qz, then one column per
 actuated URDF joint named exactly as in the URDF. SI units, radians, z-up world,
-uniform time step (default 120 Hz).
+uniform time step (default 120 Hz). The time column may start later than 0 s (a cut
+from a longer take): read_csv keeps its first time as metadata["time_offset_s"].
 """
 from __future__ import annotations
 
@@ -74,7 +75,10 @@ def write_csv(motion: RobotMotion, path, rate_hz: float | None = None) -> Path:
     if rate_hz is not None:
         motion = resample(motion, rate_hz)
     path = Path(path)
-    table = np.column_stack([motion.times, motion.base_pos, motion.base_quat, motion.q])
+    # a motion read from a file that started later than 0 s is written with its times
+    offset = float(motion.metadata.get("time_offset_s", 0.0) or 0.0)
+    table = np.column_stack([motion.times + offset, motion.base_pos, motion.base_quat,
+                             motion.q])
     header = ",".join(BASE_COLUMNS + motion.joint_names)
     with atomic_write(path, "w", newline="\n") as handle:
         handle.write(header + "\n")
@@ -90,11 +94,29 @@ def write_csv(motion: RobotMotion, path, rate_hz: float | None = None) -> Path:
 # 120 Hz frame); a time base is uniform when every frame is within this fraction of a
 # frame of an evenly spaced grid (a dropped frame is a whole frame off).
 TIME_JITTER_FRAMES = 0.1
+# ... plus, in a time column written to the millisecond (every time a whole number of
+# ms), half a millisecond of rounding, which at 240, 400 or 480 Hz is 0.12-0.24 of a
+# frame; capped at this fraction of a frame so that a dropped frame (half a frame off
+# the fitted grid in a long file) is still refused at rates near 1000 Hz.
+TIME_ROUNDING_S = 0.5e-3
+TIME_ROUNDING_MAX_FRAMES = 0.25
+# a rate this close (relative) to a bound is the bound: 1 / 1.0 s fitted through 20
+# frames gives 0.9999999999999998 Hz
+RATE_BOUND_TOLERANCE = 1e-9
+
+
+def _time_tolerance_frames(times: np.ndarray, step: float) -> float:
+    """How far (in frames of ``step`` seconds) a row may lie off the fitted grid."""
+    ms = times * 1000.0
+    if np.all(np.abs(ms - np.round(ms)) < 1e-6 * np.maximum(1.0, np.abs(ms))):
+        return TIME_JITTER_FRAMES + min(TIME_ROUNDING_S / step, TIME_ROUNDING_MAX_FRAMES)
+    return TIME_JITTER_FRAMES
 
 
 def _uniform_rate(times: np.ndarray, path) -> float:
     """The rate (Hz) of an increasing, evenly spaced time column (a line fitted through
-    it; within 1e-6 of a whole number of Hz it is that number), else StylemotionError."""
+    it; when the grid of the nearest whole number of Hz fits the rows as well, that
+    number), else StylemotionError. The column may start at any time."""
     dt = np.diff(times)
     if np.any(dt <= 0):
         bad = int(np.flatnonzero(dt <= 0)[0])
@@ -102,8 +124,9 @@ def _uniform_rate(times: np.ndarray, path) -> float:
                                f"{times[bad]:g} s)", path=path, where=f"line {bad + 3}")
     k = np.arange(len(times), dtype=float)
     step, start = np.polyfit(k, times, 1)
+    tolerance = _time_tolerance_frames(times, step)
     off = np.abs(times - (start + step * k)) / step
-    if off.max() > TIME_JITTER_FRAMES:
+    if off.max() > tolerance:
         bad = int(np.argmax(off))
         raise StylemotionError(
             f"the frames are not evenly spaced in time: the row at {times[bad]:g} s is "
@@ -111,11 +134,24 @@ def _uniform_rate(times: np.ndarray, path) -> float:
             "or repeated frame?); resample the motion to a uniform rate", path=path,
             where=f"line {bad + 2}")
     rate = 1.0 / float(step)
-    if not MIN_RATE_HZ <= rate <= MAX_RATE_HZ:
+    whole = float(round(rate))
+    if whole > 0 and abs(rate - whole) < 1e-3 * rate:
+        # times rounded to the millisecond fit 239.9993 Hz; the 240 Hz grid fits them too
+        grid = k / whole
+        resid = times - grid
+        resid -= (resid.max() + resid.min()) / 2
+        if abs(rate - whole) < 1e-6 * rate or np.abs(resid).max() * whole <= tolerance:
+            rate = whole
+        else:
+            rate = round(rate, 6)
+    else:
+        rate = round(rate, 6)
+    lo, hi = MIN_RATE_HZ * (1 - RATE_BOUND_TOLERANCE), MAX_RATE_HZ * (1 + RATE_BOUND_TOLERANCE)
+    if not lo <= rate <= hi:
         raise StylemotionError(f"the time column gives {rate:.4g} frames per second, outside "
                                f"{MIN_RATE_HZ:g}-{MAX_RATE_HZ:g} Hz: is the time in seconds?",
                                path=path)
-    return float(round(rate)) if abs(rate - round(rate)) < 1e-6 * rate else round(rate, 6)
+    return float(min(max(rate, MIN_RATE_HZ), MAX_RATE_HZ))
 
 
 def read_csv(path) -> RobotMotion:
@@ -165,5 +201,42 @@ def read_csv(path) -> RobotMotion:
             f"{norm[off[0]]:.4g}; {len(off)} row(s)): write w, x, y, z of a rotation",
             path=path, where=f"line {off[0] + 2}")
     rate = _uniform_rate(table[:, 0], path)
+    _check_base_units(table[:, 1:4], rate, path)
+    # a file cut from a longer take starts later than 0 s: its first time is kept (the
+    # motion's own times run from 0; render's --time takes the file's)
+    offset = float(table[0, 0])
+    metadata = {"time_offset_s": offset} if offset != 0.0 else {}
     return RobotMotion(rate_hz=rate, base_pos=table[:, 1:4],
-                       base_quat=table[:, 4:8], joint_names=tuple(header[8:]), q=table[:, 8:])
+                       base_quat=table[:, 4:8], joint_names=tuple(header[8:]), q=table[:, 8:],
+                       metadata=metadata)
+
+
+# A humanoid's base (its pelvis) stands about 1 m above the floor and moves at a few
+# m/s at most (a sprint is 10 m/s); a base above MAX_BASE_HEIGHT_M, or faster than
+# MAX_BASE_SPEED_MS over a tenth of the motion (a glitch of a frame or two in a
+# retargeted capture reached 16 m/s), is in millimetres or centimetres (1053 "m" high,
+# 490 "m/s": played, the simulation blamed the motion's balance for a 21 km foot slip).
+MAX_BASE_HEIGHT_M = 10.0
+MAX_BASE_SPEED_MS = 20.0
+BASE_SPEED_PERCENTILE = 90.0
+
+
+def _check_base_units(base_pos: np.ndarray, rate_hz: float, path) -> None:
+    """StylemotionError when the base position cannot be in metres."""
+    height = np.abs(base_pos[:, 2])
+    speed = np.linalg.norm(np.diff(base_pos, axis=0), axis=1) * rate_hz
+    unit = ("the base position (base_x, base_y, base_z) looks like millimetres or "
+            "centimetres, not metres")
+    if height.max() > MAX_BASE_HEIGHT_M:
+        row = int(np.argmax(height))
+        raise StylemotionError(
+            f"{unit}: base_z is {base_pos[row, 2]:.4g} (a humanoid's base stands about 1 m "
+            f"high; more than {MAX_BASE_HEIGHT_M:g} m is not a robot on the floor); write "
+            "the base position in metres", path=path, where=f"line {row + 2}")
+    if len(speed) and np.percentile(speed, BASE_SPEED_PERCENTILE) > MAX_BASE_SPEED_MS:
+        row = int(np.argmax(speed))
+        raise StylemotionError(
+            f"{unit}: the base moves faster than {MAX_BASE_SPEED_MS:g} m/s over "
+            f"{100 - BASE_SPEED_PERCENTILE:g} % of the motion or more (up to {speed[row]:.4g} "
+            "m/s); write the base position in metres, at the rate the time column gives",
+            path=path, where=f"line {row + 3}")
