@@ -166,6 +166,86 @@ def sway(talos):
     return probes.sway(talos, duration_s=1.5, amplitude_m=0.03, period_s=1.0)
 
 
+def test_render_takes_the_files_times(tmp_path, talos, sway, capsys):
+    # --time 101 on a file listing 100 .. 101.5 s was refused as outside "0 .. 1.5",
+    # and --time 1 rendered the file's 101 s without a word
+    import imageio.v3 as iio
+
+    from stylemotion.cli import main
+
+    cut = _write_table(tmp_path / "cut.csv", 100.0 + np.arange(sway.n_frames) / sway.rate_hz,
+                       sway)
+    zero = write_csv(sway, tmp_path / "zero.csv")
+    args = ["--robot", "talos", "--size", "96x64"]
+    capsys.readouterr()
+    assert main(["render", str(cut), "--time", "100.75", "-o", str(tmp_path / "a.png"),
+                 *args]) == 0
+    assert "starts at 100.000 s" in capsys.readouterr().err
+    assert main(["render", str(zero), "--time", "0.75", "-o", str(tmp_path / "b.png"),
+                 *args]) == 0
+    assert main(["render", str(zero), "--time", "0", "-o", str(tmp_path / "c.png"),
+                 *args]) == 0
+    a, b, c = (iio.imread(tmp_path / f"{k}.png") for k in "abc")
+    assert np.array_equal(a, b) and not np.array_equal(b, c)
+    # the default still is the file's first frame
+    assert main(["render", str(cut), "-o", str(tmp_path / "d.png"), *args]) == 0
+    assert np.array_equal(iio.imread(tmp_path / "d.png"), c)
+    capsys.readouterr()
+    assert main(["render", str(cut), "--time", "0.75", "-o", str(tmp_path / "e.png"),
+                 *args]) == 2
+    assert "100.000 .. 101.500" in capsys.readouterr().err
+    assert not (tmp_path / "e.png").exists()
+    # a video between two of the file's times: 100.5 .. 101.0 at 10 fps is 6 frames
+    import imageio.v2 as imageio
+    assert main(["render", str(cut), "--video", str(tmp_path / "v.mp4"), "--start", "100.5",
+                 "--end", "101", "--fps", "10", *args]) == 0
+    with imageio.get_reader(tmp_path / "v.mp4") as reader:
+        assert reader.count_frames() == 6
+    assert main(["render", str(cut), "--video", str(tmp_path / "w.gif"), "--start", "0.5",
+                 *args]) == 2
+
+
+# -------------------------------------------- bug14: outputs checked before rendering
+
+
+def test_render_checks_the_still_before_it_writes_the_video(tmp_path, talos, sway, capsys):
+    # the video was rendered and written, then -o still.jpg was refused (exit 2)
+    from stylemotion.cli import main
+
+    csv = write_csv(sway, tmp_path / "m.csv")
+    video = tmp_path / "out.mp4"
+    common = ["render", str(csv), "--robot", "talos", "--size", "96x64", "--video", str(video)]
+    assert main([*common, "-o", str(tmp_path / "still.jpg")]) == 2
+    assert "give -o a .png name" in capsys.readouterr().err
+    assert main([*common, "-o", str(tmp_path / "still.png"), "--time", "9"]) == 2
+    assert "--time 9 is a time outside the motion" in capsys.readouterr().err
+    assert main([*common, "-o", str(video)]) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.csv"]
+
+
+# ---------------------------------------------------------------- bug11: WebM
+
+
+def test_a_webm_video_is_vp9_and_an_encoder_failure_is_a_clear_error(tmp_path, talos, sway,
+                                                                      monkeypatch):
+    # libx264 into WebM: a BrokenPipeError traceback, exit 1
+    import imageio.v2 as imageio
+
+    from stylemotion.sim import render
+
+    path = render.render_video(sway, talos, tmp_path / "clip.webm", fps=10, end_s=0.5,
+                               size=(96, 64))
+    with imageio.get_reader(path) as reader:
+        assert reader.count_frames() == 6
+        assert reader.get_data(0).shape == (64, 96, 3)
+        assert reader.get_meta_data()["codec"] == "vp9"
+    monkeypatch.setitem(render._VIDEO_CODECS, ".webm", "libx264")
+    with pytest.raises(StylemotionError, match="video encoder .*libx264.* failed.*nothing was"):
+        render.render_video(sway, talos, tmp_path / "bad.webm", fps=10, end_s=0.3,
+                            size=(96, 64))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["clip.webm"]
+
+
 # ------------------------------------------- bug05: planned ZMP of the shifted plan
 
 

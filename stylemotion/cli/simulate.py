@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 
 def register(subparsers) -> None:
@@ -61,12 +62,20 @@ def run(args) -> int:
                      torque_limits=not args.no_torque_limits, fall_height_fraction=fraction)
     result = report.to_dict(series=args.series)
     result["motion"] = str(args.motion)
+    # a file cut from a longer take: the report's times run from its first frame
+    offset = float(motion.metadata.get("time_offset_s", 0.0))
+    if offset:
+        result["time_offset_s"] = offset
+        print(f"stylemotion: note: {args.motion}: its time column starts at {offset:.3f} s; "
+              "the times below and in the report are from its first frame (add "
+              f"{offset:.3f} s for the file's)", file=sys.stderr)
     if args.report:
         with atomic_write(args.report, "w", encoding="utf-8") as handle:
             json.dump(result, handle, indent=2)
             handle.write("\n")
     if report.fell:
-        print(f"FELL at {report.fell_at_s:.3f} s: {report.fall_reason}")
+        at = f" (file time {report.fell_at_s + offset:.3f} s)" if offset else ""
+        print(f"FELL at {report.fell_at_s:.3f} s{at}: {report.fall_reason}")
     else:
         print(f"stayed up for {report.duration_s:.3f} s")
     print(f"min base height {report.min_base_height_m:.3f} m, max foot slip "

@@ -1,4 +1,4 @@
-"""Offscreen rendering of robot motions: stills (PNG) and videos (MP4 / GIF).
+"""Offscreen rendering of robot motions: stills (PNG) and videos (MP4, GIF, WebM, ...).
 
 Headless: MuJoCo picks its GL back-end from MUJOCO_GL when it is first imported.
 ``ensure_gl_backend()`` sets a default (EGL, or OSMesa where libEGL is missing) if
@@ -234,17 +234,14 @@ def render_still(motion: RobotMotion, robot, path, time_s: float = 0.0, *,
     return path
 
 
-def render_video(motion: RobotMotion, robot, path, *, fps: float = 30.0,
-                 start_s: float = 0.0, end_s: float | None = None,
-                 size: tuple[int, int] = (640, 480), camera: str = "track",
-                 fixed_base: bool = False, show_zmp: bool = False, show_support: bool = False,
-                 shadows: bool = False, progress=None) -> Path:
-    """Write an MP4 (H.264 through imageio-ffmpeg) or GIF of ``motion`` from
-    ``start_s`` to ``end_s`` (default: the end) at ``fps`` frames per second.
+# The encoder each container takes (the WebM muxer refuses H.264: libx264 into .webm
+# ended in a BrokenPipeError traceback). imageio-ffmpeg's bundled ffmpeg has libvpx-vp9.
+_VIDEO_CODECS = {".webm": "libvpx-vp9"}
 
-    ``progress(done, total)`` is called after each frame; returning False cancels."""
-    import imageio.v2 as imageio
 
+def check_video_options(path, fps: float, size: tuple[int, int]) -> Path:
+    """StylemotionError for a video name, --fps or size render_video would refuse:
+    checked before any rendering (the CLI renders a video, then a still)."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in VIDEO_SUFFIXES:
@@ -255,6 +252,44 @@ def render_video(motion: RobotMotion, robot, path, *, fps: float = 30.0,
     if not 0 < fps <= MAX_VIDEO_FPS:
         raise StylemotionError(f"frames per second must be between 0 and {MAX_VIDEO_FPS:g}, "
                                f"not {fps}")
+    width, height = size
+    if suffix != ".gif" and (width % 2 or height % 2):
+        raise StylemotionError(f"video sizes must be even for {suffix} (H.264 / VP9), not "
+                               f"{width}x{height}")
+    return path
+
+
+def _writer_kwargs(suffix: str, fps: float) -> dict:
+    if suffix == ".gif":
+        return {"duration": 1000.0 / fps, "loop": 0}
+    codec = _VIDEO_CODECS.get(suffix, "libx264")
+    kwargs = {"fps": fps, "codec": codec, "macro_block_size": 1, "ffmpeg_log_level": "error",
+              "pixelformat": "yuv420p"}
+    if codec == "libx264":
+        kwargs["quality"] = 7
+    else:
+        # constant quality (imageio's quality maps to -qscale, which VP9 ignores); the
+        # real-time preset keeps encoding faster than rendering in software GL
+        kwargs.update(quality=None, output_params=["-crf", "32", "-b:v", "0",
+                                                   "-deadline", "realtime", "-cpu-used", "8"])
+    return kwargs
+
+
+def render_video(motion: RobotMotion, robot, path, *, fps: float = 30.0,
+                 start_s: float = 0.0, end_s: float | None = None,
+                 size: tuple[int, int] = (640, 480), camera: str = "track",
+                 fixed_base: bool = False, show_zmp: bool = False, show_support: bool = False,
+                 shadows: bool = False, progress=None) -> Path:
+    """Write a video of ``motion`` from ``start_s`` to ``end_s`` (default: the end) at
+    ``fps`` frames per second: GIF, WebM (VP9) or MP4/MKV/AVI/MOV (H.264), encoded by
+    imageio-ffmpeg into a temporary file renamed over ``path`` when it is complete (an
+    encoder failure is a StylemotionError and leaves no file).
+
+    ``progress(done, total)`` is called after each frame; returning False cancels."""
+    import imageio.v2 as imageio
+
+    path = check_video_options(path, fps, size)
+    suffix = path.suffix.lower()
     end_s = motion.duration_s if end_s is None else float(end_s)
     if end_s < start_s:
         raise StylemotionError(f"the video ends ({end_s} s) before it starts ({start_s} s)")
@@ -264,23 +299,30 @@ def render_video(motion: RobotMotion, robot, path, *, fps: float = 30.0,
     model = scene(robot, fixed_base=fixed_base)
     zmp = _planned_zmp(motion, robot) if show_zmp else None
     width, height = size
-    if suffix != ".gif" and (width % 2 or height % 2):
-        raise StylemotionError(f"video sizes must be even for H.264, not {width}x{height}")
     tmp = path.with_name(f".{path.name}.part{suffix}")
-    kwargs = {"fps": fps}
-    if suffix == ".gif":
-        kwargs = {"duration": 1000.0 / fps, "loop": 0}
-    else:
-        kwargs.update(codec="libx264", quality=7, macro_block_size=1,
-                      ffmpeg_log_level="error", pixelformat="yuv420p")
+    kwargs = _writer_kwargs(suffix, fps)
     try:
-        with Renderer(model, width, height, camera=camera, shadows=shadows) as renderer, \
-                imageio.get_writer(tmp, **kwargs) as writer:
-            for done, image in enumerate(renderer.motion_frames(
-                    motion, times, zmp=zmp, support=show_support), start=1):
-                writer.append_data(image)
-                if progress is not None and progress(done, len(times)) is False:
-                    raise Cancelled("rendering cancelled")
+        with Renderer(model, width, height, camera=camera, shadows=shadows) as renderer:
+            try:
+                with imageio.get_writer(tmp, **kwargs) as writer:
+                    for done, image in enumerate(renderer.motion_frames(
+                            motion, times, zmp=zmp, support=show_support), start=1):
+                        writer.append_data(image)
+                        if progress is not None and progress(done, len(times)) is False:
+                            raise Cancelled("rendering cancelled")
+            except (StylemotionError, Cancelled, KeyboardInterrupt):
+                raise
+            except (OSError, RuntimeError, ValueError) as error:
+                # ffmpeg refused the stream (an encoder the container does not take, a
+                # full disk): its own words, not a traceback
+                text = str(error)
+                detail = " ".join(text.split("FFMPEG COMMAND")[0].split())
+                said = text.split("FFMPEG STDERR OUTPUT:")[1:]
+                if said and said[0].strip():
+                    detail += " (" + said[0].strip().splitlines()[-1].strip() + ")"
+                raise StylemotionError(
+                    f"the video encoder (ffmpeg, {kwargs.get('codec', 'gif')}) failed: "
+                    f"{detail[:300]}; nothing was written", path=path) from None
         os.replace(tmp, path)
     finally:
         if tmp.exists():
