@@ -205,6 +205,21 @@ def test_render_takes_the_files_times(tmp_path, talos, sway, capsys):
                  *args]) == 2
 
 
+def test_simulate_says_the_files_time_offset(tmp_path, sway, capsys):
+    import json
+
+    from stylemotion.cli import main
+
+    cut = _write_table(tmp_path / "cut.csv", 100.0 + np.arange(sway.n_frames) / sway.rate_hz,
+                       sway)
+    capsys.readouterr()
+    assert main(["simulate", str(cut), "--robot", "talos", "--report",
+                 str(tmp_path / "r.json")]) == 0
+    assert "starts at 100.000 s" in capsys.readouterr().err
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["time_offset_s"] == 100.0 and report["duration_s"] == pytest.approx(1.5)
+
+
 # -------------------------------------------- bug14: outputs checked before rendering
 
 
