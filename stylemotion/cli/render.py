@@ -74,9 +74,9 @@ def run(args) -> int:
     except StylemotionError as error:       # said with the file it is about
         raise StylemotionError(str(error), path=args.motion) from None
     if offset:
-        print(f"stylemotion: note: {args.motion}: its time column starts at {offset:.3f} s; "
-              f"--time, --start and --end are the file's times ({_span(motion.duration_s, offset)})",
-              file=sys.stderr)
+        print(f"stylemotion: note: {args.motion}: its time column starts at {offset:.3f} s: "
+              f"--time, --start and --end are the file's times ({offset:.3f} .. "
+              f"{offset + motion.duration_s:.3f} s)", file=sys.stderr)
     options = dict(size=size, camera=args.camera, fixed_base=args.fixed_base,
                    show_zmp=args.zmp, show_support=args.support)
     if args.video:

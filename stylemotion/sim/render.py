@@ -301,6 +301,7 @@ def render_video(motion: RobotMotion, robot, path, *, fps: float = 30.0,
     width, height = size
     tmp = path.with_name(f".{path.name}.part{suffix}")
     kwargs = _writer_kwargs(suffix, fps)
+    encoder = f"ffmpeg {kwargs['codec']}" if "codec" in kwargs else "Pillow GIF"
     try:
         with Renderer(model, width, height, camera=camera, shadows=shadows) as renderer:
             try:
@@ -321,7 +322,7 @@ def render_video(motion: RobotMotion, robot, path, *, fps: float = 30.0,
                 if said and said[0].strip():
                     detail += " (" + said[0].strip().splitlines()[-1].strip() + ")"
                 raise StylemotionError(
-                    f"the video encoder (ffmpeg, {kwargs.get('codec', 'gif')}) failed: "
+                    f"the video encoder ({encoder}) failed: "
                     f"{detail[:300]}; nothing was written", path=path) from None
         os.replace(tmp, path)
     finally:
