@@ -1333,10 +1333,16 @@ def _trim_and_extend(times: np.ndarray, fine: np.ndarray, fine_rate: float,
     keep = np.flatnonzero(strength > level)
     if len(keep) >= 2:
         times = times[keep[0]: keep[-1] + 1]
-    # A first/last interval far off its neighbour is a stray detection.
-    while len(times) >= 4 and abs(math.log((times[1] - times[0]) / (times[2] - times[1]))) > 0.15:
+    # A first/last interval far off its neighbour is a stray detection; so is one far
+    # off the median of the eight before it (the DP tracker's end can drift two
+    # beats away from the grid at once, onto hats or the tail)
+    def off(first, then, by=0.15):
+        return abs(math.log(first / then)) > by
+    while len(times) >= 4 and (off(times[1] - times[0], times[2] - times[1]) or (
+            len(times) >= 12 and off(times[1] - times[0], np.median(np.diff(times[1:10])), 0.08))):
         times = times[1:]
-    while len(times) >= 4 and abs(math.log((times[-1] - times[-2]) / (times[-2] - times[-3]))) > 0.15:
+    while len(times) >= 4 and (off(times[-1] - times[-2], times[-2] - times[-3]) or (
+            len(times) >= 12 and off(times[-1] - times[-2], np.median(np.diff(times[-10:-1])), 0.08))):
         times = times[:-1]
     out = list(times)
     def heard(guess, step):

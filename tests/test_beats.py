@@ -665,3 +665,23 @@ def test_channels_in_opposite_polarity_and_a_dc_offset_still_give_the_beat(audio
         assert det.tempo_bpm == pytest.approx(130.0, rel=0.02), path.name
         idx, near = det.nearest(truth[1:-1])
         assert np.abs(near - truth[1:-1]).max() <= 0.030, path.name
+
+
+def test_the_last_beats_stay_on_the_music(audio_dir):
+    # the DP tracker's end drifted two beats off the grid at once (onto hats, or the
+    # tail of a ramp): the last beats came 190-255 ms off and the tempo map ended in a
+    # change the music does not have (160 -> 213, 130 -> 168 BPM)
+    steady = B.from_tempo_map([(0.0, 160.0)], 30.0, 0.5).times_s
+    dt = 1e-4
+    ts = np.arange(0.0, 36.0, dt)
+    phase = np.cumsum(np.clip(100 + (ts - 2) / 30 * 30, 100, 130) / 60 * dt)
+    phase -= np.interp(0.5, ts, phase)
+    ramp = np.array([ts[np.searchsorted(phase, k)] for k in range(int(phase[-1]) + 1)])
+    for name, truth, hats, top in (("end_160", steady[steady < 29.8], 0.25, 160.0),
+                                   ("end_ramp", ramp, 0.0, 130.0)):
+        path = audio_dir / f"{name}.wav"
+        _kit_track(path, truth, hat_gain=hats)
+        det = B.from_audio(path)
+        errors = np.array([np.abs(truth - t).min() for t in det.times_s])
+        assert errors.max() <= 0.030, (name, det.times_s[np.argmax(errors)])
+        assert max(bpm for _, bpm in det.tempo_map()) <= top * 1.02, name
