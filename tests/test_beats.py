@@ -561,12 +561,12 @@ def test_cli_errors_exit_2(cli, tmp_path, capsys):
 
 # ------------------------------------------------ drum kits of another synthesiser
 
-def _kit_track(path, beats, *, hat_gain=0.25, bass_gain=0.0, sr=22050, seed=3):
+def _kit_track(path, beats, *, hat_gain=0.25, bass_gain=0.0, sr=22050, seed=3, dur=None):
     """A rock kit not from the project's synthesiser: kick on beats 1 and 3, snare (noise
     and a 190 Hz body) on 2 and 4, equal-level hi-hats on every eighth note, and with
     ``bass_gain`` a bass note on every beat and a sustained chord per bar."""
     rng = np.random.default_rng(seed)
-    dur = beats[-1] + 1.0
+    dur = beats[-1] + 1.0 if dur is None else dur       # (or the music stops at dur)
     y = np.zeros(int(dur * sr))
     t = np.arange(int(0.25 * sr)) / sr
     kick = np.sin(2 * np.pi * np.cumsum(50 + 100 * np.exp(-t * 30)) / sr) * np.exp(-t * 12)
@@ -677,10 +677,10 @@ def test_the_last_beats_stay_on_the_music(audio_dir):
     phase = np.cumsum(np.clip(100 + (ts - 2) / 30 * 30, 100, 130) / 60 * dt)
     phase -= np.interp(0.5, ts, phase)
     ramp = np.array([ts[np.searchsorted(phase, k)] for k in range(int(phase[-1]) + 1)])
-    for name, truth, hats, top in (("end_160", steady[steady < 29.8], 0.25, 160.0),
-                                   ("end_ramp", ramp, 0.0, 130.0)):
+    for name, truth, hats, top, dur in (("end_160", steady, 0.25, 160.0, 30.0),
+                                        ("end_ramp", ramp, 0.0, 130.0, 36.0)):
         path = audio_dir / f"{name}.wav"
-        _kit_track(path, truth, hat_gain=hats)
+        _kit_track(path, truth, hat_gain=hats, dur=dur)     # the music stops mid-bar
         det = B.from_audio(path)
         errors = np.array([np.abs(truth - t).min() for t in det.times_s])
         assert errors.max() <= 0.030, (name, det.times_s[np.argmax(errors)])
