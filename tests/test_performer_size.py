@@ -18,15 +18,17 @@ ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "resources" / "samples" / "folk_dance.bvh"
 
 
-def scaled_bvh(src: Path, dst: Path, k: float) -> Path:
-    """``src`` with every length (offsets, position channels) times ``k``."""
+def rewrite_bvh(src: Path, dst: Path, offset, channel) -> Path:
+    """``src`` with each OFFSET replaced by ``offset(xyz)`` and each frame value by
+    ``channel(name, value)`` (name: the channel's, e.g. "Xposition")."""
     out, channels, in_motion, header = [], [], False, 0
     for line in src.read_text().splitlines():
         words = line.split()
         if not in_motion:
             if words and words[0] == "OFFSET":
                 indent = line[:len(line) - len(line.lstrip())]
-                line = indent + "OFFSET " + " ".join(f"{k * float(x):.6f}" for x in words[1:4])
+                xyz = offset(np.array(words[1:4], float))
+                line = indent + "OFFSET " + " ".join(f"{x:.6f}" for x in xyz)
             elif words and words[0] == "CHANNELS":
                 channels += words[2:]
             elif words and words[0] == "MOTION":
@@ -37,15 +39,17 @@ def scaled_bvh(src: Path, dst: Path, k: float) -> Path:
             out.append(line)
             header += 1
             continue
-        if not words:
-            continue
-        values = np.array(words, float)
-        for i, name in enumerate(channels):
-            if name.endswith("position"):
-                values[i] *= k
-        out.append(" ".join(f"{v:.6f}" for v in values))
+        if words:
+            values = [channel(name, float(v)) for name, v in zip(channels, words)]
+            out.append(" ".join(f"{v:.6f}" for v in values))
     dst.write_text("\n".join(out) + "\n")
     return dst
+
+
+def scaled_bvh(src: Path, dst: Path, k: float) -> Path:
+    """``src`` with every length (offsets, position channels) times ``k``."""
+    return rewrite_bvh(src, dst, lambda xyz: k * xyz,
+                       lambda name, v: k * v if name.endswith("position") else v)
 
 
 def test_a_childs_copy_of_the_dance_keeps_its_steps(tmp_path):
@@ -100,32 +104,9 @@ def test_a_mixamo_rig_without_spine1_is_read_with_the_mixamo_preset(tmp_path):
 def mirrored_bvh(src: Path, dst: Path) -> Path:
     """``src`` reflected through its file's x = 0 plane, joint names kept (a left-handed
     exporter's file): x offsets and positions negated, rotations about y and z too."""
-    out, channels, in_motion, header = [], [], False, 0
-    for line in src.read_text().splitlines():
-        words = line.split()
-        if not in_motion:
-            if words and words[0] == "OFFSET":
-                indent = line[:len(line) - len(line.lstrip())]
-                line = indent + f"OFFSET {-float(words[1]):.6f} {words[2]} {words[3]}"
-            elif words and words[0] == "CHANNELS":
-                channels += words[2:]
-            elif words and words[0] == "MOTION":
-                in_motion = True
-            out.append(line)
-            continue
-        if header < 2:
-            out.append(line)
-            header += 1
-            continue
-        if not words:
-            continue
-        values = np.array(words, float)
-        for i, name in enumerate(channels):
-            if name in ("Xposition", "Yrotation", "Zrotation"):
-                values[i] = -values[i]
-        out.append(" ".join(f"{v:.6f}" for v in values))
-    dst.write_text("\n".join(out) + "\n")
-    return dst
+    return rewrite_bvh(src, dst, lambda xyz: xyz * np.array([-1.0, 1.0, 1.0]),
+                       lambda name, v: -v if name in ("Xposition", "Yrotation", "Zrotation")
+                       else v)
 
 
 def test_a_mirrored_file_is_read_back_as_the_performer_danced(tmp_path):
