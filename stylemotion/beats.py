@@ -1245,6 +1245,17 @@ def _repair_grid(times: np.ndarray, fine: np.ndarray, fine_rate: float) -> np.nd
     return _space_rests(filled, fine, fine_rate, level)
 
 
+def _heard(guess: float, step: float, fine: np.ndarray, fine_rate: float, strong: float,
+           strictly: bool = False) -> float | None:
+    """The onset of beat strength (``strong``, or above it ``strictly``) within 10 % of a
+    beat (``step``) of ``guess``, or None."""
+    t = _refine_to_onsets(np.array([guess - step, guess, guess + step]), fine, fine_rate)[1]
+    strength = _onset_strength_at(np.array([t]), fine, fine_rate)[0]
+    if abs(t - guess) > 0.1 * step or strength < strong or (strictly and strength == strong):
+        return None
+    return float(t)
+
+
 def _walk_into_gaps(times: np.ndarray, fine: np.ndarray, fine_rate: float,
                     strong: float) -> np.ndarray:
     """Beats put back in an interval longer than 1.5 times both neighbours' (the DP
@@ -1266,11 +1277,7 @@ def _walk_into_gaps(times: np.ndarray, fine: np.ndarray, fine_rate: float,
         added_left, added_right = [], []
 
         def heard(guess, step):
-            t = _refine_to_onsets(np.array([guess - step, guess, guess + step]), fine,
-                                  fine_rate)[1]
-            ok = abs(t - guess) <= 0.1 * step and \
-                _onset_strength_at(np.array([t]), fine, fine_rate)[0] >= strong
-            return float(t) if ok else None
+            return _heard(guess, step, fine, fine_rate, strong)
         edge = a
         while True:
             t = heard(edge + left, left)
@@ -1346,13 +1353,7 @@ def _trim_and_extend(times: np.ndarray, fine: np.ndarray, fine_rate: float,
         times = times[:-1]
     out = list(times)
     def heard(guess, step):
-        """The onset of beat strength within 10 % of a beat of ``guess``, or None."""
-        t = _refine_to_onsets(np.array([guess - step, guess, guess + step]), fine,
-                              fine_rate)[1]
-        if _onset_strength_at(np.array([t]), fine, fine_rate)[0] <= level \
-                or abs(t - guess) > 0.1 * step:
-            return None
-        return float(t)
+        return _heard(guess, step, fine, fine_rate, level, strictly=True)
 
     for direction in (1, -1):
         for _ in range(8):
