@@ -306,3 +306,22 @@ def test_music_shorter_than_the_dance_is_said(chor, tmp_path):
                                              abs=0.05)
     whole = music_tempo(full, chor.beats_s, chor.keyposes_s, chor.duration_s)
     assert not (whole.warning and "music ends" in whole.warning)
+
+
+def test_a_bpm_hint_settles_the_musics_metrical_level(tmp_path, capsys):
+    # a choreographer who counts the 176 BPM track in half time (88) says so; the
+    # tracker alone hears 176 (and the dance then takes a dance beat every two beats)
+    audio = tmp_path / "drums176.wav"
+    synth_clicks(audio, [(0.0, 176.0)], 20.0, kind="drums")
+    out, report = tmp_path / "hinted.csv", tmp_path / "hinted.json"
+    assert main(["generate", str(PROJECT), "--robot", "talos", "--audio", str(audio),
+                 "--bpm-hint", "88", "-o", str(out), "--report", str(report)]) == 0
+    data = json.loads(report.read_text())
+    assert data["music_bpm_hint"] == 88.0
+    assert [round(b) for _, b in data["music_tempo_map"]] == [88]
+    assert data["music_beats_per_dance_beat"] == 1.0
+    # without --audio the hint has nothing to settle: said, exit 2
+    assert main(["generate", str(PROJECT), "--tempo", "1.0", "--bpm-hint", "88",
+                 "-o", str(tmp_path / "x.csv")]) == 2
+    assert "--bpm-hint is for --audio" in capsys.readouterr().err
+    assert main(["live", str(PROJECT), "--bpm-hint", "88", "-o", str(tmp_path / "y.csv")]) == 2

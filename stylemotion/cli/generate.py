@@ -32,6 +32,9 @@ def register(subparsers) -> None:
     p.add_argument("--tempo", type=float, help="tempo ratio to the capture (1.2 = 20 %% faster)")
     p.add_argument("--audio", type=Path,
                    help="take the tempo (map) from this music file instead of --tempo")
+    p.add_argument("--bpm-hint", type=float, default=None,
+                   help="with --audio: the music's rough tempo in BPM (settles a tracker "
+                        "that hears a groove at half, double or 2/3 of its beat)")
     p.add_argument("--method", choices=("styles", "proportional"),
                    help="styles: the thesis' method (default); proportional: the baseline")
     p.add_argument("-o", "--output", type=Path, required=True,
@@ -73,6 +76,8 @@ def run(args) -> int:
     from stylemotion.export.csv_motion import check_rate
     from stylemotion.export.report import check_faults, write_report
 
+    if args.bpm_hint is not None and args.audio is None:
+        raise StylemotionError("--bpm-hint is for --audio (the music's rough tempo)")
     if args.audio is not None and args.tempo is not None:
         raise StylemotionError("give --tempo or --audio, not both: --audio takes the tempo "
                                "from the music")
@@ -101,7 +106,8 @@ def run(args) -> int:
 
         # the pipeline's cached stages: generate below reuses this choreography
         chor, _ = choreography_of(project)
-        music = music_tempo(args.audio, chor.beats_s, chor.keyposes_s, chor.duration_s)
+        music = music_tempo(args.audio, chor.beats_s, chor.keyposes_s, chor.duration_s,
+                            bpm_hint=args.bpm_hint)
         if music.warning:
             print(f"stylemotion: warning: {music.path}: {music.warning}", file=sys.stderr)
         tempo = music.keypose_tempo_map(chor.keyposes_s, chor.duration_s)

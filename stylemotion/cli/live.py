@@ -39,6 +39,8 @@ def register(subparsers) -> None:
                    help='"keypose:tempo,..." e.g. "0:0.85,9:1.0,14:1.2" (default: the '
                         "project's tempo map, else its tempo)")
     p.add_argument("--audio", type=Path, help="take the tempo from this music file")
+    p.add_argument("--bpm-hint", type=float, default=None,
+                   help="with --audio: the music's rough tempo in BPM")
     p.add_argument("--max-change", type=float, default=0.5,
                    help="largest tempo change between segments (default 0.5 = ±50 %%)")
     p.add_argument("--window", action="store_true",
@@ -84,13 +86,14 @@ def parse_schedule(text: str) -> list[tuple[int, float]]:
     return entries
 
 
-def audio_feed(path, chor):
+def audio_feed(path, chor, bpm_hint=None):
     """The music's tempo for the dance (stylemotion.temporal.music.MusicTempo, shared
     with ``generate --audio``): its ``feed`` of timed tempo updates, its report and
     the dance's start in the music."""
     from stylemotion.temporal.music import music_tempo
 
-    music = music_tempo(path, chor.beats_s, chor.keyposes_s, chor.duration_s)
+    music = music_tempo(path, chor.beats_s, chor.keyposes_s, chor.duration_s,
+                        bpm_hint=bpm_hint)
     if music.warning:
         print(f"stylemotion: warning: {music.path}: {music.warning}", file=sys.stderr)
     return music
@@ -107,6 +110,8 @@ def run(args) -> int:
 
     from stylemotion.export.atomic import check_outputs, check_writable
 
+    if args.bpm_hint is not None and args.audio is None:
+        raise StylemotionError("--bpm-hint is for --audio (the music's rough tempo)")
     outputs = {"-o": args.output, "--report": args.report}
     check_outputs(outputs, inputs=[args.input, args.audio])
     check_writable(outputs)
@@ -119,7 +124,7 @@ def run(args) -> int:
     if args.audio is not None:
         if args.schedule is not None:
             raise StylemotionError("give --schedule or --audio, not both")
-        music = audio_feed(args.audio, gen.chor)
+        music = audio_feed(args.audio, gen.chor, args.bpm_hint)
         feed, extra = music.feed, music.report()
         motion = LiveSession(gen, feed, initial_tempo=feed[0][1]).run()
     else:

@@ -72,6 +72,7 @@ class MusicTempo:
     music_beats_s: tuple = ()
     grid_s: tuple = ()
     plan: "BeatPlan | None" = None              # align()'s
+    bpm_hint: float | None = None               # the rough tempo the tracker was given
 
     def _ratio(self, bpm: float) -> float:
         return float(bpm) / self.music_beats_per_dance_beat / self.capture_bpm
@@ -182,24 +183,27 @@ class MusicTempo:
                 "music_tempo_map": [[round(t, 4), round(b, 4)] for t, b in self.bpm_map],
                 "music_beats_per_dance_beat": self.music_beats_per_dance_beat,
                 "music_start_s": round(self.start_s, 4),
+                **({"music_bpm_hint": self.bpm_hint} if self.bpm_hint is not None else {}),
                 **({"music_warning": self.warning} if self.warning else {})}
 
 
-def music_tempo(path, beats_s, keyposes_s=None, duration_s: float | None = None
-                ) -> MusicTempo:
+def music_tempo(path, beats_s, keyposes_s=None, duration_s: float | None = None,
+                bpm_hint: float | None = None) -> MusicTempo:
     """Beats tracked in the music file ``path`` against the capture's beat grid
     ``beats_s`` (seconds); with the dance's keyposes and duration, aligned to them
-    (MusicTempo.align); see the module doc."""
+    (MusicTempo.align); see the module doc. ``bpm_hint``: the music's rough tempo,
+    for music whose metrical level the tracker doubts (beats.from_audio)."""
     from stylemotion import beats as beats_mod
 
     bpm = capture_bpm(beats_s)          # checked before the (slower) beat tracking
-    music = beats_mod.from_audio(path)
+    music = beats_mod.from_audio(path, bpm_hint=bpm_hint)
     out = MusicTempo(path=str(path), capture_bpm=bpm,
                      bpm_map=[(float(t), float(b)) for t, b in music.tempo_map()],
                      music_beats_per_dance_beat=beats_per_dance_beat(music.tempo_bpm, bpm),
                      warning=music.metadata.get("warning"),
                      music_beats_s=tuple(float(t) for t in music.times_s),
-                     grid_s=tuple(float(t) for t in np.asarray(beats_s, float)))
+                     grid_s=tuple(float(t) for t in np.asarray(beats_s, float)),
+                     bpm_hint=bpm_hint)
     out.start_s = dance_start(music.times_s, beats_s, out.ratio_at(0.0))
     if keyposes_s is not None and duration_s is not None:
         out.align(keyposes_s, duration_s)
