@@ -13,6 +13,7 @@ from PySide6.QtWidgets import (QAbstractItemView, QCheckBox, QComboBox, QDoubleS
 
 from app import commands
 from app.models import FaultModel, KeyposeModel, TempoMapModel
+from stylemotion.beats import MAX_BPM
 from stylemotion.project import Beats
 
 # The ring-toss skill parameters (THESIS-NOTES §F) used when stylemotion.spatial is not
@@ -79,6 +80,7 @@ class TempoPanel(QWidget):
     """Tempo ratio (or the music's BPM), the beat grid, audio beats, the tempo map."""
 
     load_audio_requested = Signal()
+    retrack_requested = Signal()
     segment_requested = Signal()
 
     def __init__(self, document, tempo_model: TempoMapModel, parent=None):
@@ -110,6 +112,21 @@ class TempoPanel(QWidget):
         load = QPushButton("Load audio…")
         load.setToolTip("place the beat grid on the beats of a music file")
         load.clicked.connect(self.load_audio_requested)
+        # the tracker may hear a groove at another metrical level than the dance is
+        # counted in (half or double time, 3:2 on off-beat bass): the choreographer's
+        # count settles it (beats.from_audio's bpm_hint), kept in the project
+        self.music_hint = QDoubleSpinBox()
+        self.music_hint.setRange(0.0, MAX_BPM)
+        self.music_hint.setDecimals(1)
+        self.music_hint.setSpecialValueText("none (the tracker decides)")
+        self.music_hint.setSuffix(" BPM")
+        self.music_hint.setKeyboardTracking(False)
+        self.music_hint.setToolTip("the music's rough tempo as you count it; the beats are "
+                                   "found again near it")
+        self.retrack = QPushButton("Find beats again")
+        self.retrack.setToolTip("track the project's music again with the tempo hint")
+        self.retrack.clicked.connect(self.retrack_requested)
+        self.music_hint.valueChanged.connect(self._hint_edited)
         form = QFormLayout()
         form.addRow("Tempo ratio", self.ratio)
         form.addRow("Music BPM", self.bpm)
@@ -119,6 +136,10 @@ class TempoPanel(QWidget):
         audio_row.addWidget(self.audio_label, 1)
         audio_row.addWidget(load)
         form.addRow("Audio", audio_row)
+        hint_row = QHBoxLayout()
+        hint_row.addWidget(self.music_hint, 1)
+        hint_row.addWidget(self.retrack)
+        form.addRow("Music tempo hint", hint_row)
         self.view = _table(tempo_model)
         add = QPushButton("Tempo change at cursor")
         add.setToolTip("from the keypose at or before the cursor on, play at the ratio above")
@@ -170,8 +191,27 @@ class TempoPanel(QWidget):
         self.audio_label.setText(
             p.beats.audio.name if p.beats.audio is not None else
             (f"{len(p.beats.times_s)} beats listed" if p.beats.times_s else "no audio"))
+        self.music_hint.blockSignals(True)
+        self.music_hint.setValue(p.beats.bpm_hint or 0.0)
+        self.music_hint.blockSignals(False)
+        self.retrack.setEnabled(p.beats.audio is not None)
         for w in (self.ratio, self.bpm, self.grid_bpm, self.grid_offset):
             w.blockSignals(False)
+
+    def bpm_hint(self) -> float | None:
+        """The music tempo hint typed, None for none."""
+        return self.music_hint.value() or None
+
+    def _hint_edited(self, _value):
+        """With music loaded its beats are found again near the hint; without, the hint
+        is kept in the project for the music loaded next."""
+        if self.document.project.beats.audio is not None:
+            self.retrack_requested.emit()
+            return
+        beats = copy.deepcopy(self.document.project.beats)
+        beats.bpm_hint = self.bpm_hint()
+        if not self.document.try_push(commands.SetBeats(beats, "music tempo hint")):
+            self.refresh("beats")
 
     def _ratio_edited(self, value):
         self.document.try_push(commands.SetTempo(value))

@@ -206,6 +206,8 @@ class MainWindow(QMainWindow):
         self.zmp_runner.finished.connect(self._zmp_ready)
         self.audio_runner.finished.connect(self._audio_beats)
         self.audio_runner.failed.connect(self.show_error)
+        # a failed tracking leaves the hint field showing what the project holds
+        self.audio_runner.failed.connect(lambda _m: self.tempo_panel.refresh("beats"))
         self.music_runner.finished.connect(self._music_loaded)
         self.stretch_runner.finished.connect(self._music_stretched)
         self.stretch_runner.failed.connect(
@@ -229,6 +231,7 @@ class MainWindow(QMainWindow):
         self.keypose_panel.lock_requested.connect(self.toggle_lock)
         self.keypose_panel.view.clicked.connect(self._keypose_row_clicked)
         self.tempo_panel.load_audio_requested.connect(self.load_audio)
+        self.tempo_panel.retrack_requested.connect(self.retrack_audio)
         self.tempo_panel.segment_requested.connect(self.add_tempo_change)
         self.style_panel.add_file_requested.connect(self._add_style_file)
         self.style_panel.imitate_requested.connect(self.imitate_style)
@@ -1012,26 +1015,37 @@ class MainWindow(QMainWindow):
             self.show_error(str(error))
 
     def load_audio(self, path=None):
+        """The beats of a music file (with the tempo hint typed) become the grid."""
         if path is None:
             path, _ = QFileDialog.getOpenFileName(
                 self, "Music for the beat grid", "", "Audio (*.wav *.flac *.ogg *.mp3);;All files (*)")
             if not path:
                 return
         path = Path(path).resolve()
+        hint = self.tempo_panel.bpm_hint()
 
         def run(progress, cancel):
             from stylemotion.beats import from_audio
-            return path, from_audio(path)
+            return path, hint, from_audio(path, bpm_hint=hint)
         self.status_label.setText(f"finding the beats of {path.name}…")
         self.audio_runner.request(run)
 
+    def retrack_audio(self):
+        """The project's music tracked again with the tempo hint now typed."""
+        if self.project.beats.audio is None:
+            self.show_error("the project has no music: load one first")
+            return
+        self.load_audio(self.project.beats.audio)
+
     def _audio_beats(self, result):
-        path, beats = result
+        path, hint, beats = result
         new = commands.Beats(tempo_bpm=None, offset_s=self.project.beats.offset_s,
-                             times_s=[float(t) for t in beats.times_s], audio=path)
+                             times_s=[float(t) for t in beats.times_s], audio=path,
+                             bpm_hint=hint)
         if self.document.try_push(commands.SetBeats(new, f"beats from {path.name}")):
-            self.status_label.setText(f"{len(beats.times_s)} beats from {path.name} "
-                                      f"({beats.tempo_bpm:.1f} BPM)")
+            self.status_label.setText(
+                f"{len(beats.times_s)} beats from {path.name} ({beats.tempo_bpm:.1f} BPM"
+                + (f", counted near {hint:g}" if hint else "") + ")")
 
     def _add_style_file(self):
         path, _ = QFileDialog.getOpenFileName(self, "Style file", "", "All files (*)")

@@ -87,7 +87,7 @@ def beats_argument(project, capture_duration_s: float):
     if b.tempo_bpm is not None:
         return beats_mod.from_tempo(b.tempo_bpm, b.offset_s, capture_duration_s)
     if b.audio is not None:
-        return beats_mod.from_audio(b.audio)
+        return beats_mod.from_audio(b.audio, bpm_hint=b.bpm_hint)
     return None
 
 
@@ -255,7 +255,7 @@ def _stage(check, start: float, end: float, message: str):
 def _beats_key(project):
     b = project.beats
     return (b.tempo_bpm, b.offset_s, tuple(b.times_s) if b.times_s is not None else None,
-            str(b.audio) if b.audio else None)
+            str(b.audio) if b.audio else None, b.bpm_hint)
 
 
 _default = Pipeline()

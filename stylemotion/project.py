@@ -65,6 +65,9 @@ class Beats:
     offset_s: float = 0.0
     times_s: list[float] | None = None
     audio: Path | None = None
+    # the music's rough tempo, as the choreographer counts it: settles the metrical
+    # level the beat tracker hears the audio at (a 176 BPM track counted in 88)
+    bpm_hint: float | None = None
 
     @property
     def kind(self) -> str:
@@ -151,6 +154,8 @@ class Project:
             beats["times_s"] = list(self.beats.times_s)
         if self.beats.audio is not None:
             beats["audio"] = rel(self.beats.audio)
+        if self.beats.bpm_hint is not None:
+            beats["bpm_hint"] = self.beats.bpm_hint
         return {
             "format_version": FORMAT_VERSION,
             "name": self.name,
@@ -550,7 +555,11 @@ class _Reader:
             offset_s=self.number(beats.get("offset_s", 0.0), "beats.offset_s",
                                  "a number of seconds"),
             times_s=times,
-            audio=self.file_path(beats.get("audio"), "beats.audio", optional=True))
+            audio=self.file_path(beats.get("audio"), "beats.audio", optional=True),
+            bpm_hint=self.number(beats.get("bpm_hint"), "beats.bpm_hint",
+                                 "the music's rough tempo in beats per minute",
+                                 positive=True, optional=True, minimum=MIN_BPM,
+                                 maximum=MAX_BPM))
 
     def tempo_map(self, items, n_keyposes) -> list[TempoSegment]:
         segments = []

@@ -703,6 +703,41 @@ def test_an_old_projects_music_beats_never_land_on_the_project_opened_after_it(w
     assert window.open_project(home) and window.wait_generated(300)
 
 
+def test_the_music_tempo_hint_finds_the_beats_again_at_the_count_typed(window, workdir):
+    # a choreographer who counts a 176 BPM track in 88 had no way to say so in the app:
+    # the tracker alone hears 176, and the hint typed finds the beats again near 88
+    from PySide6.QtCore import QCoreApplication
+    from stylemotion.beats import synth_clicks
+    song = workdir / "drums176.wav"
+    synth_clicks(song, [(0.0, 176.0)], 20.0, kind="drums")
+    panel, before = window.tempo_panel, window.project.beats
+
+    def tracked():
+        assert window.audio_runner.wait(120)
+        for _ in range(50):
+            QCoreApplication.processEvents()
+        beats = window.project.beats
+        return beats, 60.0 / np.median(np.diff(beats.times_s))
+
+    window.load_audio(song)
+    beats, bpm = tracked()
+    assert beats.audio == song.resolve() and beats.bpm_hint is None
+    assert abs(bpm - 176.0) < 1.0, bpm
+    panel.music_hint.setValue(88.0)           # typed and entered: tracked again
+    beats, bpm = tracked()
+    assert beats.bpm_hint == 88.0 and abs(bpm - 88.0) < 0.5, bpm
+    assert "counted near 88" in window.status_label.text()
+    window.document.undo_stack.undo()         # one undoable edit: back to 176
+    assert window.project.beats.bpm_hint is None and panel.music_hint.value() == 0.0
+    window.document.undo_stack.undo()
+    assert window.project.beats == before and before.audio is None
+    # without music the hint is kept for the music loaded next
+    panel.music_hint.setValue(100.0)
+    assert window.project.beats.bpm_hint == 100.0 and not window.audio_runner.busy
+    window.document.undo_stack.undo()
+    assert window.project.beats == before
+
+
 def test_the_first_beat_field_shows_and_keeps_a_first_beat_before_the_capture(window):
     # the field's 0-60 s range showed -0.25 s as 0, and the next grid edit wrote 0 back
     import copy

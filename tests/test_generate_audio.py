@@ -325,3 +325,19 @@ def test_a_bpm_hint_settles_the_musics_metrical_level(tmp_path, capsys):
                  "-o", str(tmp_path / "x.csv")]) == 2
     assert "--bpm-hint is for --audio" in capsys.readouterr().err
     assert main(["live", str(PROJECT), "--bpm-hint", "88", "-o", str(tmp_path / "y.csv")]) == 2
+
+
+def test_a_projects_music_is_tracked_at_the_projects_tempo_hint(tmp_path):
+    # the project file keeps the choreographer's count of its music (beats.bpm_hint,
+    # set in the app's tempo panel); the pipeline's beat grid from that music uses it
+    from stylemotion.project import Beats, load_project
+    from stylemotion import pipeline
+    audio = tmp_path / "drums176.wav"
+    synth_clicks(audio, [(0.0, 176.0)], 20.0, kind="drums")
+    project = load_project(PROJECT)
+    project.beats = Beats(audio=audio)
+    heard = pipeline.beats_argument(project, 21.0)
+    project.beats.bpm_hint = 88.0
+    counted = pipeline.beats_argument(project, 21.0)
+    assert abs(heard.tempo_bpm - 176.0) < 1.0, heard.tempo_bpm
+    assert abs(counted.tempo_bpm - 88.0) < 0.5, counted.tempo_bpm
