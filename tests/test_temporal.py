@@ -400,6 +400,35 @@ def test_g1_keeps_its_zmp_inside_the_support_polygon(g1_choreography, tempo, tmp
     assert not res.report["faults"], res.report["faults"][:3]
 
 
+# The bundled sample project (projects/folk_dance.smproj, four cycles) between the
+# tempos above: at 0.5-0.8 G1's export was refused. A slow tempo's quasi-static waist
+# stands over the stance foot, and G1's ankle roll (+-0.21 rad band) then cannot keep
+# a sole level under a leg tilted that far out: a stance foot 5 mm off its plan
+# (too close to its hip; the loop shrank the STEP that landed last ten times, with no
+# effect, where raising the waist meets it) and lift-offs 2-3 mm off their path in the
+# air (G1's [temporal] swing_reach_tol_m now allows 1 cm there).
+@pytest.mark.parametrize("tempo", [0.5, 0.75])
+def test_g1_dances_the_bundled_sample_at_slow_tempos(tempo, tmp_path):
+    from pathlib import Path
+    from stylemotion import pipeline
+    project = Path(__file__).resolve().parents[1] / "projects" / "folk_dance.smproj"
+    gen = pipeline.generate(pipeline.project_from_input(project, robot="g1"), tempo=tempo,
+                            robot="g1")
+    assert not [f for f in gen.report["faults"] if not f["fixed"]], gen.report["faults"][:3]
+    robot = gen.robot
+    back = read_csv(write_csv(gen.motion, tmp_path / "g1.csv"))
+    assert AngleLimit().ratio(back, robot).max() <= 0.8 + 1e-6
+    assert SpeedLimit().ratio(back, robot).max() <= 0.65 + 1e-6
+    contact = gen.motion.metadata["contact"]
+    zmp = balance.zmp_from_motion(back, robot)
+    margins = balance.zmp_margins(zmp, balance.support_track(back, robot, contact=contact))
+    assert margins[contact.any(axis=1)].min() >= -0.01
+    assert CollisionLimit().min_distance(back, robot) > 0.0
+    out = np.array(gen.report["keyposes_output_s"])
+    src = np.array(gen.report["keyposes_source_s"])
+    assert np.abs(out - src / tempo).max() <= 1.0 / back.rate_hz + 1e-9
+
+
 # ----------------------------------------------------------------- guards
 
 

@@ -47,6 +47,14 @@ from stylemotion.temporal.timeline import LowerTimeline, TimeWarp
 log = logging.getLogger(__name__)
 FAULT_RATIO = 0.985      # inside the loop a speed above this x bound is a fault
 REACH_TOL_M = 0.002      # a foot the leg IK misses by more than this is a fault
+# A foot in the air may miss by [temporal] swing_reach_tol_m of robot.toml (default
+# REACH_TOL_M): what a swing foot must do is clear the floor and the other leg (each
+# checked on the exported motion by its own limit) and land where planned (in contact:
+# REACH_TOL_M). G1's lift-offs at slow tempos (its ankle roll at the +-0.21 rad band,
+# the leg tilted out under a quasi-static waist) missed by 2-3 mm, and the loop shrank
+# their strides to 0.43 for nothing before refusing the export; G1 allows 1 cm. TALOS
+# keeps the default: its wider ankle band keeps its soles level, and any change of
+# what the loop refines moves the Bandai floor routine's figures chaotically.
 # A swing foot that cannot be placed level may tilt, less the nearer it is to the floor
 SWING_TILT_CLEARANCE_M = 0.01
 SWING_TILT_WEIGHT = 0.05
@@ -753,12 +761,22 @@ class _Inspection:
                     or self.collision_frames.any())
 
 
-def _inspect(plan: _Plan, base_pos, base_rot, q, resid) -> _Inspection:
+def _swing_tol(robot) -> float:
+    return float(robot.config.get("temporal", {}).get("swing_reach_tol_m", REACH_TOL_M))
+
+
+def _missed(resid, contact, robot) -> np.ndarray:
+    """(F, 2) the feet that miss their planned pose: by REACH_TOL_M on the floor, by
+    the robot's swing tolerance (_swing_tol) in the air."""
+    return resid > np.where(contact, REACH_TOL_M, _swing_tol(robot))
+
+
+def _inspect(plan: _Plan, base_pos, base_rot, q, resid, contact) -> _Inspection:
     ratio = _speed_ratio(q, plan.rate, plan.vbound)
     R, p, _ = plan.kin.joint_poses_cl(base_pos, base_rot, q, joints=plan.caps.joints)
     d = plan.caps.distances_cl(R, p)
     speed = ratio[:, plan.leg_cols].max(axis=1) > FAULT_RATIO
-    reach = resid.max(axis=1) > REACH_TOL_M
+    reach = _missed(resid, contact, plan.robot).any(axis=1)
     coll = d.min(axis=1) < defaults.LEG_CLEARANCE_M
     return _Inspection(ratio, resid, d, speed, reach, coll)
 
@@ -839,10 +857,19 @@ def _refine(plan: _Plan, ins: _Inspection, feet, iteration: int) -> bool:
         # STEP that landed last before it set that stance width; it gives way
         # (a miss of a few millimetres with a leg stretched is the waist a little too
         # high there: lower_waist below bends the knees instead of narrowing the stance)
+        # A foot the leg cannot bring close enough (too_far < 0: the knee folded, or
+        # G1's ankle roll at its band tilting a stance foot whose hip the quasi-static
+        # balance of a slow tempo put far to its side) is not the stance's width: the
+        # waist rises there (lower_waist below). Shrinking the STEP that landed last
+        # did not move that foot (the sample at 0.5 on G1: ten shrinks, the 5 mm miss
+        # left).
         last = {}
         stretched = ((ins.resid.max(axis=1) <= STANCE_LOWER_MAX_MISS_M)
                      & (plan.ik.too_far.max(axis=1) > 0))
-        for f in np.flatnonzero(reach & ~stretched):
+        missed = ins.resid > REACH_TOL_M
+        too_close = ((missed & (plan.ik.too_far < 0)).any(axis=1)
+                     & ~(missed & (plan.ik.too_far > 0)).any(axis=1))
+        for f in np.flatnonzero(reach & ~stretched & ~too_close):
             t = f / rate
             done = [j for j in spans if plan.steps[j].tf <= t + 1e-9]
             if done:
@@ -955,7 +982,7 @@ def scale(choreography, robot, tempo, method: str = "styles", progress=None,
         else:
             waist = plan.initial_waist(feet)
         base_pos, base_rot, q, resid = plan.solve(feet, waist)
-        ins = _inspect(plan, base_pos, base_rot, q, resid)
+        ins = _inspect(plan, base_pos, base_rot, q, resid, feet.contact)
         if log.isEnabledFor(logging.DEBUG):
             log.debug("pass %d (ZMP filter %s): speed faults in %d frames, feet missed in %d, "
                       "legs colliding in %d; leg speed ratio %.3f, worst miss %.4f m",
@@ -1177,7 +1204,8 @@ def _balanced_pass(plan, zmp_delta, mask=None) -> _Candidate:
     feet = plan.feet()
     waist, history, _ = _balanced_waist(plan, feet, zmp_delta)
     base_pos, base_rot, q, resid = plan.solve(feet, waist)
-    return _Candidate(feet, base_pos, base_rot, q, _inspect(plan, base_pos, base_rot, q, resid),
+    return _Candidate(feet, base_pos, base_rot, q,
+                      _inspect(plan, base_pos, base_rot, q, resid, feet.contact),
                       history, mask, plan.mods, getattr(plan, "reach_lowering_m", 0.0),
                       steps=_step_state(plan))
 
@@ -1350,7 +1378,7 @@ def _collision_retry(plan, result: _Candidate) -> list[_Candidate]:
         q[idx], resid[idx] = qi, ri
         out.append(result._replace(
             feet=feet, q=q, mods=plan.mods, steps=_step_state(plan),
-            ins=_inspect(plan, result.base_pos, result.base_rot, q, resid)))
+            ins=_inspect(plan, result.base_pos, result.base_rot, q, resid, feet.contact)))
         return out
     finally:
         plan.mods = saved[0]
@@ -1448,7 +1476,8 @@ def _kink_retry(plan, result: _Candidate) -> list[_Candidate]:
                      "by": round(float(np.abs(q[:, k] - result.q[:, k]).max()), 4),
                      "frames": [int(on[0]), int(on[-1])]})
     return [result._replace(q=q, mods=mods, ins=_inspect(plan, result.base_pos,
-                                                           result.base_rot, q, resid))]
+                                                           result.base_rot, q, resid,
+                                                           result.feet.contact))]
 
 
 def _exported_margins(plan, feet, base_pos, base_rot, q, rows: slice = slice(None)
@@ -1626,12 +1655,15 @@ def _report(chor, robot, motion, feet, warp, tempo, method, mods, iterations, st
     if resid is not None:
         # every run of frames where a foot misses its planned pose, per foot, as the
         # other limits report theirs (not only the worst frame of the whole motion)
+        missed = _missed(resid, feet.contact, robot)
         for s, side in enumerate(("left", "right")):
-            for a, b in balance._runs(resid[:, s] > REACH_TOL_M):
+            for a, b in balance._runs(missed[:, s]):
                 worst = float(resid[a:b, s].max())
+                down = bool(feet.contact[a:b, s].any())
                 faults.append(Fault(
                     kind="reach", start_frame=int(a), end_frame=int(b - 1),
-                    subject=f"{side} foot", value=worst, bound=REACH_TOL_M, fixed=False,
+                    subject=f"{side} foot", value=worst,
+                    bound=REACH_TOL_M if down else _swing_tol(robot), fixed=False,
                     note=f"the {side} foot misses its planned pose by up to "
                          f"{100 * worst:.1f} cm (beyond the leg's reach inside its band)"))
     motion.faults = sorted(faults, key=lambda x: (x.start_frame, x.kind, x.subject))
