@@ -400,14 +400,14 @@ def test_g1_keeps_its_zmp_inside_the_support_polygon(g1_choreography, tempo, tmp
     assert not res.report["faults"], res.report["faults"][:3]
 
 
-# The bundled sample project (projects/folk_dance.smproj, four cycles) between the
-# tempos above: at 0.5-0.8 G1's export was refused. A slow tempo's quasi-static waist
+# The bundled sample project (projects/folk_dance.smproj, four cycles) below the
+# tempos above: at 0.5-0.6 G1's export was refused. A slow tempo's quasi-static waist
 # stands over the stance foot, and G1's ankle roll (+-0.21 rad band) then cannot keep
-# a sole level under a leg tilted that far out: a stance foot 5 mm off its plan
-# (too close to its hip; the loop shrank the STEP that landed last ten times, with no
-# effect, where raising the waist meets it) and lift-offs 2-3 mm off their path in the
-# air (G1's [temporal] swing_reach_tol_m now allows 1 cm there).
-@pytest.mark.parametrize("tempo", [0.5, 0.75])
+# a sole level under a leg tilted that far out: a stance foot 5 mm off its plan, too
+# close to its hip (the loop shrank the STEP that landed last ten times, with no
+# effect, where raising the waist meets it). At 0.7-0.8 a lift-off still misses by
+# 3 mm (a sole sliding at up to 0.1 m/s): refused, rightly.
+@pytest.mark.parametrize("tempo", [0.5, 0.6])
 def test_g1_dances_the_bundled_sample_at_slow_tempos(tempo, tmp_path):
     from pathlib import Path
     from stylemotion import pipeline

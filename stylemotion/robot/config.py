@@ -101,8 +101,7 @@ _OPTIONAL = {
     "temporal": {"upper_accel_limit": "min0", "effort_fraction": "min0",
                  "max_pelvis_tilt_rad": "positive", "step_height_m": "min0",
                  "zmp_plan_margin_m": "min0", "zmp_inner_point": "bool",
-                 "ease_for_reach": "bool", "stride_for_reach": "bool",
-                 "swing_reach_tol_m": "min0"},
+                 "ease_for_reach": "bool", "stride_for_reach": "bool"},
 }
 # ([sim] is checked where the physics scene reads it, stylemotion.sim.scene._servo_settings.)
 _JOINT_BOUNDS = {"angle_band": "fraction", "speed_fraction": "fraction", "lower": "any",

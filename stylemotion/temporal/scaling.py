@@ -47,14 +47,7 @@ from stylemotion.temporal.timeline import LowerTimeline, TimeWarp
 log = logging.getLogger(__name__)
 FAULT_RATIO = 0.985      # inside the loop a speed above this x bound is a fault
 REACH_TOL_M = 0.002      # a foot the leg IK misses by more than this is a fault
-# A foot in the air may miss by [temporal] swing_reach_tol_m of robot.toml (default
-# REACH_TOL_M): what a swing foot must do is clear the floor and the other leg (each
-# checked on the exported motion by its own limit) and land where planned (in contact:
-# REACH_TOL_M). G1's lift-offs at slow tempos (its ankle roll at the +-0.21 rad band,
-# the leg tilted out under a quasi-static waist) missed by 2-3 mm, and the loop shrank
-# their strides to 0.43 for nothing before refusing the export; G1 allows 1 cm. TALOS
-# keeps the default: its wider ankle band keeps its soles level, and any change of
-# what the loop refines moves the Bandai floor routine's figures chaotically.
+ZMP_TOUCH_M = 0.005      # a sole whose lowest corner is this close to the floor touches it
 # A swing foot that cannot be placed level may tilt, less the nearer it is to the floor
 SWING_TILT_CLEARANCE_M = 0.01
 SWING_TILT_WEIGHT = 0.05
@@ -761,22 +754,12 @@ class _Inspection:
                     or self.collision_frames.any())
 
 
-def _swing_tol(robot) -> float:
-    return float(robot.config.get("temporal", {}).get("swing_reach_tol_m", REACH_TOL_M))
-
-
-def _missed(resid, contact, robot) -> np.ndarray:
-    """(F, 2) the feet that miss their planned pose: by REACH_TOL_M on the floor, by
-    the robot's swing tolerance (_swing_tol) in the air."""
-    return resid > np.where(contact, REACH_TOL_M, _swing_tol(robot))
-
-
-def _inspect(plan: _Plan, base_pos, base_rot, q, resid, contact) -> _Inspection:
+def _inspect(plan: _Plan, base_pos, base_rot, q, resid) -> _Inspection:
     ratio = _speed_ratio(q, plan.rate, plan.vbound)
     R, p, _ = plan.kin.joint_poses_cl(base_pos, base_rot, q, joints=plan.caps.joints)
     d = plan.caps.distances_cl(R, p)
     speed = ratio[:, plan.leg_cols].max(axis=1) > FAULT_RATIO
-    reach = _missed(resid, contact, plan.robot).any(axis=1)
+    reach = resid.max(axis=1) > REACH_TOL_M
     coll = d.min(axis=1) < defaults.LEG_CLEARANCE_M
     return _Inspection(ratio, resid, d, speed, reach, coll)
 
@@ -982,7 +965,7 @@ def scale(choreography, robot, tempo, method: str = "styles", progress=None,
         else:
             waist = plan.initial_waist(feet)
         base_pos, base_rot, q, resid = plan.solve(feet, waist)
-        ins = _inspect(plan, base_pos, base_rot, q, resid, feet.contact)
+        ins = _inspect(plan, base_pos, base_rot, q, resid)
         if log.isEnabledFor(logging.DEBUG):
             log.debug("pass %d (ZMP filter %s): speed faults in %d frames, feet missed in %d, "
                       "legs colliding in %d; leg speed ratio %.3f, worst miss %.4f m",
@@ -1204,8 +1187,7 @@ def _balanced_pass(plan, zmp_delta, mask=None) -> _Candidate:
     feet = plan.feet()
     waist, history, _ = _balanced_waist(plan, feet, zmp_delta)
     base_pos, base_rot, q, resid = plan.solve(feet, waist)
-    return _Candidate(feet, base_pos, base_rot, q,
-                      _inspect(plan, base_pos, base_rot, q, resid, feet.contact),
+    return _Candidate(feet, base_pos, base_rot, q, _inspect(plan, base_pos, base_rot, q, resid),
                       history, mask, plan.mods, getattr(plan, "reach_lowering_m", 0.0),
                       steps=_step_state(plan))
 
@@ -1378,7 +1360,7 @@ def _collision_retry(plan, result: _Candidate) -> list[_Candidate]:
         q[idx], resid[idx] = qi, ri
         out.append(result._replace(
             feet=feet, q=q, mods=plan.mods, steps=_step_state(plan),
-            ins=_inspect(plan, result.base_pos, result.base_rot, q, resid, feet.contact)))
+            ins=_inspect(plan, result.base_pos, result.base_rot, q, resid)))
         return out
     finally:
         plan.mods = saved[0]
@@ -1476,8 +1458,7 @@ def _kink_retry(plan, result: _Candidate) -> list[_Candidate]:
                      "by": round(float(np.abs(q[:, k] - result.q[:, k]).max()), 4),
                      "frames": [int(on[0]), int(on[-1])]})
     return [result._replace(q=q, mods=mods, ins=_inspect(plan, result.base_pos,
-                                                           result.base_rot, q, resid,
-                                                           result.feet.contact))]
+                                                           result.base_rot, q, resid))]
 
 
 def _exported_margins(plan, feet, base_pos, base_rot, q, rows: slice = slice(None)
@@ -1631,7 +1612,22 @@ def _report(chor, robot, motion, feet, warp, tempo, method, mods, iterations, st
     # that misses its plan moves its polygon), as any check of the CSV sees it
     margins = support_margins(np.where(finite[:, None], zmp, 0.0), soles, robot,
                               hull_inside=True)
-    margins[~(finite & supported)] = np.nan
+    margins[~finite] = np.nan
+    # No foot planned down, yet the floor carries the robot (a finite ZMP; in a true
+    # flight the robot falls freely and has none): the ZMP is checked against the
+    # soles the exported motion has on the floor (lowest corner within ZMP_TOUCH_M),
+    # and with none there it is a fault. Such frames were once left out of the check:
+    # a march's lift-offs fitted early planned both feet up for 0.2 s while the ZMP sat
+    # 14 cm off the one sole on the floor, and the export passed.
+    flight = finite & ~supported
+    lifted = np.zeros(len(margins), bool)
+    if flight.any():
+        touching = soles.lowest <= ZMP_TOUCH_M
+        on_floor = support_margins(np.where(finite[:, None], zmp, 0.0),
+                                   soles._replace(contact=touching), robot, hull_inside=True)
+        margins[flight] = on_floor[flight]
+        lifted = flight & ~touching.any(axis=1)
+        margins[lifted] = np.nan
     zlimit = balance.ZmpLimit()
     faults = (AngleLimit().find_faults(motion, robot) + SpeedLimit().find_faults(motion, robot)
               + zlimit.find_faults(motion, robot, margins=margins)
@@ -1643,6 +1639,11 @@ def _report(chor, robot, motion, feet, warp, tempo, method, mods, iterations, st
                             note="no ZMP with a foot on the floor: the floor carries under "
                                  f"{balance.FLIGHT_FORCE_FRACTION:.0%} of the weight (the "
                                  "waist falls faster than gravity)"))
+    for a, b in balance._runs(lifted):
+        faults.append(Fault(kind="zmp", start_frame=int(a), end_frame=int(b - 1),
+                            subject="no support", value=0.0, bound=0.0, fixed=False,
+                            note="no foot on the floor while the floor carries the robot "
+                                 "(a flight the motion does not make)"))
     checked = margins[np.isfinite(margins)]
     climit = CollisionLimit()
     R, p, _ = kin.joint_poses_cl(motion.base_pos, quat_to_matrix(motion.base_quat), motion.q,
@@ -1655,15 +1656,12 @@ def _report(chor, robot, motion, feet, warp, tempo, method, mods, iterations, st
     if resid is not None:
         # every run of frames where a foot misses its planned pose, per foot, as the
         # other limits report theirs (not only the worst frame of the whole motion)
-        missed = _missed(resid, feet.contact, robot)
         for s, side in enumerate(("left", "right")):
-            for a, b in balance._runs(missed[:, s]):
+            for a, b in balance._runs(resid[:, s] > REACH_TOL_M):
                 worst = float(resid[a:b, s].max())
-                down = bool(feet.contact[a:b, s].any())
                 faults.append(Fault(
                     kind="reach", start_frame=int(a), end_frame=int(b - 1),
-                    subject=f"{side} foot", value=worst,
-                    bound=REACH_TOL_M if down else _swing_tol(robot), fixed=False,
+                    subject=f"{side} foot", value=worst, bound=REACH_TOL_M, fixed=False,
                     note=f"the {side} foot misses its planned pose by up to "
                          f"{100 * worst:.1f} cm (beyond the leg's reach inside its band)"))
     motion.faults = sorted(faults, key=lambda x: (x.start_frame, x.kind, x.subject))
