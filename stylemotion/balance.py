@@ -231,11 +231,24 @@ class ZmpLimit:
         bad = margins < -self.tolerance_m
         faults = []
         for start, end in _runs(bad):
-            worst = float(margins[start:end].min())
+            seg = margins[start:end]
+            if np.isinf(seg).all():
+                # (a run with no polygon, or no ZMP, has no distance: said in words, not
+                # as "inf cm", and with a value a JSON report can hold)
+                faults.append(Fault(kind="zmp", start_frame=start, end_frame=end - 1,
+                                    subject="no support", value=0.0,
+                                    bound=self.tolerance_m, fixed=False,
+                                    note="no foot on the floor under the ZMP, or no ZMP "
+                                         "(the floor carries nothing) with a foot planned "
+                                         "on it"))
+                continue
+            worst = float(seg[np.isfinite(seg)].min())
             faults.append(Fault(kind="zmp", start_frame=start, end_frame=end - 1,
                                 subject="support polygon", value=-worst,
                                 bound=self.tolerance_m, fixed=False,
-                                note=f"ZMP {-worst * 100:.1f} cm outside the support polygon"))
+                                note=f"ZMP {-worst * 100:.1f} cm outside the support polygon"
+                                     + (", and frames with no foot under it"
+                                        if np.isinf(seg).any() else "")))
         return faults
 
 

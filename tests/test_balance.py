@@ -1,5 +1,6 @@
 """Balance building blocks: support polygons, desired ZMP, Algorithm 3.1, the ZMP filter."""
 import numpy as np
+import pytest
 
 from stylemotion import balance
 
@@ -184,3 +185,17 @@ def test_whole_body_zmp_matches_an_inverse_dynamics_oracle_and_flags_flight():
                                                1.5 - 0.5 * 9.81 * t ** 2]),
                        quat, robot.joint_names, np.tile(robot.default_q, (len(t), 1)))
     assert np.all(np.isnan(balance.zmp_from_motion(fall, robot)[2:-2]))
+
+
+def test_a_run_without_a_support_polygon_is_said_in_words_not_as_inf_cm():
+    # live's report once read "ZMP inf cm outside the support polygon" (value inf,
+    # which strict JSON cannot hold) for frames with no foot on the floor
+    import json
+    from stylemotion.balance import ZmpLimit
+    margins = np.array([0.1, -np.inf, -np.inf, 0.1, -0.05, -np.inf, 0.1])
+    faults = ZmpLimit().find_faults(None, None, margins=margins)
+    assert [(f.start_frame, f.end_frame, f.subject) for f in faults] == [
+        (1, 2, "no support"), (4, 5, "support polygon")]
+    assert faults[0].value == 0.0 and "inf" not in faults[0].note
+    assert faults[1].value == pytest.approx(0.05) and "no foot under it" in faults[1].note
+    json.dumps([f.value for f in faults], allow_nan=False)
