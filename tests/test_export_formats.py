@@ -12,6 +12,7 @@ import re
 
 import numpy as np
 import pytest
+from pathlib import Path
 import yaml
 from scipy.spatial.transform import Rotation
 
@@ -435,3 +436,25 @@ def test_format_table_has_one_row_per_format():
     assert len(table) == 2 + len(FORMATS)
     for line, name in zip(table[2:], FORMATS):
         assert line.startswith(f"| `{name}` |") and line.count("|") == 6
+
+
+def test_a_motion_exported_at_a_controller_rate_keeps_its_balance(tmp_path):
+    # generate --rate 500 (a robot's control rate) interpolated linearly: the velocity
+    # piecewise constant, the accelerations impulses at every 120 Hz frame, and the
+    # ZMP of the exported file up to 26 cm outside the soles (TALOS's sample at 1.0)
+    from stylemotion import balance, pipeline
+    from stylemotion.robot.limits import AngleLimit, SpeedLimit
+    project = Path(__file__).resolve().parents[1] / "projects" / "folk_dance.smproj"
+    gen = pipeline.generate(pipeline.project_from_input(project, robot="talos"), tempo=1.0,
+                            robot="talos")
+    back = read_csv(write_csv(gen.motion, tmp_path / "fast.csv", rate_hz=500.0))
+    assert back.rate_hz == pytest.approx(500.0)
+    robot = gen.robot
+    assert AngleLimit().ratio(back, robot).max() <= 0.8 + 1e-6
+    assert SpeedLimit().ratio(back, robot).max() <= 0.65 + 1e-6
+    planned = gen.motion.metadata["contact"]
+    contact = planned[np.minimum(np.round(back.times * gen.motion.rate_hz).astype(int),
+                                 len(planned) - 1)]
+    zmp = balance.zmp_from_motion(back, robot)
+    margins = balance.zmp_margins(zmp, balance.support_track(back, robot, contact=contact))
+    assert margins[contact.any(axis=1)].min() >= -0.01

@@ -11,6 +11,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from scipy.interpolate import CubicSpline
 
 from stylemotion.errors import StylemotionError
 from stylemotion.export.atomic import atomic_write
@@ -42,8 +43,8 @@ def check_rate(rate_hz, what: str = "the export rate") -> float | None:
 
 
 def resample(motion: RobotMotion, rate_hz: float) -> RobotMotion:
-    """The motion on another uniform time base (linear in joints and position,
-    normalised-linear in the quaternion, which is exact enough at >= 30 Hz)."""
+    """The motion on another uniform time base (a cubic spline through the frames in
+    joints, position and the quaternion's components, then normalised)."""
     if abs(rate_hz - motion.rate_hz) < 1e-9:
         return motion
     check_rate(rate_hz)
@@ -57,7 +58,15 @@ def resample(motion: RobotMotion, rate_hz: float) -> RobotMotion:
     t = np.arange(n_out) / rate_hz
 
     def interp(values):
-        return np.stack([np.interp(t, t_src, values[:, k]) for k in range(values.shape[1])], 1)
+        if len(t_src) < 4:
+            return np.stack([np.interp(t, t_src, values[:, k])
+                             for k in range(values.shape[1])], 1)
+        # A cubic spline through the frames (scipy's, not-a-knot): its acceleration is
+        # continuous. Linear interpolation made the velocity piecewise constant, so a
+        # 500 or 1000 Hz file's accelerations were impulses at every source frame and
+        # the ZMP of the exported motion left the soles (TALOS's sample at 1000 Hz:
+        # 30 cm out in 12 % of the frames).
+        return CubicSpline(t_src, values, axis=0)(np.clip(t, t_src[0], t_src[-1]))
 
     quat = motion.base_quat.copy()
     # Keep consecutive quaternions in one hemisphere before interpolating.
