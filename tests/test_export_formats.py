@@ -9,10 +9,10 @@ from __future__ import annotations
 import os
 import pickle
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
-from pathlib import Path
 import yaml
 from scipy.spatial.transform import Rotation
 
