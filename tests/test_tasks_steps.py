@@ -169,3 +169,29 @@ def test_bandai_rebuilt_swings_and_unsupported(bandai):
         for u in lower.unsupported:
             assert s.end_s <= u.start_s + 1e-9 or s.start_s >= u.end_s - 1e-9
     assert spans
+
+
+def test_a_plie_that_never_stands_still_gives_squats_that_meet(samples):
+    # a slow deep plie, 4 s bends, the waist never resting at the top: each SQUAT's
+    # fitted edges reached past the top into the next one (0.29 s of overlap), the
+    # later took over mid-rise and the planned waist jumped 2 mm in a frame (a ZMP
+    # 19 cm out; the plie was cut to 38 % of its depth and still refused)
+    from stylemotion.tasks.squats import squat_depth_profile
+    cap = samples[(100, 1)].capture
+    rate = cap.rate_hz
+    n = int(14 * rate)
+    t = np.arange(n) / rate
+    pos = np.repeat(cap.positions[:1], n, axis=0)
+    dip = 0.15 * (1 - np.cos(2 * np.pi * np.clip(t - 1.0, 0, 12) / 4.0))
+    for j, name in enumerate(cap.joint_names):
+        if not name.endswith(("ankle", "toe", "heel", "foot")):
+            pos[:, j, 2] -= dip
+    middle = SQ.detect_squats(Capture(pos, rate))
+    squats = middle.squats
+    assert len(squats) == 3
+    for a, b in zip(squats, squats[1:]):
+        assert a.end_s == pytest.approx(b.start_s, abs=1e-9)
+        assert a.end_depth_m == pytest.approx(b.start_depth_m, abs=1e-9)
+        # the two profiles give the same depth where they meet
+        assert squat_depth_profile(a, np.array([a.end_s]))[0] == pytest.approx(
+            squat_depth_profile(b, np.array([b.start_s]))[0], abs=1e-4)

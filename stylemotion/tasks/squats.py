@@ -121,7 +121,26 @@ def detect_squats(capture, params: SquatParams | None = None, standing_m: float 
         end = float(np.clip(-end_neg, t_peak, t_all[hi]))
         squats.append(Squat(time_s=t_peak, start_s=start, end_s=end,
                             depth_m=float(dmax), start_depth_m=base_a, end_depth_m=base_b))
+    _meet_at_the_top(squats, peaks, depth, t_all, p)
     return MiddleBody(standing_height_m=stand, squats=squats, depth=depth)
+
+
+def _meet_at_the_top(squats, peaks, depth, t_all, p: SquatParams) -> None:
+    """SQUATs one after another whose fitted edges overlap (a plie that never stands
+    still between its bends: each min-jerk fit reaches past the shallowest point) meet
+    there instead, at the depth the waist has there (in place). Overlapping, the later
+    one took over mid-rise and the waist height jumped (2 mm in a frame, a ZMP 19 cm
+    out)."""
+    for i in range(len(squats) - 1):
+        a, b = squats[i], squats[i + 1]
+        if a.end_s <= b.start_s:
+            continue
+        k0, k1 = int(peaks[i]), int(peaks[i + 1])
+        m = k0 + int(np.argmin(depth[k0:k1 + 1]))
+        level = max(p.edge_eps_m, p.edge_fraction * min(a.depth_m, b.depth_m))
+        d = max(float(depth[m]), 0.0) if depth[m] > level else 0.0
+        a.end_s = b.start_s = float(t_all[m])
+        a.end_depth_m = b.start_depth_m = d
 
 
 def _parabolic(t, y, k) -> float:

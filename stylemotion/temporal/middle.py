@@ -35,11 +35,27 @@ class SquatPlan:
     def label(self) -> str:
         return self.squat.label
 
-    def as_squat(self) -> Squat:
-        ratio = self.depth_m / max(self.squat.depth_m, 1e-9)
+    @property
+    def ratio(self) -> float:
+        return self.depth_m / max(self.squat.depth_m, 1e-9)
+
+    def as_squat(self, plans=()) -> Squat:
+        """The SQUAT at its planned depth. An edge it shares with another live SQUAT
+        of ``plans`` (one's end, the next one's start) takes the shallower of the two
+        ratios, so the waist height is continuous there: each scaled by its own, a
+        plie's SQUATs met 2 mm apart (a 30 m/s^2 step), and the free-fall refinement
+        cut them to 38 % without ever closing the gap."""
+        start_ratio = end_ratio = self.ratio
+        for q in plans:
+            if q is self or q.removed:
+                continue
+            if abs(q.end_s - self.start_s) < 1e-6:
+                start_ratio = min(start_ratio, q.ratio)
+            if abs(q.start_s - self.end_s) < 1e-6:
+                end_ratio = min(end_ratio, q.ratio)
         return Squat(time_s=self.time_s, start_s=self.start_s, end_s=self.end_s,
-                     depth_m=self.depth_m, start_depth_m=self.squat.start_depth_m * ratio,
-                     end_depth_m=self.squat.end_depth_m * ratio)
+                     depth_m=self.depth_m, start_depth_m=self.squat.start_depth_m * start_ratio,
+                     end_depth_m=self.squat.end_depth_m * end_ratio)
 
 
 def plan_squats(squats, warp) -> list[SquatPlan]:
@@ -67,7 +83,7 @@ def _ramps(plans: list[SquatPlan]) -> list[tuple[float, float, float, float]]:
     live = sorted((p for p in plans if not p.removed), key=lambda p: p.start_s)
     out = []
     for k, p in enumerate(live):
-        sq = p.as_squat()
+        sq = p.as_squat(live)
         others = live[:k] + live[k + 1:]
         if sq.start_depth_m > 1e-9 and not any(q.start_s < sq.start_s <= q.end_s + 1e-9
                                                for q in others):
@@ -93,7 +109,7 @@ def depth(plans: list[SquatPlan], times: np.ndarray) -> np.ndarray:
         if p.removed:
             continue
         inside = (t >= p.start_s) & (t <= p.end_s)
-        out[inside] = squat_depth_profile(p.as_squat(), t[inside])
+        out[inside] = squat_depth_profile(p.as_squat(plans), t[inside])
     for t0, d0, t1, d1 in _ramps(plans):
         inside = (t > t0) & (t < t1)
         out[inside] = d0 + (d1 - d0) * _min_jerk((t[inside] - t0) / (t1 - t0))
