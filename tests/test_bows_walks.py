@@ -635,6 +635,35 @@ def test_a_walks_planned_flights_are_checked_against_the_soles_on_the_floor():
     assert any(not f["fixed"] and f["kind"] == "zmp" for f in gen.report["faults"])
 
 
+def test_a_foot_that_misses_its_plan_is_a_fault_where_its_sole_slides():
+    # A foot the legs miss by a few millimetres is a fault where the exported sole,
+    # touching the floor, slides faster than 0.05 m/s (the retargeting issue's stance
+    # slip) while the plan has it standing or up; one that stands off its plan without
+    # sliding is listed as held (G1 refused a hip sway whose feet never leave the floor
+    # for that). Checked against the soles of the exported motion, recomputed here.
+    from stylemotion.temporal import scaling
+    path = need_shared(BANDAI / "dataset-1_walk_sad_001.bvh")
+    gen = pipeline.generate(pipeline.project_from_input(path, robot="g1"), tempo=1.0,
+                            robot="g1")
+    motion, robot = gen.motion, gen.robot
+    reach = [f for f in gen.report["faults"] if f["kind"] == "reach"]
+    assert any(f["fixed"] for f in reach) and any(not f["fixed"] for f in reach)
+    track = balance.support_track(motion, robot)
+    corners = track.corners                      # (F, 2, 4, 3) exported sole corners
+    speed = np.linalg.norm(np.diff(corners[..., :2], axis=0), axis=-1).max(axis=-1)
+    speed = np.maximum(np.r_[speed, speed[-1:]], np.r_[speed[:1], speed]) * motion.rate_hz
+    touching = corners[..., 2].min(axis=-1) <= scaling.ZMP_TOUCH_M
+    planned = np.asarray(motion.metadata["contact"], bool)
+    w = int(round(scaling.SLIDE_LEAD_S * motion.rate_hz))
+    for f in reach:
+        s = 0 if f["subject"].startswith("left") else 1
+        rows = slice(max(f["start_frame"] - w, 0), f["end_frame"] + 1 + w)
+        # frames the plan has standing (a swing skimming the floor moves as planned)
+        fast = np.where(touching[rows, s] & planned[rows, s], speed[rows, s], 0.0).max()
+        if f["fixed"]:
+            assert fast <= scaling.STANCE_SLIP_MPS + 1e-9, (f, fast)
+
+
 def test_a_cancel_is_heard_in_the_retries_after_the_loop(monkeypatch):
     # the retries run after the loop's last check (the floor retries: seconds on a long
     # dance): a newer edit in the app cancels them, pass by pass, as it cancels the

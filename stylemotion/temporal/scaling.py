@@ -48,6 +48,8 @@ log = logging.getLogger(__name__)
 FAULT_RATIO = 0.985      # inside the loop a speed above this x bound is a fault
 REACH_TOL_M = 0.002      # a foot the leg IK misses by more than this is a fault
 ZMP_TOUCH_M = 0.005      # a sole whose lowest corner is this close to the floor touches it
+STANCE_SLIP_MPS = 0.05   # a sole on the floor moving faster than this slides (issue 3)
+SLIDE_LEAD_S = 0.05      # a miss's slide is looked for this long before and after it
 # A swing foot that cannot be placed level may tilt, less the nearer it is to the floor
 SWING_TILT_CLEARANCE_M = 0.01
 SWING_TILT_WEIGHT = 0.05
@@ -1145,7 +1147,9 @@ def _fault_figures(report) -> dict:
     worst = max([float(f["value"]) for f in outside] + [0.0])
     return {"zmp": (frames(no_zmp), worst, frames(outside)),
             "legs": float(report["min_leg_distance_m"]),
-            "reach": max([float(f["value"]) for f in faults if f["kind"] == "reach"] + [0.0]),
+            # (every miss, held or not: what the loop's candidates are compared on)
+            "reach": max([float(f["value"]) for f in report["faults"]
+                          if f["kind"] == "reach"] + [0.0]),
             "floor": float(report.get("lowest_sole_point_m", 0.0)),
             "bounds": sum(f["kind"] in ("angle", "speed") for f in faults)}
 
@@ -1595,6 +1599,28 @@ def _exported_soles(kin, robot, motion, contact) -> _Soles:
                                    for side in ("left", "right")]))
 
 
+def _sliding(kin, robot, motion, feet, lowest) -> np.ndarray:
+    """(F, 2) how fast each exported sole slides (m/s): its fastest corner's horizontal
+    speed into or out of a frame where it touches the floor (``lowest`` (F, 2), lowest
+    corner within ZMP_TOUCH_M) while the plan has it standing or already up in the air;
+    0 elsewhere. (Where the plan's own swing still skims the floor, at a lift-off or a
+    landing, the sole moves as planned: not a miss of the legs.)"""
+    from stylemotion.faults import foot_poses
+    out = np.zeros((motion.n_frames, 2))
+    local = robot.sole_corners_local
+    for s, (side, (Rf, pf)) in enumerate(foot_poses(kin, robot, motion).items()):
+        corners = pf[:, None, :2] + np.einsum("fij,cj->fci", Rf, local)[..., :2]
+        v = np.linalg.norm(np.diff(corners, axis=0), axis=2).max(axis=1) * motion.rate_hz
+        speed = np.zeros(motion.n_frames)
+        speed[1:] = v
+        speed[:-1] = np.maximum(speed[:-1], v)
+        down = feet.contact[:, s]
+        stance_z = float(np.median(feet.pos[side][down, 2])) if down.any() else 0.0
+        up = ~down & (feet.pos[side][:, 2] - stance_z >= ZMP_TOUCH_M)
+        out[:, s] = np.where((lowest[:, s] <= ZMP_TOUCH_M) & (down | up), speed, 0.0)
+    return out
+
+
 def _report(chor, robot, motion, feet, warp, tempo, method, mods, iterations, started,
             resid=None) -> dict:
     zmp = balance.zmp_from_motion(motion, robot)
@@ -1655,15 +1681,29 @@ def _report(chor, robot, motion, feet, warp, tempo, method, mods, iterations, st
     min_dist = float(robot.capsule_distance(qfull, *caps.pairs[k]))
     if resid is not None:
         # every run of frames where a foot misses its planned pose, per foot, as the
-        # other limits report theirs (not only the worst frame of the whole motion)
+        # other limits report theirs (not only the worst frame of the whole motion).
+        # What a miss costs is judged on the exported soles: one that slides on the
+        # floor faster than STANCE_SLIP_MPS (_sliding) is a fault; one that stands a
+        # few millimetres off its plan, or misses in the air, is listed as held (the
+        # ZMP and floor checks above use the
+        # soles where the motion puts them). G1 refused a hip sway whose feet never
+        # leave the floor for a stance foot standing 5 mm off its plan, still.
+        slide = _sliding(kin, robot, motion, feet, soles.lowest)
         for s, side in enumerate(("left", "right")):
             for a, b in balance._runs(resid[:, s] > REACH_TOL_M):
                 worst = float(resid[a:b, s].max())
+                # (a sole the legs drag starts sliding before the miss reaches
+                # REACH_TOL_M: G1's lift-offs at 0.8, 0.1 m/s two frames before)
+                w = int(round(SLIDE_LEAD_S * motion.rate_hz))
+                fast = float(slide[max(a - w, 0):b + w, s].max())
+                held = fast <= STANCE_SLIP_MPS
                 faults.append(Fault(
                     kind="reach", start_frame=int(a), end_frame=int(b - 1),
-                    subject=f"{side} foot", value=worst, bound=REACH_TOL_M, fixed=False,
+                    subject=f"{side} foot", value=worst, bound=REACH_TOL_M, fixed=held,
                     note=f"the {side} foot misses its planned pose by up to "
-                         f"{100 * worst:.1f} cm (beyond the leg's reach inside its band)"))
+                         f"{100 * worst:.1f} cm (beyond the leg's reach inside its band)"
+                         + (", without sliding on the floor" if held else
+                            f", sliding on the floor at {fast:.2f} m/s")))
     motion.faults = sorted(faults, key=lambda x: (x.start_frame, x.kind, x.subject))
     return {
         "tempo": tempo if np.isscalar(tempo) else [list(map(float, e)) for e in tempo],
