@@ -308,7 +308,10 @@ def test_bandai_report_lists_what_had_to_give(bandai):
     assert any(m["what"] == "held STAND" for m in mods)          # the jumps
     assert all({"task", "phase", "what", "by"} <= set(m) for m in mods)
     for f in rep["faults"]:
-        assert f["fixed"] is False and f["note"]
+        # (the one kind listed as fixed: a foot off its plan that does not slide)
+        assert f["note"] and (f["fixed"] is False or (
+            f["kind"] == "reach" and f["note"].endswith("without sliding on the floor")))
+    assert any(not f["fixed"] for f in rep["faults"])
     d = CollisionLimit().min_distance(back, robot)
     assert (d < 0) == any(f["kind"] == "collision" for f in rep["faults"])
     assert np.isclose(d, rep["min_leg_distance_m"], atol=2e-3)
