@@ -1685,9 +1685,7 @@ def _report(chor, robot, motion, feet, warp, tempo, method, mods, iterations, st
         # What a miss costs is judged on the exported soles: one that slides on the
         # floor faster than STANCE_SLIP_MPS (_sliding) is a fault; one that stands a
         # few millimetres off its plan, or misses in the air, is listed as held (the
-        # ZMP and floor checks above use the
-        # soles where the motion puts them). G1 refused a hip sway whose feet never
-        # leave the floor for a stance foot standing 5 mm off its plan, still.
+        # ZMP and floor checks above use the soles where the motion puts them).
         slide = _sliding(kin, robot, motion, feet, soles.lowest)
         for s, side in enumerate(("left", "right")):
             for a, b in balance._runs(resid[:, s] > REACH_TOL_M):
