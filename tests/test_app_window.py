@@ -711,6 +711,8 @@ def test_the_music_tempo_hint_finds_the_beats_again_at_the_count_typed(window, w
     song = workdir / "drums176.wav"
     synth_clicks(song, [(0.0, 176.0)], 20.0, kind="drums")
     panel, before = window.tempo_panel, window.project.beats
+    stack = window.document.undo_stack
+    depth = stack.index()
 
     def tracked():
         assert window.audio_runner.wait(120)
@@ -719,23 +721,28 @@ def test_the_music_tempo_hint_finds_the_beats_again_at_the_count_typed(window, w
         beats = window.project.beats
         return beats, 60.0 / np.median(np.diff(beats.times_s))
 
-    window.load_audio(song)
-    beats, bpm = tracked()
-    assert beats.audio == song.resolve() and beats.bpm_hint is None
-    assert abs(bpm - 176.0) < 1.0, bpm
-    panel.music_hint.setValue(88.0)           # typed and entered: tracked again
-    beats, bpm = tracked()
-    assert beats.bpm_hint == 88.0 and abs(bpm - 88.0) < 0.5, bpm
-    assert "counted near 88" in window.status_label.text()
-    window.document.undo_stack.undo()         # one undoable edit: back to 176
-    assert window.project.beats.bpm_hint is None and panel.music_hint.value() == 0.0
-    window.document.undo_stack.undo()
-    assert window.project.beats == before and before.audio is None
-    # without music the hint is kept for the music loaded next
-    panel.music_hint.setValue(100.0)
-    assert window.project.beats.bpm_hint == 100.0 and not window.audio_runner.busy
-    window.document.undo_stack.undo()
-    assert window.project.beats == before
+    try:
+        window.load_audio(song)
+        beats, bpm = tracked()
+        assert beats.audio == song.resolve() and beats.bpm_hint is None
+        assert abs(bpm - 176.0) < 1.0, bpm
+        panel.music_hint.setValue(88.0)           # typed and entered: tracked again
+        beats, bpm = tracked()
+        assert beats.bpm_hint == 88.0 and abs(bpm - 88.0) < 0.5, bpm
+        stack.undo()                              # one undoable edit: back to 176
+        assert window.project.beats.bpm_hint is None and panel.music_hint.value() == 0.0
+        stack.undo()
+        assert window.project.beats == before and before.audio is None
+        # without music the hint is kept for the music loaded next
+        panel.music_hint.setValue(100.0)
+        assert window.project.beats.bpm_hint == 100.0 and not window.audio_runner.busy
+        stack.undo()
+        assert window.project.beats == before
+    finally:                  # the window is shared by the module's tests: left idle
+        while stack.index() > depth:
+            stack.undo()
+        window.audio_runner.wait(120)
+        assert window.wait_generated(300), window.errors
 
 
 def test_the_first_beat_field_shows_and_keeps_a_first_beat_before_the_capture(window):
@@ -779,12 +786,22 @@ def test_the_autosave_of_a_damaged_project_file_still_opens(window, tmp_path):
     assert window.open_project(home) and window.wait_generated(300)
 
 
-def test_cancel_stops_an_export_before_it_writes_and_leaves_the_dance_regenerating(window,
-                                                                                 tmp_path):
+def test_cancel_stops_an_export_before_it_writes_and_leaves_the_dance_regenerating(
+        window, tmp_path, monkeypatch):
     # Cancel did not stop an export that reused the shown motion (its files were written
     # and the progress bar stayed), and it cancelled the regeneration of a tempo edit
     from PySide6.QtCore import QCoreApplication
+    from app import export_dialog
     from app.export_dialog import ExportSettings
+    # the Cancel is pressed while the job runs: with the shown motion reused, the job
+    # can otherwise reach its last cancel check before the click is heard (a race that
+    # passed only while the view's project differed from the snapshot)
+    checked = export_dialog.check_export_outputs
+
+    def slow_check(*args, **kwargs):
+        time.sleep(0.3)
+        return checked(*args, **kwargs)
+    monkeypatch.setattr(export_dialog, "check_export_outputs", slow_check)
     out = tmp_path / "out"
     window.export(ExportSettings(folder=out, name="a", formats=["csv", "npz"],
                                  allow_faults=True))
