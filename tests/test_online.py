@@ -295,6 +295,13 @@ def test_cli_live_writes_csv_and_segment_report(project, tmp_path):
     assert {"first_keypose", "last_keypose", "tempo", "start_s", "end_s", "compute_s"} <= set(segs[0])
     assert segs[-1]["end_s"] == pytest.approx(back.duration_s, abs=1 / back.rate_hz)
     assert report["max_angle_ratio"] <= 0.8 + 1e-6 and report["max_velocity_ratio"] <= 0.65 + 1e-6
+    # the keyposes as generate's report lists them: between two, source time / tempo
+    src, out_s = report["keyposes_source_s"], report["keyposes_output_s"]
+    assert len(src) == len(out_s) == report["n_keyposes"] > 3
+    tempo_from = {s["first_keypose"]: s["tempo"] for s in segs}
+    for k in range(len(src) - 1):
+        assert out_s[k + 1] - out_s[k] == pytest.approx((src[k + 1] - src[k]) / tempo_from[k],
+                                                        abs=2e-6)
     assert main(["live", str(project.capture), "--schedule", "0:0.85,3:2.0",
                  "-o", str(out)]) == 2
     assert main(["live", str(project.capture), "--schedule", "40:1.0", "-o", str(out)]) == 2

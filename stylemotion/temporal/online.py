@@ -563,7 +563,17 @@ class OnlineGenerator:
         """The run's figures (of its first ``n_segments``; none: zeros)."""
         segments = self.segments[:n_segments]
         m = self.motion(n_segments) if segments else None
+        # each keypose reached, where the capture has it and where the grafted motion
+        # puts it (a segment starts or ends on one): generate's report has these too
+        reached = {}
+        for s in segments:
+            for k, t in ((s.first_keypose, s.start_s), (s.last_keypose, s.end_s)):
+                if 0 <= k < self.n_keyposes:
+                    reached[k] = t
+        order = sorted(reached)
         return {"robot": self.robot.name, "tempo_map": [list(e) for e in self.tempo_map()],
+                "keyposes_source_s": [round(float(self.keyposes_s[k]), 6) for k in order],
+                "keyposes_output_s": [round(float(reached[k]), 6) for k in order],
                 "duration_s": round(m.duration_s, 6) if m else 0.0,
                 "segments": [s.to_dict() for s in segments],
                 "max_angle_ratio": round(AngleLimit().max_ratio(m, self.robot), 6) if m else 0.0,
