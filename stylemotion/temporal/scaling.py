@@ -646,12 +646,7 @@ class _Plan:
         frames = np.flatnonzero(miss.any(axis=1))
         weight = np.ones((len(frames), 2))
         for s, side in enumerate(("left", "right")):
-            key = ("stance_z", side)
-            if key not in feet.derived:
-                down = feet.contact[:, s]
-                feet.derived[key] = (float(np.median(feet.pos[side][down, 2]))
-                                     if down.any() else None)
-            stance_z = feet.derived[key]
+            stance_z = _stance_z(feet, s, side)
             if stance_z is None:
                 continue
             clearance = foot_pos[side][frames, 2] - stance_z
@@ -1599,6 +1594,16 @@ def _exported_soles(kin, robot, motion, contact) -> _Soles:
                                    for side in ("left", "right")]))
 
 
+def _stance_z(feet, s: int, side: str) -> float | None:
+    """The planned stance height of a foot (the median of its planned contacts), None
+    for a foot never planned down; kept with the feet it was measured on."""
+    key = ("stance_z", side)
+    if key not in feet.derived:
+        down = feet.contact[:, s]
+        feet.derived[key] = float(np.median(feet.pos[side][down, 2])) if down.any() else None
+    return feet.derived[key]
+
+
 def _sliding(kin, robot, motion, feet, lowest) -> np.ndarray:
     """(F, 2) how fast each exported sole slides (m/s): its fastest corner's horizontal
     speed into or out of a frame where it touches the floor (``lowest`` (F, 2), lowest
@@ -1615,8 +1620,8 @@ def _sliding(kin, robot, motion, feet, lowest) -> np.ndarray:
         speed[1:] = v
         speed[:-1] = np.maximum(speed[:-1], v)
         down = feet.contact[:, s]
-        stance_z = float(np.median(feet.pos[side][down, 2])) if down.any() else 0.0
-        up = ~down & (feet.pos[side][:, 2] - stance_z >= ZMP_TOUCH_M)
+        stance_z = _stance_z(feet, s, side)
+        up = ~down & (feet.pos[side][:, 2] - (stance_z or 0.0) >= ZMP_TOUCH_M)
         out[:, s] = np.where((lowest[:, s] <= ZMP_TOUCH_M) & (down | up), speed, 0.0)
     return out
 
