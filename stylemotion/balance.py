@@ -41,11 +41,15 @@ LONG_STAND_S = 1.5
 ZMP_TRANSFER_S = 0.5
 
 
-def zmp_from_motion(motion: RobotMotion, robot, com_out: list | None = None) -> np.ndarray:
+def zmp_from_motion(motion: RobotMotion, robot, com_out: list | None = None,
+                    three_point: bool = False) -> np.ndarray:
     """(F, 2) ZMP on the floor z = 0 from the whole-body dynamics of ``motion``.
 
     Velocities and accelerations come from central differences of the configuration
-    (pinocchio.difference, so the free-flyer is handled on SE(3)). The contact wrench
+    (pinocchio.difference, so the free-flyer is handled on SE(3)); ``three_point``: the
+    accelerations from the 3-point second difference instead, (q[i+1] - 2 q[i] +
+    q[i-1]) / dt^2 (the central difference of central differences sees only a quarter
+    of a one-frame kink; a check of a file may use either). The contact wrench
     about the CoM is the rate of change of centroidal momentum minus gravity; the ZMP
     is the floor point where its horizontal moment vanishes. Frames where the floor
     would have to pull or carry almost nothing (a flight phase) have no ZMP: NaN.
@@ -66,9 +70,15 @@ def zmp_from_motion(motion: RobotMotion, robot, com_out: list | None = None) -> 
             a, b = max(i - 1, 0), min(i + 1, n - 1)
             vs.append(pin.difference(model, qs[a], qs[b]) / ((b - a) * dt))
         accs = []
-        for i in range(n):
-            a, b = max(i - 1, 0), min(i + 1, n - 1)
-            accs.append((vs[b] - vs[a]) / ((b - a) * dt))
+        if three_point:
+            ahead = [pin.difference(model, qs[i], qs[i + 1]) / dt for i in range(n - 1)]
+            for i in range(n):
+                a, b = min(max(i - 1, 0), n - 3), min(max(i, 1), n - 2)
+                accs.append((ahead[b] - ahead[a]) / dt)
+        else:
+            for i in range(n):
+                a, b = max(i - 1, 0), min(i + 1, n - 1)
+                accs.append((vs[b] - vs[a]) / ((b - a) * dt))
     mass = sum(inertia.mass for inertia in model.inertias)
     gravity = np.array([0.0, 0.0, -GRAVITY])
     zmp = np.empty((n, 2))

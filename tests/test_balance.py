@@ -187,6 +187,33 @@ def test_whole_body_zmp_matches_an_inverse_dynamics_oracle_and_flags_flight():
     assert np.all(np.isnan(balance.zmp_from_motion(fall, robot)[2:-2]))
 
 
+def test_the_three_point_zmp_sees_a_one_frame_kink_four_times_as_strongly():
+    # a base 1 mm off its track for one frame: the central difference of central
+    # differences reads -delta / (2 dt^2) there, the 3-point second difference
+    # -2 delta / dt^2; away from the kink both agree with the oracle
+    from stylemotion.motion import RobotMotion
+    from stylemotion.robot import load_robot
+    robot = load_robot("talos")
+    t = np.arange(0, 1, 1 / 120)
+    q = np.tile(robot.default_q, (len(t), 1))
+    base = np.tile([0.0, 0.0, robot.standing_base_height], (len(t), 1))
+    base[:, 0] += 0.02 * np.sin(np.pi * t)
+    k = 60
+    base[k, 0] += 0.001
+    quat = np.tile([1.0, 0, 0, 0], (len(t), 1))
+    motion = RobotMotion(120.0, base, quat, robot.joint_names, q)
+    smooth = RobotMotion(120.0, base - np.eye(len(t))[k][:, None] * [0.001, 0, 0], quat,
+                         robot.joint_names, q)
+    wide = balance.zmp_from_motion(motion, robot) - balance.zmp_from_motion(smooth, robot)
+    narrow = (balance.zmp_from_motion(motion, robot, three_point=True)
+              - balance.zmp_from_motion(smooth, robot, three_point=True))
+    assert abs(wide[k, 0]) > 0.01                    # 1 mm in a frame moves the ZMP cm
+    assert narrow[k, 0] / wide[k, 0] == pytest.approx(4.0, rel=0.05)
+    oracle = _zmp_by_rnea(smooth, robot)
+    np.testing.assert_allclose(balance.zmp_from_motion(smooth, robot, three_point=True)[2:-2],
+                               oracle[2:-2], atol=2e-4)
+
+
 def test_a_run_without_a_support_polygon_is_said_in_words_not_as_inf_cm():
     # live's report once read "ZMP inf cm outside the support polygon" (value inf,
     # which strict JSON cannot hold) for frames with no foot on the floor
