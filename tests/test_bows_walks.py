@@ -249,6 +249,26 @@ def test_a_walk_keeps_its_steps(walk):
     assert travel > 1.0
 
 
+def _as_the_retries_were_built(monkeypatch):
+    """The walks' motion as the retry tests were built on it: each of these leaves
+    walk_normal no ZMP fault to retry and walk_proud no stance foot pushed under the
+    floor. STEPs that overlap one that keeps its timing re-timed in the group before
+    (timeline.OVERLAPS_KEEP_TIMING), TALOS's arms not smoothed (robot.toml [temporal]
+    upper_accel_limit) and a swing foot's tilt switched on at a miss, not eased in
+    (scaling.SWING_TILT_EASE_S)."""
+    from stylemotion.robot import model as robot_model
+    from stylemotion.temporal import scaling, timeline
+    monkeypatch.setattr(timeline, "OVERLAPS_KEEP_TIMING", False)
+    monkeypatch.setattr(scaling, "SWING_TILT_EASE_S", 0.0)
+    load_config = robot_model.load_config
+
+    def arms_not_smoothed(*args, **kwargs):
+        config, path = load_config(*args, **kwargs)
+        config.get("temporal", {}).pop("upper_accel_limit", None)
+        return config, path
+    monkeypatch.setattr(robot_model, "load_config", arms_not_smoothed)
+
+
 @pytest.mark.parametrize("name", ["talos", "g1"])
 def test_zmp_faults_the_filter_left_are_retried_and_only_a_better_result_kept(name, monkeypatch):
     # Algorithm 3.1's waist at a walk's pace asks for 30 m/s^2 (TALOS walk_normal: the
@@ -262,7 +282,7 @@ def test_zmp_faults_the_filter_left_are_retried_and_only_a_better_result_kept(na
     # bests can be different kinds of retry, each better than the loop's result and
     # neither better than the other in every figure); and the pelvis
     # yaw free to turn faster than the hip yaws (since it may not, that spin leaves no
-    # ZMP fault either)
+    # ZMP fault either); and as the retries were built (_as_the_retries_were_built)
     from stylemotion.defaults import FLOOR_TOLERANCE_M, LEG_CLEARANCE_M
     from stylemotion.temporal import scaling
     from stylemotion.temporal import choreography
@@ -271,6 +291,7 @@ def test_zmp_faults_the_filter_left_are_retried_and_only_a_better_result_kept(na
     monkeypatch.setattr(scaling, "ROLL_RETRIES", 0)
     monkeypatch.setattr(scaling, "FLOOR_RETRIES", 0)    # the ZMP retries on their own
     monkeypatch.setattr(scaling, "YAW_RATE_LIMIT", False)
+    _as_the_retries_were_built(monkeypatch)
     path = need_shared(BANDAI / "dataset-1_walk_normal_001.bvh")
 
     fresh = pipeline.Pipeline()     # the choreography built under the patch, not cached
@@ -570,6 +591,7 @@ def test_a_floor_retry_lifts_a_stance_foot_out_of_the_floor_and_keeps_the_zmp(mo
     # bound, no figure worse (the ZMP inside only while the plan's flights were left
     # out of the check: test_walk_proud_keeps_its_zmp_inside_after_the_floor_retry)
     from stylemotion.temporal import scaling
+    _as_the_retries_were_built(monkeypatch)
     path = need_shared(BANDAI / "dataset-1_walk_proud_001.bvh")
 
     def run():
@@ -598,8 +620,9 @@ def test_a_floor_retry_lifts_a_stance_foot_out_of_the_floor_and_keeps_the_zmp(mo
                    "performer never made (every Bandai walk 1.1-2.8 s: each swing's "
                    "minimum-jerk fit puts its lift-off before the other foot's landing); "
                    "since 2026-12-25 their frames are checked against the soles the motion "
-                   "has on the floor, and on walk_proud after its floor retry the ZMP is "
-                   "52 cm off them (it read inside while those frames were left out); "
+                   "has on the floor, and on walk_proud the ZMP is 29 cm off them (52 cm "
+                   "before TALOS's arms were smoothed; it read inside while those frames "
+                   "were left out); "
                    "strict, so it is promoted when it passes")
 def test_walk_proud_keeps_its_zmp_inside_after_the_floor_retry():
     from stylemotion.temporal import scaling
@@ -670,6 +693,7 @@ def test_a_cancel_is_heard_in_the_retries_after_the_loop(monkeypatch):
     # loop's passes; here the first floor-retry pass hears it
     from stylemotion.errors import Cancelled
     from stylemotion.temporal import scale, scaling
+    _as_the_retries_were_built(monkeypatch)
     path = need_shared(BANDAI / "dataset-1_walk_proud_001.bvh")
     project = pipeline.project_from_input(path, robot="talos")
     pipe = pipeline.Pipeline()

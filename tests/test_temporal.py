@@ -102,6 +102,60 @@ def test_phase1_mnsi_keeps_anchors():
     assert np.isclose(a0, 0.5) and np.isclose(b1, 1.5)   # far ends did not move
 
 
+def test_a_step_overlapping_one_that_keeps_its_timing_keeps_its_own():
+    """A turn on steps (a synthesised dance): the left foot lifts (2.53 s) before the
+    right lands (2.61 s), the right foot steps twice in a row (its STEPs meet at 3.225
+    s), and its second STEP overlaps a left STEP that straddles a keypose (fixed). The
+    second lay in no group; the group before it ended at the fixed STEP's start and
+    re-timed the first past the second's start (3.245 s): the same foot's STEPs
+    overlapping, its landing cut short at 0.13 m/s and the knee reversing in a frame."""
+    steps = [(1.8667, 2.6083), (2.5333, 3.225), (3.225, 3.9333), (3.8417, 4.5583)]
+    anchors = np.array([0.0, 1.561, 4.041, 4.697])
+    tl = LowerTimeline(steps, anchors)
+    tl.enforce_mnsi()
+    (a0, b0), (a1, b1), (a2, b2), (a3, b3) = tl.times
+    assert {2, 3} <= tl.fixed
+    assert (a2, b2) == steps[2] and (a3, b3) == steps[3]
+    assert b1 <= a2 + 1e-9, (b1, a2)
+    assert a1 - b0 > 0.05          # the flight between them became a STAND
+    assert a0 >= 1.561 + 0.035 - 1e-9
+
+
+def test_the_rate_limited_pelvis_yaw_turns_without_a_kink(monkeypatch):
+    """A pelvis yaw the hip yaw bands' clamp makes jump (0.31 rad in a frame) is slowed
+    to the hip yaw joints' speed bound; the clamped passes alone left its speed jumping
+    by 1.4 rad/s in a frame (165 rad/s^2: a turn on steps' ZMP 32 cm out of the feet by
+    the 3-point second difference); rounded, it accelerates at under 30 rad/s^2, still
+    within the bound and within 10 mrad of the clamped track."""
+    import types
+    from stylemotion import defaults
+    from stylemotion.temporal import scaling
+    rate, vmax = 120.0, 3.87
+    t = np.arange(0.0, 4.0, 1.0 / rate)
+    yaw = -1.0 * t
+    yaw[t > 2.0] -= 0.314
+
+    def limited(ease):
+        plan = types.SimpleNamespace(
+            robot=types.SimpleNamespace(safe_velocity=np.array([vmax, vmax])), rate=rate,
+            mods=[], _hip_joint=lambda side, k: 0 if side == "left" else 1)
+        with monkeypatch.context() as m:
+            m.setattr(scaling, "YAW_EASE_S", ease)
+            return scaling._Plan._limit_yaw_rate(plan, yaw)
+
+    clamped, out = limited(0.0), limited(scaling.YAW_EASE_S)
+    bound = vmax * defaults.SPEED_PLAN_MARGIN
+    for track, worst in ((clamped, 150.0), (out, None)):
+        speed = np.diff(track) * rate
+        assert np.abs(speed).max() <= bound * (1 + 1e-9)
+        accel = np.abs(np.diff(speed)).max() * rate
+        if worst:
+            assert accel > worst        # the check can fail: the clamp alone kinks
+        else:
+            assert accel < 30.0, accel
+    assert np.abs(out - clamped).max() < 0.01
+
+
 def test_phase3a_donor_steps_keep_the_swing_their_balance_can_carry():
     """A faulty STEP (E = 2) between STANDs at their minimum takes time from a slow
     STEP (E = 0.2): its speed would let it shrink to 0.5 * 0.2 / 0.65 = 0.15 s, and a
@@ -185,6 +239,24 @@ def test_zmp_inside_support_polygon(setup, results, tempo):
     assert res.motion.metadata["zmp"].shape == (motion.n_frames, 2)
 
 
+# The check of a file may take accelerations as the 3-point second difference, which
+# sees a one-frame kink four times as strongly as the central difference of central
+# differences (balance.zmp_from_motion's default). Kinks it caught: TALOS's arms
+# stopping dead at the end of a speed-attenuated stretch (204 rad/s^2 in a frame; at
+# 2.0 1.9 cm out of the feet, now smoothed: robot.toml [temporal] upper_accel_limit),
+# and G1's hip roll taking over a swing sole's tilt in one frame where the tilt was
+# switched on at a miss (-0.04 -> -0.38 -> -0.16 rad/s; 1.1-2.3 cm out at 0.5-1.0, now
+# eased in: scaling.SWING_TILT_EASE_S).
+@pytest.mark.parametrize("tempo", TEMPI)
+def test_zmp_inside_by_the_three_point_second_difference_too(setup, results, tempo):
+    robot, chor = setup
+    res, motion = results[tempo]
+    zmp = balance.zmp_from_motion(motion, robot, three_point=True)
+    support = balance.support_track(motion, robot, contact=res.motion.metadata["contact"])
+    margins = balance.zmp_margins(zmp, support)
+    assert margins.min() >= -0.01, f"ZMP {-margins.min() * 100:.1f} cm outside"
+
+
 @pytest.mark.parametrize("tempo", TEMPI)
 def test_keyposes_land_at_source_time_over_s(setup, results, tempo):
     robot, chor = setup
@@ -248,15 +320,17 @@ def test_proportional_baseline_exceeds_speed_bound_on_talos(setup, tempo):
 BANDAI_TEMPI = (1.2,)
 BANDAI_OPEN = ("issue 5 open: the Bandai dance is a floor/breakdance routine (pelvis tilted "
                "60-130 deg, spins at 600 deg/s, base down to 0.2 m, 31 unsupported "
-               "intervals held as STANDs); measured at 1.2: the legs 0.7 mm into each "
-               "other, 197 unfixed faults, the ZMP up to 0.31 m outside in 57 frames (0.13 m "
-               "in 10 before consecutive SQUATs met at the top, 2026-12-25, which changed the "
-               "dance chaotically; 0.32 m before legs that miss "
+               "intervals held as STANDs); measured at 1.2: the legs 2.5 cm into each "
+               "other, 143 unfixed faults, the ZMP up to 0.72 m outside in 51 frames (0.31 m "
+               "in 57 before the kink fixes of 2026-12-25 (eased swing tilt, rounded pelvis "
+               "yaw, smoothed TALOS arms, STEPs overlapping a fixed one kept), which changed "
+               "the dance chaotically; 0.13 m before consecutive SQUATs met at the top; "
+               "0.32 m before legs that miss "
                "their feet were smoothed where they jumped, 0.73 m before long STANDs "
                "rested the waist between wide feet, 1.8 m before the floor retries, 198 m "
                "before the pelvis turned no faster than its hip yaws) where deep SQUATs and "
-               "crouches put the feet beyond the legs' reach (feet up to 0.15 m off their "
-               "plans, soles up to 10.8 cm under the floor in 69 runs; the loop ends on its "
+               "crouches put the feet beyond the legs' reach (feet up to 0.40 m off their "
+               "plans, soles up to 10.5 cm under the floor in 47 runs; the loop ends on its "
                "12-pass budget); every such fault is in the report, unfixed; strict, so it "
                "is promoted when it passes")
 
@@ -321,10 +395,11 @@ def test_bandai_report_lists_what_had_to_give(bandai):
 
 @pytest.mark.xfail(strict=True, reason="issue 5: since 2026-12-25 consecutive SQUATs meet "
                    "at the top between them (the dance's overlapping SQUATs had its planned "
-                   "waist jump where the later one took over); the dance changes "
-                   "chaotically with it: at 1.2 the thighs come 0.7 mm into each other "
-                   "(+3.0 mm before; the ZMP 0.31 m out where it was 0.13 m, 0.36 / 0.61 m "
-                   "at 1.0 / 0.85 where it was 0.54 / 0.72 m), reported as a collision "
+                   "waist jump where the later one took over), and four kinks are gone "
+                   "(BANDAI_OPEN); the dance changes chaotically with each: at 1.2 the "
+                   "thighs come 2.5 cm into each other (+3.0 mm before the SQUATs met, 0.7 "
+                   "mm in before the kink fixes; the ZMP 0.72 m out, 0.61 / 1.55 m at 1.0 / "
+                   "0.85, where it was 0.31 / 0.36 / 0.61 m), reported as a collision "
                    "fault; strict, so it is promoted when it passes")
 def test_bandai_legs_do_not_collide(bandai):
     # since crossed feet pointing the same way are uncrossed by the retargeting and a
@@ -359,10 +434,10 @@ def _exported_zmp_margins(gen, back):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 5: since 2026-12-25 consecutive SQUATs meet "
-                   "at the top (see test_bandai_legs_do_not_collide): at 1.2 the kink retry "
-                   "finds no leg to smooth and the exported ZMP is 0.31 m outside the soles "
-                   "in 57 frames (0.13 m in 10 before); strict, so it is promoted when it "
-                   "passes")
+                   "at the top (see test_bandai_legs_do_not_collide): at 1.2 the exported "
+                   "ZMP is 0.72 m outside the soles in 51 frames (0.31 m in 57 before the "
+                   "kink fixes, 0.13 m in 10 before the SQUATs met); strict, so it is "
+                   "promoted when it passes")
 def test_bandai_legs_that_miss_their_feet_do_not_jump_between_solutions(bandai):
     # Where a leg cannot reach its foot, its IK solution jumped from frame to frame as
     # the joints at their band edges changed (a hip pitch at 343 rad/s^2 for one frame

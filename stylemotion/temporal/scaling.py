@@ -28,7 +28,8 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d, maximum_filter1d, minimum_filter1d
+from scipy.ndimage import (distance_transform_edt, gaussian_filter1d, maximum_filter1d,
+                           minimum_filter1d)
 from scipy.spatial.transform import Rotation, Slerp
 
 from stylemotion import balance, defaults
@@ -53,6 +54,7 @@ SLIDE_LEAD_S = 0.05      # a miss's slide is looked for this long before and aft
 # A swing foot that cannot be placed level may tilt, less the nearer it is to the floor
 SWING_TILT_CLEARANCE_M = 0.01
 SWING_TILT_WEIGHT = 0.05
+SWING_TILT_EASE_S = 0.05   # ... eased in and out over this much of the swing (0: not)
 # With both feet down, a stretched leg missing by up to this lowers the waist (G1)
 STANCE_LOWER_MAX_MISS_M = 0.005
 # The waist is kept under the legs' reach over the feet (a walk's long strides), eased
@@ -84,6 +86,7 @@ LOOP_BUDGET_PASSES = 12
 # The pelvis yaw no faster than the hip yaw joints turn (_Plan._limit_yaw_rate);
 # False: the clamp alone (the tests compare the two)
 YAW_RATE_LIMIT = True
+YAW_EASE_S = 0.02         # the rate-limited pelvis yaw's corners rounded over this
 MAX_TILT_RAD = 0.35       # pelvis tilt off vertical a standing robot may take (20 deg)
 TILT_EASE = True          # False: the plain clip (the tests compare the two)
 TILT_ACCEL = 10.0         # rad/s^2: the eased tilt limit's angular acceleration
@@ -497,6 +500,20 @@ class _Plan:
             return yaw
         v = float(self.robot.safe_velocity[cols].min()) * defaults.SPEED_PLAN_MARGIN / self.rate
         out = upper.rate_limit(yaw[:, None], np.array([v]))[:, 0]
+        changed = out != yaw
+        if changed.any() and YAW_EASE_S > 0:
+            # The clamped passes bend the track as sharply as the bound: its speed jumps
+            # between v/2 and v from one frame to the next (the forward and backward
+            # passes meet at the frame the clamp jumped: a turn on steps' ZMP 32 cm out
+            # of the feet there by the 3-point second difference). Those corners are
+            # rounded over YAW_EASE_S (a Gaussian of a speed-bounded track keeps the
+            # bound), near where the limit acted only, the bound then re-asserted.
+            sigma = YAW_EASE_S * self.rate
+            reach = int(np.ceil(3 * sigma))
+            near = maximum_filter1d(changed.astype(float), 2 * reach + 1, mode="constant")
+            mask = gaussian_filter1d(near, sigma, mode="nearest").clip(0.0, 1.0)
+            out = out + mask * (gaussian_filter1d(out, sigma, mode="nearest") - out)
+            out = upper.rate_limit(out[:, None], np.array([v]))[:, 0]
         if not np.array_equal(out, yaw) and not getattr(self, "_yaw_rate_logged", False):
             self._yaw_rate_logged = True
             turned = np.abs(out - yaw)
@@ -643,7 +660,18 @@ class _Plan:
         miss = (resid > REACH_TOL_M) & ~contact
         if not miss.any():
             return q, resid
-        frames = np.flatnonzero(miss.any(axis=1))
+        # The relaxation is eased in and out over SWING_TILT_EASE_S of the swing around
+        # the missed frames: switched on at a miss, the weight stepped from 1 to 0.5 in
+        # a frame and the hip roll took over the sole's tilt in that frame (G1 at a
+        # lift-off: -0.04 -> -0.38 -> -0.16 rad/s, a 3-point ZMP 2 cm out of the soles).
+        reach = int(round(SWING_TILT_EASE_S * self.rate))
+        ease = miss.astype(float)
+        for s in range(2):
+            if reach and miss[:, s].any():
+                gap = distance_transform_edt(~miss[:, s])
+                u = np.clip(1.0 - gap / (reach + 1), 0.0, 1.0)
+                ease[:, s] = np.where(contact[:, s], 0.0, u ** 3 * (10 - 15 * u + 6 * u ** 2))
+        frames = np.flatnonzero((ease > 0).any(axis=1))
         weight = np.ones((len(frames), 2))
         for s, side in enumerate(("left", "right")):
             stance_z = _stance_z(feet, s, side)
@@ -652,7 +680,7 @@ class _Plan:
             clearance = foot_pos[side][frames, 2] - stance_z
             relaxed = np.clip(0.5 * (1.0 - clearance / SWING_TILT_CLEARANCE_M),
                               SWING_TILT_WEIGHT, 0.5)
-            weight[:, s] = np.where(miss[frames, s], relaxed, 1.0)
+            weight[:, s] = 1.0 - (1.0 - relaxed) * ease[frames, s]
         too_far = self.ik.too_far.copy()
         q_f, resid_f = self.ik.solve(base_pos[frames], base_rot[frames],
                                      {k: v[frames] for k, v in foot_pos.items()},

@@ -21,6 +21,9 @@ from stylemotion import defaults
 from stylemotion.errors import StylemotionError
 
 
+# A STEP overlapping one that keeps its timing keeps its own (LowerTimeline); False:
+# re-timed in the group before (the behaviour before, kept for the retry tests)
+OVERLAPS_KEEP_TIMING = True
 TEMPO_RANGE = defaults.TEMPO_RANGE   # ratios to the source tempo a plan is made for
 
 
@@ -120,6 +123,20 @@ class LowerTimeline:
         for j, (a, b) in enumerate(self.times):
             if np.any((self.anchors > a + 1e-9) & (self.anchors < b - 1e-9)):
                 self.fixed.add(j)
+        # A STEP that overlaps a fixed one (the other foot's, lifted before it landed)
+        # keeps its timing too: it lies in no group, and a group ending at the fixed
+        # STEP's start re-timed the one before it past its start (the same foot's
+        # STEPs overlapping, its landing cut 20 ms short at 0.13 m/s: a knee reversing
+        # in one frame on a turn on steps).
+        grown = OVERLAPS_KEEP_TIMING
+        while grown:
+            grown = False
+            for j, (a, b) in enumerate(self.times):
+                if j not in self.fixed and any(
+                        a < self.times[k][1] - 1e-9 and b > self.times[k][0] + 1e-9
+                        for k in self.fixed):
+                    self.fixed.add(j)
+                    grown = True
         self._build_groups()
 
     def _build_groups(self):
