@@ -1,6 +1,7 @@
 """Prints what `generate` leaves at every tempo of a sweep: for each robot and tempo,
-the inspector passes, the exported motion's ZMP margin and leg clearance, and the
-faults left unfixed (the export is refused with any).
+the inspector passes, the exported motion's ZMP margin (as the report measures it, and
+from accelerations by the 3-point second difference, as a check of the file may take
+them), leg clearance, and the faults left unfixed (the export is refused with any).
 
 Not a speed benchmark: a generalisation check between the tempos the suite pins down
 (the sample at 0.5, 0.85, 1.0, 1.2, 1.5, 2.0): a tempo in between was once refused
@@ -25,7 +26,7 @@ def main() -> None:
     ap.add_argument("--robot", default="talos,g1")
     ap.add_argument("--tempos", default=DEFAULT_TEMPOS)
     args = ap.parse_args()
-    from stylemotion import pipeline
+    from stylemotion import balance, pipeline
     tempos = [float(x) for x in args.tempos.split(",")]
     for robot in args.robot.split(","):
         clean = 0
@@ -36,11 +37,17 @@ def main() -> None:
             r = gen.report
             left = [f for f in r["faults"] if not f["fixed"]]
             clean += not left
+            m = gen.motion
+            support = balance.support_track(m, gen.robot, contact=m.metadata["contact"])
+            three_point = balance.zmp_margins(
+                balance.zmp_from_motion(m, gen.robot, three_point=True),
+                support)[support.contact.any(axis=1)].min()
             kinds = {}
             for f in left:
                 kinds[f["kind"]] = max(kinds.get(f["kind"], 0.0), float(f["value"]))
             print(f"{robot:6s} tempo {tempo:4.2f}  passes {r['iterations']:2d}  "
-                  f"ZMP margin {r['zmp_min_margin_m']:+.4f} m  legs "
+                  f"ZMP margin {r['zmp_min_margin_m']:+.4f} m "
+                  f"(3-point {three_point:+.4f})  legs "
                   f"{r['min_leg_distance_m']:+.4f} m  "
                   + ("clean" if not left else "refused: " + ", ".join(
                       f"{k} {v:.4f}" for k, v in sorted(kinds.items())))
