@@ -67,6 +67,31 @@ def test_batched_kinematics_match_pinocchio(setup):
             assert np.abs(pf[k] - pos).max() < 1e-9 and np.abs(Rf[k] - rot).max() < 1e-9
 
 
+def test_the_loops_zmp_sees_a_one_frame_kink_as_the_three_point_figure_does():
+    # the ZMP filter corrects the ZMP the batched kinematics compute; with central
+    # differences of central differences they were blind to a frame-to-frame
+    # alternation, and its corrections could carry one
+    from stylemotion.motion import RobotMotion
+    robot = load_robot("talos")
+    kin = BatchKinematics(robot)
+    t = np.arange(0, 1, 1 / 120)
+    q = np.tile(robot.default_q, (len(t), 1))
+    arm = robot.joint_names.index("arm_left_1_joint")
+    q[:, arm] += 0.3 * np.sin(2 * np.pi * t)
+    base = np.tile([0.0, 0.0, robot.standing_base_height], (len(t), 1))
+    base[:, 1] += 0.02 * np.sin(np.pi * t)
+    base[60::2, 1] += 0.0005                          # a frame-to-frame alternation
+    quat = np.tile([1.0, 0, 0, 0], (len(t), 1))
+    motion = RobotMotion(120.0, base, quat, robot.joint_names, q)
+    R, p = kin.joint_poses(base, quat_to_matrix(quat), q)
+    loop = kin.zmp(R, p, 1 / 120)
+    three_point = balance.zmp_from_motion(motion, robot, three_point=True)
+    central = balance.zmp_from_motion(motion, robot)
+    inner = slice(2, -2)
+    np.testing.assert_allclose(loop[inner], three_point[inner], atol=2e-3)
+    assert np.abs(three_point[62:-2, 1] - central[62:-2, 1]).max() > 0.1
+
+
 def test_leg_ik_recovers_the_retargeted_legs(setup):
     robot, chor = setup
     m = chor.source_motion
@@ -320,17 +345,18 @@ def test_proportional_baseline_exceeds_speed_bound_on_talos(setup, tempo):
 BANDAI_TEMPI = (1.2,)
 BANDAI_OPEN = ("issue 5 open: the Bandai dance is a floor/breakdance routine (pelvis tilted "
                "60-130 deg, spins at 600 deg/s, base down to 0.2 m, 31 unsupported "
-               "intervals held as STANDs); measured at 1.2: the legs 2.5 cm into each "
-               "other, 143 unfixed faults, the ZMP up to 0.72 m outside in 51 frames (0.31 m "
+               "intervals held as STANDs); measured at 1.2: the legs 3.2 cm into each "
+               "other, 153 unfixed faults, the ZMP up to 1.51 m outside in 111 frames (0.31 m "
                "in 57 before the kink fixes of 2026-12-25 (eased swing tilt, rounded pelvis "
-               "yaw, smoothed TALOS arms, STEPs overlapping a fixed one kept), which changed "
-               "the dance chaotically; 0.13 m before consecutive SQUATs met at the top; "
+               "yaw, smoothed TALOS arms, STEPs overlapping a fixed one kept, the loop's ZMP "
+               "by 3-point differences), which changed the dance chaotically; 0.13 m before "
+               "consecutive SQUATs met at the top; "
                "0.32 m before legs that miss "
                "their feet were smoothed where they jumped, 0.73 m before long STANDs "
                "rested the waist between wide feet, 1.8 m before the floor retries, 198 m "
                "before the pelvis turned no faster than its hip yaws) where deep SQUATs and "
-               "crouches put the feet beyond the legs' reach (feet up to 0.40 m off their "
-               "plans, soles up to 10.5 cm under the floor in 47 runs; the loop ends on its "
+               "crouches put the feet beyond the legs' reach (feet up to 0.55 m off their "
+               "plans, soles up to 19 cm under the floor in 49 runs; the loop ends on its "
                "12-pass budget); every such fault is in the report, unfixed; strict, so it "
                "is promoted when it passes")
 
@@ -397,8 +423,8 @@ def test_bandai_report_lists_what_had_to_give(bandai):
                    "at the top between them (the dance's overlapping SQUATs had its planned "
                    "waist jump where the later one took over), and four kinks are gone "
                    "(BANDAI_OPEN); the dance changes chaotically with each: at 1.2 the "
-                   "thighs come 2.5 cm into each other (+3.0 mm before the SQUATs met, 0.7 "
-                   "mm in before the kink fixes; the ZMP 0.72 m out, 0.61 / 1.55 m at 1.0 / "
+                   "thighs come 3.2 cm into each other (+3.0 mm before the SQUATs met, 0.7 "
+                   "mm in before the kink fixes; the ZMP 1.51 m out, 0.81 / 1.52 m at 1.0 / "
                    "0.85, where it was 0.31 / 0.36 / 0.61 m), reported as a collision "
                    "fault; strict, so it is promoted when it passes")
 def test_bandai_legs_do_not_collide(bandai):
@@ -435,7 +461,7 @@ def _exported_zmp_margins(gen, back):
 
 @pytest.mark.xfail(strict=True, reason="issue 5: since 2026-12-25 consecutive SQUATs meet "
                    "at the top (see test_bandai_legs_do_not_collide): at 1.2 the exported "
-                   "ZMP is 0.72 m outside the soles in 51 frames (0.31 m in 57 before the "
+                   "ZMP is 1.51 m outside the soles in 111 frames (0.31 m in 57 before the "
                    "kink fixes, 0.13 m in 10 before the SQUATs met); strict, so it is "
                    "promoted when it passes")
 def test_bandai_legs_that_miss_their_feet_do_not_jump_between_solutions(bandai):

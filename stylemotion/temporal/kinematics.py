@@ -47,6 +47,27 @@ RESCUE_GAIN_M = 0.001
 RESCUE_SWEEPS = 3
 
 
+# The loop's ZMP takes the links' accelerations as 3-point second differences (as
+# balance.zmp_from_motion(three_point=True)). Central differences of central
+# differences, used before, are blind to a frame-to-frame alternation, so the ZMP
+# filter's corrections could carry one: a fast step-touch exported 2.8 cm out of the
+# soles by the 3-point figure of its CSV while the loop read it inside, and G1's
+# bundled sample project 1.5-4 cm out at five tempos between 1.3 and 1.9. False:
+# the central differences (the behaviour before, kept for comparison).
+THREE_POINT = True
+
+
+def _accel(x: np.ndarray, dt: float) -> np.ndarray:
+    """(..., F) second derivative along the last axis (see THREE_POINT); the end
+    frames take their neighbours'."""
+    if not THREE_POINT or x.shape[-1] < 3:
+        return np.gradient(np.gradient(x, dt, axis=-1), dt, axis=-1)
+    a = np.empty_like(x)
+    a[..., 1:-1] = (x[..., 2:] - 2 * x[..., 1:-1] + x[..., :-2]) / (dt * dt)
+    a[..., 0], a[..., -1] = a[..., 1], a[..., -2]
+    return a
+
+
 def axis_rotation(axis: int, angle: np.ndarray) -> np.ndarray:
     """(F, 3, 3) rotations about a coordinate axis."""
     c, s = np.cos(angle), np.sin(angle)
@@ -218,8 +239,8 @@ class BatchKinematics:
     # ------------------------------------------------------------------ ZMP
     def zmp(self, R, p, dt: float) -> np.ndarray:
         """(F, 2) ZMP on z = 0 of the multi-body motion given by the joint poses:
-        link CoM accelerations plus the rate of each link's spin momentum (finite
-        differences as balance.zmp_from_motion)."""
+        link CoM accelerations (3-point second differences, THREE_POINT) plus the
+        rate of each link's spin momentum (central differences)."""
         return self.zmp_cl(np.moveaxis(R, 0, -1), np.moveaxis(p, 0, -1), dt)
 
     def zmp_cl(self, R, p, dt: float) -> np.ndarray:
@@ -229,8 +250,7 @@ class BatchKinematics:
         m = self.mass[links][:, None]
         Rl = R[links]
         c = p[links] + np.einsum("jabf,jb->jaf", Rl, self.lever[links])
-        v = np.gradient(c, dt, axis=-1)
-        a = np.gradient(v, dt, axis=-1)
+        a = _accel(c, dt)
         spin = self._spin(Rl, self.inertia[links], dt)                      # (3, F)
         dspin = np.gradient(spin, dt, axis=-1)
         mz = m * (a[:, 2] + GRAVITY)
@@ -257,7 +277,7 @@ class BatchKinematics:
         m = self.mass[fixed][:, None]
         Rl = R[fixed]
         u = p[fixed] + np.einsum("jabf,jb->jaf", Rl, self.lever[fixed])
-        acc = np.gradient(np.gradient(u, dt, axis=-1), dt, axis=-1)
+        acc = _accel(u, dt)
         mz = m * (acc[:, 2] + GRAVITY)
         return {"moving": links[np.isin(links, moving)], "S0": mz.sum(axis=0),
                 "S1": (mz[:, None] * u[:, :2]).sum(axis=0),
@@ -272,9 +292,9 @@ class BatchKinematics:
         m = self.mass[links][:, None]
         Rl = R[links]
         c = p[links] + np.einsum("jabf,jb->jaf", Rl, self.lever[links])
-        a = np.gradient(np.gradient(c, dt, axis=-1), dt, axis=-1)
+        a = _accel(c, dt)
         d = np.asarray(waist_xy, float).T
-        dacc = np.gradient(np.gradient(d, dt, axis=-1), dt, axis=-1)
+        dacc = _accel(d, dt)
         dspin = np.gradient(self._spin(Rl, self.inertia[links], dt) + split["spin"], dt, axis=-1)
         mz = m * (a[:, 2] + GRAVITY)
         fz = mz.sum(axis=0) + split["S0"]
