@@ -42,6 +42,23 @@ def online_sample_project(folder: Path, robot_name: str):
     return new_project(save_bvh(sample.capture, folder / "folk.bvh"), robot=robot_name)
 
 
+def swaying_stand(robot, seconds: float, arm_rad: float, axis: int, sway_m: float,
+                  base=None):
+    """A RobotMotion at 120 Hz: the robot in its default posture, its left arm swinging
+    arm_rad at 1 Hz, its base swaying sway_m along axis (0: x, 1: y) over ``seconds``
+    (``base`` (F, 3) replaces the base track: a test's kinked copy of it)."""
+    import numpy as np
+    from stylemotion.motion import RobotMotion
+    t = np.arange(0, seconds, 1 / 120)
+    q = np.tile(robot.default_q, (len(t), 1))
+    q[:, robot.joint_names.index("arm_left_1_joint")] += arm_rad * np.sin(2 * np.pi * t)
+    if base is None:
+        base = np.tile([0.0, 0.0, robot.standing_base_height], (len(t), 1))
+        base[:, axis] += sway_m * np.sin(np.pi * t)
+    quat = np.tile([1.0, 0, 0, 0], (len(t), 1))
+    return RobotMotion(120.0, np.asarray(base, float), quat, robot.joint_names, q)
+
+
 def graft_speed_ratios(motion, segments) -> dict:
     """{graft frame: the largest frame-to-frame change of joint speed within a few
     frames of the graft / the largest anywhere else} (issue 6 asks <= 1.2)."""

@@ -165,17 +165,12 @@ def _zmp_by_rnea(motion, robot):
 
 
 def test_whole_body_zmp_matches_an_inverse_dynamics_oracle_and_flags_flight():
+    from conftest import swaying_stand
     from stylemotion.motion import RobotMotion
     from stylemotion.robot import load_robot
     robot = load_robot("talos")
-    t = np.arange(0, 2, 1 / 120)
-    q = np.tile(robot.default_q, (len(t), 1))
-    arm = robot.joint_names.index("arm_left_1_joint")
-    q[:, arm] += 0.4 * np.sin(2 * np.pi * t)
-    base = np.tile([0.0, 0.0, robot.standing_base_height], (len(t), 1))
-    base[:, 0] += 0.03 * np.sin(np.pi * t)
-    quat = np.tile([1.0, 0, 0, 0], (len(t), 1))
-    motion = RobotMotion(120.0, base, quat, robot.joint_names, q)
+    motion = swaying_stand(robot, 2.0, 0.4, 0, 0.03)
+    t, quat = motion.times, motion.base_quat
     zmp = balance.zmp_from_motion(motion, robot)
     oracle = _zmp_by_rnea(motion, robot)
     np.testing.assert_allclose(zmp[2:-2], oracle[2:-2], atol=2e-4)   # ends: one-sided
@@ -191,19 +186,14 @@ def test_the_three_point_zmp_sees_a_one_frame_kink_four_times_as_strongly():
     # a base 1 mm off its track for one frame: the central difference of central
     # differences reads -delta / (2 dt^2) there, the 3-point second difference
     # -2 delta / dt^2; away from the kink both agree with the oracle
-    from stylemotion.motion import RobotMotion
+    from conftest import swaying_stand
     from stylemotion.robot import load_robot
     robot = load_robot("talos")
-    t = np.arange(0, 1, 1 / 120)
-    q = np.tile(robot.default_q, (len(t), 1))
-    base = np.tile([0.0, 0.0, robot.standing_base_height], (len(t), 1))
-    base[:, 0] += 0.02 * np.sin(np.pi * t)
+    smooth = swaying_stand(robot, 1.0, 0.0, 0, 0.02)
     k = 60
-    base[k, 0] += 0.001
-    quat = np.tile([1.0, 0, 0, 0], (len(t), 1))
-    motion = RobotMotion(120.0, base, quat, robot.joint_names, q)
-    smooth = RobotMotion(120.0, base - np.eye(len(t))[k][:, None] * [0.001, 0, 0], quat,
-                         robot.joint_names, q)
+    kinked = smooth.base_pos.copy()
+    kinked[k, 0] += 0.001
+    motion = swaying_stand(robot, 1.0, 0.0, 0, 0.02, base=kinked)
     wide = balance.zmp_from_motion(motion, robot) - balance.zmp_from_motion(smooth, robot)
     narrow = (balance.zmp_from_motion(motion, robot, three_point=True)
               - balance.zmp_from_motion(smooth, robot, three_point=True))

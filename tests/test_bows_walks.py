@@ -620,8 +620,8 @@ def test_a_floor_retry_lifts_a_stance_foot_out_of_the_floor_and_keeps_the_zmp(mo
                    "performer never made (every Bandai walk 1.1-2.8 s: each swing's "
                    "minimum-jerk fit puts its lift-off before the other foot's landing); "
                    "since 2026-12-25 their frames are checked against the soles the motion "
-                   "has on the floor, and on walk_proud the ZMP is 29 cm off them (52 cm "
-                   "before TALOS's arms were smoothed; it read inside while those frames "
+                   "has on the floor, and on walk_proud the ZMP is 26 cm off them (52 cm "
+                   "before the kink fixes of 2026-12-25; it read inside while those frames "
                    "were left out); "
                    "strict, so it is promoted when it passes")
 def test_walk_proud_keeps_its_zmp_inside_after_the_floor_retry():

@@ -71,19 +71,13 @@ def test_the_loops_zmp_sees_a_one_frame_kink_as_the_three_point_figure_does():
     # the ZMP filter corrects the ZMP the batched kinematics compute; with central
     # differences of central differences they were blind to a frame-to-frame
     # alternation, and its corrections could carry one
-    from stylemotion.motion import RobotMotion
+    from conftest import swaying_stand
     robot = load_robot("talos")
     kin = BatchKinematics(robot)
-    t = np.arange(0, 1, 1 / 120)
-    q = np.tile(robot.default_q, (len(t), 1))
-    arm = robot.joint_names.index("arm_left_1_joint")
-    q[:, arm] += 0.3 * np.sin(2 * np.pi * t)
-    base = np.tile([0.0, 0.0, robot.standing_base_height], (len(t), 1))
-    base[:, 1] += 0.02 * np.sin(np.pi * t)
+    base = swaying_stand(robot, 1.0, 0.3, 1, 0.02).base_pos
     base[60::2, 1] += 0.0005                          # a frame-to-frame alternation
-    quat = np.tile([1.0, 0, 0, 0], (len(t), 1))
-    motion = RobotMotion(120.0, base, quat, robot.joint_names, q)
-    R, p = kin.joint_poses(base, quat_to_matrix(quat), q)
+    motion = swaying_stand(robot, 1.0, 0.3, 1, 0.02, base=base)
+    R, p = kin.joint_poses(motion.base_pos, quat_to_matrix(motion.base_quat), motion.q)
     loop = kin.zmp(R, p, 1 / 120)
     three_point = balance.zmp_from_motion(motion, robot, three_point=True)
     central = balance.zmp_from_motion(motion, robot)
