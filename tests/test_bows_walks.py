@@ -375,11 +375,12 @@ def test_g1_levels_its_pelvis_where_a_hip_roll_band_holds_a_foot(style, monkeypa
     pytest.param("g1", marks=pytest.mark.xfail(
         strict=True, reason="issue 5: a human walk's pace (1.2 m/s) is past both robots' "
         "leg speeds; its shrunk, re-timed steps still leave G1's ZMP outside the soles on "
-        "walk_normal: 2.1 cm out over 30 frames, measured against the soles where the "
-        "motion puts them (its left foot, its ankle pitch at the band, is pushed 8.5 cm "
-        "into the floor; 1.4 m in 16 runs before the leg IK's frames "
-        "lost in another basin were solved again: G1's walks change chaotically with any "
-        "change of plan), its feet missing their plans in 10 runs; strict, so it is "
+        "walk_normal: 2.6 cm out over 36 frames, measured against the soles where the "
+        "motion puts them (2.1 cm over 30 before the kink fixes of 2026-12-25; a sole "
+        "pushed 2.8 cm into the floor, 8.5 cm before; 1.4 m in 16 runs before the leg "
+        "IK's frames lost in another basin were solved again: G1's walks change "
+        "chaotically with any change of plan), its feet missing their plans in 6 runs "
+        "(10 before); strict, so it is "
         "promoted when it passes"))])
 def test_a_walks_zmp_stays_inside_the_support_polygon(name):
     # TALOS: 0.98 m out at first, 4.9 cm with the ZMP retries, inside since Phase 3a's
