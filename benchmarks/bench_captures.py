@@ -70,7 +70,8 @@ def main() -> None:
             print(f"  {Path(f).name:42s} {r['duration_s']:5.1f} s  angle {r['max_angle_ratio']:.3f}"
                   f"  speed {r['max_velocity_ratio']:.3f}  ZMP margin {r['zmp_min_margin_m']:+8.3f} m"
                   f" (soles {soles:+8.3f})  legs {r['min_leg_distance_m']:+.3f} m"
-                  f"  sole {100 * depth:+5.1f} cm  unfixed "
+                  f"  sole {100 * depth:+5.1f} cm  slide {r['max_sole_slide_mps']:.3f} m/s"
+                  f"  unfixed "
                   f"{dict(left) or 'none'}, steps removed {removed}"
                   f"  ({time.perf_counter() - t:.1f} s)")
         print(f"  {clean} of {len(files)} without an unfixed fault")

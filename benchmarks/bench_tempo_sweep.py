@@ -1,7 +1,8 @@
 """Prints what `generate` leaves at every tempo of a sweep: for each robot and tempo,
 the inspector passes, the exported motion's ZMP margin (as the report measures it, and
 from accelerations by the 3-point second difference, as a check of the file may take
-them), leg clearance, and the faults left unfixed (the export is refused with any).
+them), leg clearance, how fast a sole within 5 mm of the floor moves (the report's
+max_sole_slide_mps), and the faults left unfixed (the export is refused with any).
 
 Not a speed benchmark: a generalisation check between the tempos the suite pins down
 (the sample at 0.5, 0.85, 1.0, 1.2, 1.5, 2.0): a tempo in between was once refused
@@ -48,7 +49,7 @@ def main() -> None:
             print(f"{robot:6s} tempo {tempo:4.2f}  passes {r['iterations']:2d}  "
                   f"ZMP margin {r['zmp_min_margin_m']:+.4f} m "
                   f"(3-point {three_point:+.4f})  legs "
-                  f"{r['min_leg_distance_m']:+.4f} m  "
+                  f"{r['min_leg_distance_m']:+.4f} m  slide {r['max_sole_slide_mps']:.3f} m/s  "
                   + ("clean" if not left else "refused: " + ", ".join(
                       f"{k} {v:.4f}" for k, v in sorted(kinds.items())))
                   + f"  ({time.process_time() - started:.1f} s CPU)", flush=True)

@@ -16,6 +16,7 @@ SQUAT_EXPAND_STEPS = 2             # ... its period is expanded this many times,
 SPEED_PLAN_MARGIN = 0.97           # plans aim at this fraction of the speed bound
 LEG_CLEARANCE_M = 0.005            # capsule pairs closer than this count as a collision
 FLOOR_TOLERANCE_M = 0.005          # a sole point deeper below the floor is a fault
+SOLE_ON_FLOOR_M = 0.005            # a sole with every corner this near the floor stands
 ZMP_PLAN_MARGIN_M = 0.04           # the desired ZMP keeps this far inside a sole
 INSPECTOR_ITERATIONS = 25          # cap of the fault inspector loop
 

@@ -85,6 +85,21 @@ def lowest_sole_corner(robot, Rf, pf) -> np.ndarray:
     return (pf[:, 2, None] + Rf[:, 2] @ robot.sole_corners_local.T).min(axis=1)
 
 
+def sole_slide(robot, Rf, pf, rate_hz: float,
+               on_floor_m: float = defaults.SOLE_ON_FLOOR_M) -> np.ndarray:
+    """(F,) how fast a sole slides on the floor, as a check of the file alone sees it:
+    its fastest corner's horizontal speed from one frame to the next where every corner
+    is within ``on_floor_m`` of the floor in both (the sole stands, whatever the plan
+    says); 0 elsewhere. Poses Rf (F, 3, 3), pf (F, 3) of the foot frame."""
+    corners = pf[:, None] + np.einsum("fij,cj->fci", Rf, robot.sole_corners_local)
+    flat = np.abs(corners[..., 2]).max(axis=1) <= on_floor_m
+    speed = np.linalg.norm(np.diff(corners[..., :2], axis=0), axis=2).max(axis=1) * rate_hz
+    out = np.zeros(len(pf))
+    both = flat[:-1] & flat[1:]
+    out[1:][both] = speed[both]
+    return out
+
+
 def foot_poses(kin, robot, motion: RobotMotion) -> dict:
     """{"left" | "right": (Rf (F, 3, 3), pf (F, 3))} of the foot frames over the motion
     (``kin`` a temporal.kinematics.BatchKinematics of the robot)."""

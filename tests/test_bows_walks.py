@@ -249,15 +249,28 @@ def test_a_walk_keeps_its_steps(walk):
     assert travel > 1.0
 
 
+def _swings_as_built(monkeypatch):
+    """Swings as eq. 3.11 has them, as the retry tests were built on them: the travel
+    over the whole swing (lower.TOUCHDOWN_CLEARANCE_M) and the height shrunk with the
+    stride however low (lower.MIN_SWING_HEIGHT_M). Each changes the walks chaotically
+    (G1's walk_old 1.2 cm -> 11 m out, walk_sad 0.7 -> 35 cm, refused before and
+    after), so the mechanisms these tests check are checked on the motion they fixed."""
+    from stylemotion.temporal import lower
+    monkeypatch.setattr(lower, "TOUCHDOWN_CLEARANCE_M", 0.0)
+    monkeypatch.setattr(lower, "MIN_SWING_HEIGHT_M", 0.0)
+
+
 def _as_the_retries_were_built(monkeypatch):
     """The walks' motion as the retry tests were built on it: each of these leaves
     walk_normal no ZMP fault to retry and walk_proud no stance foot pushed under the
     floor. STEPs that overlap one that keeps its timing re-timed in the group before
     (timeline.OVERLAPS_KEEP_TIMING), TALOS's arms not smoothed (robot.toml [temporal]
     upper_accel_limit) and a swing foot's tilt switched on at a miss, not eased in
-    (scaling.SWING_TILT_EASE_S)."""
+    (scaling.SWING_TILT_EASE_S); and the swings as they were built then
+    (_swings_as_built)."""
     from stylemotion.robot import model as robot_model
     from stylemotion.temporal import scaling, timeline
+    _swings_as_built(monkeypatch)
     monkeypatch.setattr(timeline, "OVERLAPS_KEEP_TIMING", False)
     monkeypatch.setattr(scaling, "SWING_TILT_EASE_S", 0.0)
     load_config = robot_model.load_config
@@ -347,7 +360,9 @@ def test_g1_levels_its_pelvis_where_a_hip_roll_band_holds_a_foot(style, monkeypa
     # on the swing side, so the stance hip sits at its band and the foot is missed
     # (walk_old: ZMP 11.9 cm out, walk_sad 25.4 cm): a retry levels the pelvis there
     # (walk_old 5.0 cm over 2 frames, walk_sad inside the bound)
+    # (on the swings as the retry was built: _swings_as_built)
     from stylemotion.temporal import scaling
+    _swings_as_built(monkeypatch)
     path = need_shared(BANDAI / f"dataset-1_walk_{style}_001.bvh")
     gen = pipeline.generate(pipeline.project_from_input(path, robot="g1"), tempo=1.0,
                             robot="g1")

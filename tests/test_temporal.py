@@ -8,7 +8,7 @@ import pytest
 
 from stylemotion import balance
 from stylemotion.export.csv_motion import read_csv, write_csv
-from stylemotion.faults import CollisionLimit
+from stylemotion.faults import CollisionLimit, foot_poses, sole_slide
 from stylemotion.robot import load_robot
 from stylemotion.robot.limits import AngleLimit, SpeedLimit
 from stylemotion.samples import folk_dance
@@ -274,6 +274,23 @@ def test_zmp_inside_by_the_three_point_second_difference_too(setup, results, tem
     support = balance.support_track(motion, robot, contact=res.motion.metadata["contact"])
     margins = balance.zmp_margins(zmp, support)
     assert margins.min() >= -0.01, f"ZMP {-margins.min() * 100:.1f} cm outside"
+
+
+# A check of the file alone counts a sole with every corner near the floor as standing,
+# and one that moves there as sliding. Eq. 3.11's one spline brought a swing's height
+# and travel to rest together, so the sample's soles still moved at 0.1-0.4 m/s a few
+# millimetres above the floor at every tempo, at each lift-off and landing; now the
+# travel and turn wait until the sole is 1 cm up (lower.TOUCHDOWN_CLEARANCE_M).
+@pytest.mark.parametrize("tempo", TEMPI)
+def test_a_sole_near_the_floor_does_not_slide(setup, results, tempo):
+    robot, chor = setup
+    res, motion = results[tempo]
+    poses = foot_poses(BatchKinematics(robot), robot, motion)
+    for near in (0.002, 0.005, 0.01):
+        for side, (Rf, pf) in poses.items():
+            slide = sole_slide(robot, Rf, pf, motion.rate_hz, on_floor_m=near)
+            assert slide.max() <= 0.05, (side, near, slide.max(), slide.argmax())
+    assert res.report["max_sole_slide_mps"] <= 0.05
 
 
 @pytest.mark.parametrize("tempo", TEMPI)

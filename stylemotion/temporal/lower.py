@@ -23,7 +23,22 @@ from stylemotion.easing import minimum_jerk
 from stylemotion.tasks.steps import swing_trajectory
 from stylemotion.temporal.kinematics import rot_z
 
-
+# A sole lifts straight up and lands straight down: its travel and turn start once it is
+# this high above where it stood and are over before it comes down through this height
+# again. Eq. 3.11's one spline brings height and travel to rest together, so a sole a few
+# millimetres above the floor still moved at 0.1-0.26 m/s (the sample at 0.5-2.0, both
+# robots): a slide to any check that counts a sole that close to the floor as standing,
+# and a scuff on a real floor. 0: the travel spans the whole swing, as eq. 3.11 is written.
+TOUCHDOWN_CLEARANCE_M = 0.01
+# ... but the travel keeps at least this share of each half of the swing (lift-off to
+# the middle point, middle point to landing): a STEP too low to clear the height travels
+# as near the floor as it is planned.
+TRAVEL_SHARE_MIN = 0.6
+# A STEP lifts its foot at least this high however far Phase 3b shrinks its height
+# (alpha h): a walk's STEPs shrunk to alpha 0.07-0.25 while their landings caught up
+# toward the capture's kept strides of 0.1-0.25 m, and the soles shuffled 2-10 mm above
+# the floor at up to 1.4 m/s (TALOS, Bandai walk_active). 0: alpha h as the thesis has it.
+MIN_SWING_HEIGHT_M = 0.025
 
 
 @dataclass
@@ -63,8 +78,29 @@ class StepPlan:
         else:
             r1 = np.array([(r0[0] + rf[0]) / 2, (r0[1] + rf[1]) / 2, self.alpha * s.height])
         r1 = r1 + self.alpha * self.mid_shift
-        r1[2] = max(r1[2], 0.0)
+        lowest = 0.0
+        if MIN_SWING_HEIGHT_M > 0.0 and not self.removed:
+            lowest = max(r0[2], rf[2]) + MIN_SWING_HEIGHT_M
+        r1[2] = max(r1[2], lowest)
         return t1, r1
+
+    def travel_window(self, r0, t1, r1, rf) -> tuple[float, float]:
+        """(ta, tb): when the sole's horizontal travel and turn start and end, the
+        height (eq. 3.11's clamped spline through r0, r1, rf) being TOUCHDOWN_CLEARANCE_M
+        above the lift-off and the landing point then."""
+        t0, tf = self.t0, self.tf
+        t1 = min(max(t1, t0 + 1e-6), tf - 1e-6)     # as swing_trajectory
+        ta_max = t0 + (1.0 - TRAVEL_SHARE_MIN) * (t1 - t0)
+        tb_min = tf - (1.0 - TRAVEL_SHARE_MIN) * (tf - t1)
+        if TOUCHDOWN_CLEARANCE_M <= 0.0:
+            return t0, tf
+        z = CubicSpline([t0, t1, tf], [r0[2], r1[2], rf[2]], bc_type="clamped")
+        up = z.solve(r0[2] + TOUCHDOWN_CLEARANCE_M, extrapolate=False)
+        down = z.solve(rf[2] + TOUCHDOWN_CLEARANCE_M, extrapolate=False)
+        up, down = up[(up > t0) & (up <= t1)], down[(down >= t1) & (down < tf)]
+        ta = min(float(up[0]), ta_max) if len(up) else ta_max
+        tb = max(float(down[-1]), tb_min) if len(down) else tb_min
+        return ta, tb
 
 
 @dataclass
@@ -144,9 +180,11 @@ def feet(plans: list[StepPlan], start_feet: dict, times: np.ndarray,
             if cached is not None and cached[0] is times and cached[1] == key:
                 traj, yaw_seg, inside = cached[2], cached[3], cached[4]
             else:
+                ta, tb = plan.travel_window(r0, t1, r1, rf)
                 traj = swing_trajectory(plan.t0, r0, t1, r1, plan.tf, rf, t)
+                traj[:, :2] = swing_trajectory(ta, r0, t1, r1, tb, rf, t)[:, :2]
                 traj[:, 2] = np.maximum(traj[:, 2], 0.0)
-                u = (t - plan.t0) / max(plan.tf - plan.t0, 1e-9)
+                u = (t - ta) / max(tb - ta, 1e-9)
                 yaw_seg = y0 + (yf - y0) * minimum_jerk(u)
                 # in the air strictly between lift-off and landing
                 inside = (t > plan.t0 + 1e-9) & (t < plan.tf - 1e-9)
@@ -174,15 +212,17 @@ def swing_shift(plan: StepPlan, times: np.ndarray, which: str, deltas) -> list:
     landing was computed from) or its middle point moved by it (which = "mid",
     mid_shift += delta / alpha), the other STEPs as they are. The swing is a spline
     through (r0, r1, rf) (swing_trajectory), linear in them: the move is the same
-    clamped spline through (0, dr1, drf), its two basis functions computed once."""
+    clamped spline through (0, dr1, drf) over the travel window, its two basis functions
+    computed once."""
     out = [np.zeros((len(times), 3)) for _ in deltas]
     if plan.removed:
         return out
     r0, rf = plan.r0, plan.rf
     t1, r1 = plan.middle(r0, rf)
     t1 = min(max(t1, plan.t0 + 1e-6), plan.tf - 1e-6)     # as swing_trajectory
-    basis = CubicSpline([plan.t0, t1, plan.tf], np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]),
-                        bc_type="clamped", axis=0)(np.clip(times, plan.t0, plan.tf))
+    ta, tb = plan.travel_window(r0, t1, r1, rf)
+    basis = CubicSpline([ta, t1, tb], np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]),
+                        bc_type="clamped", axis=0)(np.clip(times, ta, tb))
     other_now, other_source, other_down, stance_width = plan.landing_from
     for k, delta in enumerate(deltas):
         delta = np.asarray(delta, float)

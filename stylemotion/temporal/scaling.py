@@ -1622,6 +1622,12 @@ def _exported_soles(kin, robot, motion, contact) -> _Soles:
                                    for side in ("left", "right")]))
 
 
+def _sole_slide(kin, robot, motion) -> float:
+    from stylemotion.faults import foot_poses, sole_slide
+    return float(max(sole_slide(robot, Rf, pf, motion.rate_hz).max()
+                     for Rf, pf in foot_poses(kin, robot, motion).values()))
+
+
 def _stance_z(feet, s: int, side: str) -> float | None:
     """The planned stance height of a foot (the median of its planned contacts), None
     for a foot never planned down; kept with the feet it was measured on."""
@@ -1752,6 +1758,9 @@ def _report(chor, robot, motion, feet, warp, tempo, method, mods, iterations, st
         "zmp_frames_without_zmp": int((~finite).sum()),
         "min_leg_distance_m": round(min_dist, 6),
         "lowest_sole_point_m": round(float(soles.lowest.min()), 6),
+        # a sole with every corner within 5 mm of the floor stands, to a check of the
+        # file alone: how fast the fastest such sole moves (issue 3's slip is 0.05 m/s)
+        "max_sole_slide_mps": round(_sole_slide(kin, robot, motion), 6),
         "modifications": mods,
         "faults": [x.to_dict(motion.rate_hz) for x in motion.faults],
         "compute_s": round(time.perf_counter() - started, 4),
