@@ -1,6 +1,7 @@
 """Prints what temporal scaling leaves on every capture of a folder: the bounds, the
-ZMP margin, the closest leg capsules, the unfixed faults by kind and the STEPs removed,
-per robot.
+ZMP margin, the closest leg capsules, the fastest a sole flat on the floor moves (the
+export's, and the retargeted motion's), the unfixed faults by kind and the STEPs
+removed, per robot.
 
 Not a speed benchmark: a generalisation check on captures the suite does not pin
 down (the Bandai bows and walks, the C3D trials), so a change that helps one dance
@@ -37,6 +38,7 @@ def main() -> None:
 
     from stylemotion import balance, pipeline
     from stylemotion.errors import StylemotionError
+    from stylemotion.retarget import quality
     files = sorted({f for g in args.globs for f in glob.glob(g)})
     if not files:
         print(f"skipped: no capture matches {args.globs}")
@@ -71,6 +73,7 @@ def main() -> None:
                   f"  speed {r['max_velocity_ratio']:.3f}  ZMP margin {r['zmp_min_margin_m']:+8.3f} m"
                   f" (soles {soles:+8.3f})  legs {r['min_leg_distance_m']:+.3f} m"
                   f"  sole {100 * depth:+5.1f} cm  slide {r['max_sole_slide_mps']:.3f} m/s"
+                  f" (retargeted {max(quality.sole_slide(gen.source_motion, gen.robot).values()):.3f})"
                   f"  unfixed "
                   f"{dict(left) or 'none'}, steps removed {removed}"
                   f"  ({time.perf_counter() - t:.1f} s)")

@@ -252,12 +252,16 @@ def test_a_walk_keeps_its_steps(walk):
 def _swings_as_built(monkeypatch):
     """Swings as eq. 3.11 has them, as the retry tests were built on them: the travel
     over the whole swing (lower.TOUCHDOWN_CLEARANCE_M) and the height shrunk with the
-    stride however low (lower.MIN_SWING_HEIGHT_M). Each changes the walks chaotically
-    (G1's walk_old 1.2 cm -> 11 m out, walk_sad 0.7 -> 35 cm, refused before and
-    after), so the mechanisms these tests check are checked on the motion they fixed."""
+    stride however low (lower.MIN_SWING_HEIGHT_M), and the retargeted swings at the
+    performer's timing (retarget.targets.SWING_CLEARANCE_M). Each changes the walks
+    chaotically (G1's walk_old 1.2 cm -> 11 m out, walk_sad 0.7 -> 35 cm, refused
+    before and after), so the mechanisms these tests check are checked on the motion
+    they fixed (with a pipeline of their own: the retargeting is cached)."""
+    from stylemotion.retarget import targets
     from stylemotion.temporal import lower
     monkeypatch.setattr(lower, "TOUCHDOWN_CLEARANCE_M", 0.0)
     monkeypatch.setattr(lower, "MIN_SWING_HEIGHT_M", 0.0)
+    monkeypatch.setattr(targets, "SWING_CLEARANCE_M", 0.0)
 
 
 def _as_the_retries_were_built(monkeypatch):
@@ -340,6 +344,7 @@ def test_a_walks_pelvis_spin_turns_no_faster_than_the_hips_and_keeps_the_zmp(mon
     monkeypatch.setattr(choreography, "_held_yaw", lambda yaw, *_: yaw)
     monkeypatch.setattr(scaling, "ROLL_RETRIES", 0)
     monkeypatch.setattr(scaling, "ZMP_RETRIES", 0)
+    _swings_as_built(monkeypatch)
     path = need_shared(BANDAI / "dataset-1_walk_normal_001.bvh")
     walk = pipeline.Pipeline().generate(pipeline.project_from_input(path, robot="talos"),
                                         tempo=1.0, robot="talos")
@@ -364,11 +369,12 @@ def test_g1_levels_its_pelvis_where_a_hip_roll_band_holds_a_foot(style, monkeypa
     from stylemotion.temporal import scaling
     _swings_as_built(monkeypatch)
     path = need_shared(BANDAI / f"dataset-1_walk_{style}_001.bvh")
-    gen = pipeline.generate(pipeline.project_from_input(path, robot="g1"), tempo=1.0,
-                            robot="g1")
+    fresh = pipeline.Pipeline()
+    gen = fresh.generate(pipeline.project_from_input(path, robot="g1"), tempo=1.0,
+                         robot="g1")
     monkeypatch.setattr(scaling, "ROLL_RETRIES", 0)
-    plain = pipeline.generate(pipeline.project_from_input(path, robot="g1"), tempo=1.0,
-                              robot="g1")
+    plain = fresh.generate(pipeline.project_from_input(path, robot="g1"), tempo=1.0,
+                           robot="g1")
     before, after = scaling._fault_figures(plain.report), scaling._fault_figures(gen.report)
     assert before["zmp"][1] > 0.1
     assert all(a <= b for a, b in zip(after["zmp"], before["zmp"]))
@@ -390,13 +396,13 @@ def test_g1_levels_its_pelvis_where_a_hip_roll_band_holds_a_foot(style, monkeypa
     pytest.param("g1", marks=pytest.mark.xfail(
         strict=True, reason="issue 5: a human walk's pace (1.2 m/s) is past both robots' "
         "leg speeds; its shrunk, re-timed steps still leave G1's ZMP outside the soles on "
-        "walk_normal: 2.6 cm out over 36 frames, measured against the soles where the "
-        "motion puts them (2.1 cm over 30 before the kink fixes of 2026-12-25; a sole "
-        "pushed 2.8 cm into the floor, 8.5 cm before; 1.4 m in 16 runs before the leg "
-        "IK's frames lost in another basin were solved again: G1's walks change "
-        "chaotically with any change of plan), its feet missing their plans in 6 runs "
-        "(10 before); strict, so it is "
-        "promoted when it passes"))])
+        "walk_normal: 2.04 m out over 13 frames, measured against the soles where the "
+        "motion puts them (2.6 cm over 36 before the swings lifted before they travel, "
+        "2026-12-25 late; 2.1 cm over 30 before that day's kink fixes; a sole pushed 5.9 "
+        "cm into the floor, 2.8 cm before; 1.4 m in 16 runs before the leg IK's frames "
+        "lost in another basin were solved again: G1's walks change chaotically with any "
+        "change of plan), its feet missing their plans in 7 runs (6 before); strict, so "
+        "it is promoted when it passes"))])
 def test_a_walks_zmp_stays_inside_the_support_polygon(name):
     # TALOS: 0.98 m out at first, 4.9 cm with the ZMP retries, inside since Phase 3a's
     # re-timing leaves other STEPs the swing their balance can carry (_swing_floor)
@@ -636,8 +642,9 @@ def test_a_floor_retry_lifts_a_stance_foot_out_of_the_floor_and_keeps_the_zmp(mo
                    "performer never made (every Bandai walk 1.1-2.8 s: each swing's "
                    "minimum-jerk fit puts its lift-off before the other foot's landing); "
                    "since 2026-12-25 their frames are checked against the soles the motion "
-                   "has on the floor, and on walk_proud the ZMP is 26 cm off them (52 cm "
-                   "before the kink fixes of 2026-12-25; it read inside while those frames "
+                   "has on the floor, and on walk_proud the ZMP is 38 cm off them (26 cm "
+                   "before the swings lifted before they travel, 2026-12-25 late; 52 cm "
+                   "before that day's kink fixes; it read inside while those frames "
                    "were left out); "
                    "strict, so it is promoted when it passes")
 def test_walk_proud_keeps_its_zmp_inside_after_the_floor_retry():

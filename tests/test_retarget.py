@@ -147,6 +147,25 @@ def test_folk_dance_feet_within_1cm_of_their_scaled_targets(name, folk_runs, rob
         assert details.errors[foot]["position"].max() <= 0.01, foot
 
 
+# A check of the file alone counts a sole flat within a few millimetres of the floor as
+# standing, and one that moves there as sliding. The sample's feet come down at a
+# shallow angle, as a performer's do, and the robots' soles followed them at 0.3-0.6 m/s
+# that near the floor; a swing now travels only while its sole is not flat near the
+# floor (targets.SWING_CLEARANCE_M).
+@pytest.mark.parametrize("name", ROBOTS)
+def test_folk_dance_soles_flat_on_the_floor_do_not_slide(name, folk_runs, robots):
+    from stylemotion.faults import sole_slide
+    motion, details, csv_motion = folk_runs[name]
+    robot = robots[name]
+    frames = [robot.role_frame(f"{s}_foot") for s in ("left", "right")]
+    pos, rot = quality.frame_tracks(csv_motion, robot, frames)
+    for near in (0.002, 0.005, 0.01):
+        for i in range(2):
+            slide = sole_slide(robot, rot[i], pos[i], csv_motion.rate_hz, on_floor_m=near)
+            assert slide.max() <= 0.05, (frames[i], near, slide.max(), slide.argmax())
+    assert max(quality.sole_slide(csv_motion, robot).values()) <= 0.05
+
+
 def _hand_errors(details, hand):
     target = next(t for t in details.targets.tasks if t.name == hand)
     reachable = np.linalg.norm(target.pos, axis=1) <= 0.95 * target.reach

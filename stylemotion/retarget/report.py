@@ -8,7 +8,8 @@ from stylemotion.retarget import quality
 
 
 def build_report(motion: RobotMotion, robot, details) -> dict:
-    """A JSON-ready dict: bounds used, max angle and speed ratios, stance-foot slip,
+    """A JSON-ready dict: bounds used, max angle and speed ratios, stance-foot slip (over
+    the capture's contacts) and sole slide (over the frames a sole is flat on the floor),
     lowest sole point, tracking errors per end effector (RMS and max), faults."""
     rate = motion.rate_hz
     tracking = {}
@@ -30,6 +31,7 @@ def build_report(motion: RobotMotion, robot, details) -> dict:
                    "speed_fraction": float(np.max(robot.safe_velocity / robot.velocity_limit))},
         **ratios,
         "stance_slip_m_per_s": quality.contact_slip(motion, robot, details.contacts),
+        "sole_slide_m_per_s": quality.sole_slide(motion, robot),
         "lowest_sole_point_m": quality.lowest_sole_point(motion, robot),
         "scale": motion.metadata.get("scale"),
         "contacts": motion.metadata.get("contacts"),

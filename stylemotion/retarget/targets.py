@@ -218,6 +218,53 @@ def _foot_values(j, side, contact, pelvis_forward, scale_xy, leg_scale, measures
     return np.column_stack([raw, yaw, pitch])
 
 
+# A swing foot travels (x, y, yaw) only while its sole is not flat within this height
+# of the floor (its highest corner above it): it lifts before it moves and stops
+# before it comes down flat, as the scaled swings do
+# (temporal.lower.TOUCHDOWN_CLEARANCE_M). A performer's foot comes down at a shallow
+# angle (the sample's soles at 0.3-0.4 m/s within 5 mm of the floor on TALOS), which a
+# sole on a real floor scuffs and a check counting a sole that near the floor as
+# standing reads as a slide. 0: the performer's timing.
+SWING_CLEARANCE_M = 0.01
+# The re-timed travel speeds up and slows down over this share of it at each end (the
+# speed at the middle is 1 / (1 - share) of a plain linear re-timing).
+SWING_TRAVEL_RAMP = 0.25
+
+
+def _travel_while_clear(track: np.ndarray, contact: np.ndarray, highest: np.ndarray,
+                        clearance: float = None) -> np.ndarray:
+    """``track`` (F, 5: x, y, z, yaw, pitch) with the horizontal travel and turn of each
+    swing between two contacts re-timed into the frames where ``highest`` (F,), the
+    sole's highest corner, is at least ``clearance`` above the floor (a heel or toe
+    lifted counts: the foot rolls, it does not slide flat): the same path, the same
+    height and pitch profile, the travel starting and ending at rest. A swing whose sole
+    never clears that height (a foot slid along the floor) is left as the performer
+    made it."""
+    clearance = SWING_CLEARANCE_M if clearance is None else clearance
+    out = track.copy()
+    n = len(track)
+    if clearance <= 0.0:
+        return out
+    for s, e in contact_mod.runs(~contact):
+        before, after = s - 1, e + 1
+        if before < 0 or after >= n:
+            continue                # the capture starts or ends with this foot up
+        clear = np.flatnonzero(highest[s:e + 1] >= clearance)
+        if len(clear) < 2:
+            continue
+        a, b = s + clear[0], s + clear[-1]
+        frames = np.arange(before, after + 1, dtype=float)
+        # the warp's speed: a trapezoid over [a, b], integrated and scaled to the swing
+        u = np.clip((frames - a) / float(b - a), 0.0, 1.0)
+        speed = np.minimum(1.0, np.minimum(u, 1.0 - u) / SWING_TRAVEL_RAMP)
+        speed[(frames < a) | (frames > b)] = 0.0
+        warp = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]))])
+        warp = before + (after - before) * warp / warp[-1]
+        for k in (0, 1, 3):
+            out[before:after + 1, k] = np.interp(warp, frames, track[before:after + 1, k])
+    return out
+
+
 STANCE_WIDTH_CLEARANCE_M = 0.02   # leg capsules this far apart at the minimum width
 
 
@@ -518,6 +565,9 @@ def build(capture, robot, settings=contact_mod.ContactSettings()) -> Targets:
                 k = pin_at[side][s]
                 pinned[s:e + 1] = [values[k, 0], values[k, 1], 0.0, values[k, 3], 0.0]
             track = _unwrap_blend(values, contact, pinned)
+            rot = rot_z(track[:, 3]) @ rot_y(track[:, 4]) @ R0
+            highest = track[:, 2] + np.einsum("fij,cj->fci", rot, sole_local)[:, :, 2].max(axis=1)
+            track = _travel_while_clear(track, contact, highest)
             rot = rot_z(track[:, 3]) @ rot_y(track[:, 4]) @ R0
             pos = track[:, :3]
             # Never below the floor: the lowest sole corner stays at z >= 0.
