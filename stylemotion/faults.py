@@ -111,6 +111,21 @@ def foot_poses(kin, robot, motion: RobotMotion) -> dict:
     return {side: kin.frame_poses(R, p, frame) for side, frame in frames.items()}
 
 
+_KINEMATICS: dict = {}
+
+
+def sole_slides(motion: RobotMotion, robot,
+                on_floor_m: float = defaults.SOLE_ON_FLOOR_M) -> dict[str, np.ndarray]:
+    """{"left" | "right": (F,) sole_slide} over a motion, by batched kinematics (cached
+    per robot model)."""
+    from stylemotion.temporal.kinematics import BatchKinematics
+    kin = _KINEMATICS.get(id(robot))
+    if kin is None or kin.robot is not robot:
+        kin = _KINEMATICS[id(robot)] = BatchKinematics(robot)
+    return {side: sole_slide(robot, Rf, pf, motion.rate_hz, on_floor_m)
+            for side, (Rf, pf) in foot_poses(kin, robot, motion).items()}
+
+
 class FloorLimit:
     """No point of a sole more than ``tolerance_m`` below the floor (z = 0): a leg that
     cannot place its foot (an ankle at its band, a foot beyond reach) must not push it

@@ -279,6 +279,28 @@ def test_bandai_dance_inside_angle_and_speed_bounds_and_report_says_what_was_giv
     assert all(f.note for f in given_up)
 
 
+# A foot its leg cannot lift or hold in time under the speed bound drags along the floor
+# (the dance's fast kicks and spins: metres per second on both robots); nothing repairs
+# it, so the report lists every such run as an unfixed fault, as a check of the file
+# alone would find it.
+@pytest.mark.parametrize("name", ROBOTS)
+def test_bandai_dance_soles_sliding_on_the_floor_are_listed_as_faults(name, bandai_runs, robots):
+    from stylemotion.faults import sole_slide
+    motion, details, csv_motion = bandai_runs[name]
+    robot = robots[name]
+    slides = [f for f in motion.faults if f.kind == "slide"]
+    assert slides and all(not f.fixed and f.note and f.value > 0.05 for f in slides)
+    frames = [robot.role_frame(f"{s}_foot") for s in ("left", "right")]
+    pos, rot = quality.frame_tracks(motion, robot, frames)
+    for i, side in enumerate(("left", "right")):
+        listed = np.zeros(motion.n_frames, bool)
+        for f in slides:
+            if f.subject == f"{side}_foot":
+                listed[f.start_frame:f.end_frame + 1] = True
+        fast = sole_slide(robot, rot[i], pos[i], motion.rate_hz) > 0.05
+        assert np.array_equal(fast, listed), side
+
+
 @pytest.mark.parametrize("name", ROBOTS)
 def test_bandai_dance_feet_pinned_and_above_the_floor(name, bandai_runs, robots):
     motion, details, csv_motion = bandai_runs[name]

@@ -60,7 +60,9 @@ def run(args) -> int:
             handle.write("\n")
     if not args.quiet:
         slip = max(report["stance_slip_m_per_s"].values())
+        slide = max(report["sole_slide_m_per_s"].values())
         print(f"{robot.name}: {motion.n_frames} frames -> {args.output}; max angle ratio "
               f"{report['max_angle_ratio']:.3f}, max speed ratio {report['max_speed_ratio']:.3f}, "
-              f"stance slip {slip:.3f} m/s, {len(motion.faults)} faults")
+              f"stance slip {slip:.3f} m/s, sole slide {slide:.3f} m/s, "
+              f"{len(motion.faults)} faults")
     return 0

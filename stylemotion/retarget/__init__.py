@@ -27,6 +27,7 @@ WHAT = {"foot": "foot placement", "pelvis": "pelvis height", "chest": "torso lea
         "hand": "reach", "elbow": "elbow placement",
         "forearm": "forearm direction", "head": "head orientation"}
 MERGE_GAP_S = 0.25
+SLIDE_MPS = 0.05      # a sole flat on the floor moving faster than this slides (issue 3)
 
 
 class Retargeting:
@@ -152,6 +153,27 @@ def _faults(robot, targets, result, errors, rate):
     return sorted(faults, key=lambda f: (f.start_frame, f.kind, f.subject))
 
 
+def _slide_faults(motion: RobotMotion, robot) -> list[Fault]:
+    """Each run of frames where a sole flat within 5 mm of the floor moves faster than
+    SLIDE_MPS (faults.sole_slide, as a check of the file sees it, whatever the
+    capture's contacts say): a swing foot its leg could not lift in time under the speed
+    bound drags along the floor (a walk's long, fast strides), or a stance foot slides.
+    Listed unfixed: nothing in the retargeting repairs it."""
+    from stylemotion.faults import sole_slides
+    rate = motion.rate_hz
+    faults = []
+    for side, speed in sole_slides(motion, robot).items():
+        for s, e in contacts.runs(speed > SLIDE_MPS):
+            worst = float(speed[s:e + 1].max())
+            faults.append(Fault(
+                kind="slide", start_frame=s, end_frame=e, subject=f"{side}_foot", value=worst,
+                bound=SLIDE_MPS, fixed=False,
+                note=f"from {s / rate:.2f} to {e / rate:.2f} s the {side} sole moves at up "
+                     f"to {worst:.2f} m/s flat on the floor (a foot the leg could not lift "
+                     f"or hold in time)"))
+    return faults
+
+
 def retarget(capture, robot, progress=None, *, contact_settings: ContactSettings | None = None,
              solver_settings: SolverSettings | None = None) -> RobotMotion:
     """The capture on ``robot`` (a RobotModel): a RobotMotion at the capture's rate,
@@ -177,7 +199,9 @@ def retarget_with_details(capture, robot, progress=None, *,
     motion = RobotMotion(rate_hz=float(capture.rate_hz), base_pos=base_pos, base_quat=base_quat,
                          joint_names=robot.joint_names, q=result.qfull[:, 7:].copy())
     errors = quality.tracking_errors(motion, robot, targets)
-    motion.faults = _faults(robot, targets, result, errors, motion.rate_hz)
+    motion.faults = sorted(_faults(robot, targets, result, errors, motion.rate_hz)
+                           + _slide_faults(motion, robot),
+                           key=lambda f: (f.start_frame, f.kind, f.subject))
     elapsed = time.perf_counter() - started
     retargeting = Retargeting(targets, result, errors, elapsed)
     motion.metadata.update({

@@ -69,11 +69,8 @@ def sole_slide(motion: RobotMotion, robot) -> dict[str, float]:
     """Per foot, the fastest a sole moves from one frame to the next with every corner
     within 5 mm of the floor in both (faults.sole_slide): a slide to a check of the file
     alone, whatever the capture's contacts say."""
-    from stylemotion.faults import sole_slide as slide_of
-    frames = [robot.role_frame(f"{s}_foot") for s in ("left", "right")]
-    pos, rot = frame_tracks(motion, robot, frames)
-    return {side: float(slide_of(robot, rot[i], pos[i], motion.rate_hz).max())
-            for i, side in enumerate(("left", "right"))}
+    from stylemotion.faults import sole_slides
+    return {side: float(v.max()) for side, v in sole_slides(motion, robot).items()}
 
 
 def lowest_sole_point(motion: RobotMotion, robot) -> float:

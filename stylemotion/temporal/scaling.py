@@ -1624,6 +1624,7 @@ def _exported_soles(kin, robot, motion, contact) -> _Soles:
 
 def _sole_slide(kin, robot, motion) -> float:
     from stylemotion.faults import foot_poses, sole_slide
+    # (the loop's own batched kinematics: faults.sole_slides keeps another)
     return float(max(sole_slide(robot, Rf, pf, motion.rate_hz).max()
                      for Rf, pf in foot_poses(kin, robot, motion).values()))
 
