@@ -295,6 +295,12 @@ def test_cli_live_writes_csv_and_segment_report(project, tmp_path):
     assert {"first_keypose", "last_keypose", "tempo", "start_s", "end_s", "compute_s"} <= set(segs[0])
     assert segs[-1]["end_s"] == pytest.approx(back.duration_s, abs=1 / back.rate_hz)
     assert report["max_angle_ratio"] <= 0.8 + 1e-6 and report["max_velocity_ratio"] <= 0.65 + 1e-6
+    # the grafted soles lift before they travel, as generate's do, and the report says
+    # how fast one flat on the floor moves, measured on the file
+    from stylemotion.faults import sole_slides
+    slide = max(v.max() for v in sole_slides(back, load_robot("talos")).values())
+    assert report["max_sole_slide_mps"] == pytest.approx(slide, abs=1e-3)
+    assert slide <= 0.05
     # the keyposes as generate's report lists them: between two, source time / tempo
     src, out_s = report["keyposes_source_s"], report["keyposes_output_s"]
     assert len(src) == len(out_s) == report["n_keyposes"] > 3

@@ -78,6 +78,7 @@ import numpy as np
 
 from stylemotion.errors import StylemotionError
 from stylemotion.motion import RobotMotion
+from stylemotion.faults import sole_slides
 from stylemotion.robot.limits import AngleLimit, SpeedLimit
 
 # Pollard filter: final stiffness (1/s), frames over which it ramps up, safety band
@@ -579,6 +580,9 @@ class OnlineGenerator:
                 "max_angle_ratio": round(AngleLimit().max_ratio(m, self.robot), 6) if m else 0.0,
                 "max_velocity_ratio": (round(SpeedLimit().max_ratio(m, self.robot), 6)
                                        if m else 0.0),
+                # a sole flat within 5 mm of the floor: how fast it moves (generate's too)
+                "max_sole_slide_mps": (round(float(max(
+                    v.max() for v in sole_slides(m, self.robot).values())), 6) if m else 0.0),
                 "compute_s": round(sum(s.compute_s for s in segments), 4)}
 
 
