@@ -261,6 +261,37 @@ def test_a_webm_video_is_vp9_and_an_encoder_failure_is_a_clear_error(tmp_path, t
     assert sorted(p.name for p in tmp_path.iterdir()) == ["clip.webm"]
 
 
+def test_a_video_the_encoder_gave_up_on_silently_is_not_moved_into_place(tmp_path, talos,
+                                                                          sway, monkeypatch):
+    # imageio's ffmpeg writer ignores ffmpeg's exit status: where every frame fits in
+    # the pipe before ffmpeg gives up (a slow start on a busy machine), a refused stream
+    # left ffmpeg's 262-byte stub and no error, and the stub became the video (the test
+    # above then saw no error, once, with the suite and a benchmark sharing two cores)
+    import imageio.v2 as imageio
+
+    from stylemotion.sim import render
+
+    class SilentFailure:
+        def __init__(self, path, **kwargs):
+            self.path = path
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            with open(self.path, "wb") as handle:
+                handle.write(bytes(262))
+            return False
+
+        def append_data(self, image):
+            pass
+    monkeypatch.setattr(imageio, "get_writer", SilentFailure)
+    with pytest.raises(StylemotionError, match="video encoder .* failed.*nothing was"):
+        render.render_video(sway, talos, tmp_path / "clip.mp4", fps=10, end_s=0.3,
+                            size=(96, 64))
+    assert list(tmp_path.iterdir()) == []
+
+
 # ------------------------------------------- bug05: planned ZMP of the shifted plan
 
 

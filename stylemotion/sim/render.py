@@ -311,6 +311,8 @@ def render_video(motion: RobotMotion, robot, path, *, fps: float = 30.0,
                         writer.append_data(image)
                         if progress is not None and progress(done, len(times)) is False:
                             raise Cancelled("rendering cancelled")
+                if "codec" in kwargs:
+                    _check_encoded(tmp, len(times))
             except (StylemotionError, Cancelled, KeyboardInterrupt):
                 raise
             except (OSError, RuntimeError, ValueError) as error:
@@ -329,6 +331,20 @@ def render_video(motion: RobotMotion, robot, path, *, fps: float = 30.0,
         if tmp.exists():
             tmp.unlink()
     return path
+
+
+def _check_encoded(path, frames: int) -> None:
+    """RuntimeError unless ``path`` is a video of ``frames`` frames. imageio's ffmpeg
+    writer does not look at ffmpeg's exit status: where every frame fits in the pipe
+    before ffmpeg gives up (a slow start on a busy machine), a refused stream leaves a
+    262-byte stub and no error, which would be moved into place as the video."""
+    import imageio_ffmpeg
+    try:
+        written, _ = imageio_ffmpeg.count_frames_and_secs(str(path))
+    except (RuntimeError, OSError, ValueError) as error:
+        raise RuntimeError(f"what it wrote is not a video ({' '.join(str(error).split())[:120]})")
+    if written != frames:
+        raise RuntimeError(f"it wrote {written} of {frames} frames")
 
 
 def _planned_zmp(motion: RobotMotion, robot) -> np.ndarray:
