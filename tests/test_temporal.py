@@ -540,11 +540,22 @@ def test_g1_keeps_its_zmp_inside_the_support_polygon(g1_choreography, tempo, tmp
 # a sole level under a leg tilted that far out: a stance foot 5 mm off its plan, too
 # close to its hip (the loop shrank the STEP that landed last ten times, with no
 # effect, where raising the waist meets it). At 0.7-0.8 a lift-off still misses by
-# 3 mm (a sole sliding at up to 0.1 m/s): refused, rightly.
+# 3 mm (a sole sliding at up to 0.1 m/s): refused, rightly. Since a stance sole that
+# slides is a fault however little the legs miss it (2026-12-25 late), 0.5 is refused
+# too: the same lift-off slide, within 2 mm of the plan.
+G1_SLOW_OPEN = {0.5: "issue 5: G1 at 0.5 on the bundled sample, a stance sole slides at "
+                "0.052 m/s for two frames just before a lift-off (26.35 s; pressed 0.2 mm "
+                "into the floor, within 2 mm of its plan), a slide fault since stance "
+                "slides are (the G1 lift-off slide refused at 0.7-0.8); strict, so it is "
+                "promoted when it passes"}
+
+
 @pytest.mark.parametrize("tempo", [0.5, 0.6])
-def test_g1_dances_the_bundled_sample_at_slow_tempos(tempo, tmp_path):
+def test_g1_dances_the_bundled_sample_at_slow_tempos(tempo, tmp_path, request):
     from pathlib import Path
     from stylemotion import pipeline
+    if tempo in G1_SLOW_OPEN:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=G1_SLOW_OPEN[tempo]))
     project = Path(__file__).resolve().parents[1] / "projects" / "folk_dance.smproj"
     gen = pipeline.generate(pipeline.project_from_input(project, robot="g1"), tempo=tempo,
                             robot="g1")

@@ -1622,11 +1622,11 @@ def _exported_soles(kin, robot, motion, contact) -> _Soles:
                                    for side in ("left", "right")]))
 
 
-def _sole_slide(kin, robot, motion) -> float:
+def _sole_slides(kin, robot, motion) -> dict:
+    """faults.sole_slides by the loop's own batched kinematics."""
     from stylemotion.faults import foot_poses, sole_slide
-    # (the loop's own batched kinematics: faults.sole_slides keeps another)
-    return float(max(sole_slide(robot, Rf, pf, motion.rate_hz).max()
-                     for Rf, pf in foot_poses(kin, robot, motion).values()))
+    return {side: sole_slide(robot, Rf, pf, motion.rate_hz)
+            for side, (Rf, pf) in foot_poses(kin, robot, motion).items()}
 
 
 def _stance_z(feet, s: int, side: str) -> float | None:
@@ -1742,6 +1742,22 @@ def _report(chor, robot, motion, feet, warp, tempo, method, mods, iterations, st
                          f"{100 * worst:.1f} cm (beyond the leg's reach inside its band)"
                          + (", without sliding on the floor" if held else
                             f", sliding on the floor at {fast:.2f} m/s")))
+    # A foot planned standing whose exported sole, flat on the floor, moves faster than
+    # STANCE_SLIP_MPS slides, however little the legs miss its pose (a G1 heel-toe
+    # dance's stance sole at 0.16 m/s over four frames, each within 2 mm of its plan).
+    # (A sole that skims the floor at a lift-off or a landing is in max_sole_slide_mps.)
+    slides = _sole_slides(kin, robot, motion)
+    for s, side in enumerate(("left", "right")):
+        standing = feet.contact[:, s].copy()
+        standing[1:] &= feet.contact[:-1, s]
+        for a, b in balance._runs((slides[side] > STANCE_SLIP_MPS) & standing):
+            worst = float(slides[side][a:b].max())
+            faults.append(Fault(
+                kind="slide", start_frame=int(a), end_frame=int(b - 1),
+                subject=f"{side} foot", value=worst, bound=STANCE_SLIP_MPS, fixed=False,
+                note=f"the {side} foot slides on the floor at up to {worst:.2f} m/s "
+                     f"while it stands (its legs keep it within "
+                     f"{100 * REACH_TOL_M:.1f} cm of its plan, not in place)"))
     motion.faults = sorted(faults, key=lambda x: (x.start_frame, x.kind, x.subject))
     return {
         "tempo": tempo if np.isscalar(tempo) else [list(map(float, e)) for e in tempo],
@@ -1761,7 +1777,7 @@ def _report(chor, robot, motion, feet, warp, tempo, method, mods, iterations, st
         "lowest_sole_point_m": round(float(soles.lowest.min()), 6),
         # a sole with every corner within 5 mm of the floor stands, to a check of the
         # file alone: how fast the fastest such sole moves (issue 3's slip is 0.05 m/s)
-        "max_sole_slide_mps": round(_sole_slide(kin, robot, motion), 6),
+        "max_sole_slide_mps": round(float(max(v.max() for v in slides.values())), 6),
         "modifications": mods,
         "faults": [x.to_dict(motion.rate_hz) for x in motion.faults],
         "compute_s": round(time.perf_counter() - started, 4),
