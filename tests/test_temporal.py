@@ -365,7 +365,8 @@ def test_proportional_baseline_exceeds_speed_bound_on_talos(setup, tempo):
 BANDAI_TEMPI = (1.2,)
 BANDAI_OPEN = ("issue 5 open: the Bandai dance is a floor/breakdance routine (pelvis tilted "
                "60-130 deg, spins at 600 deg/s, base down to 0.2 m, 31 unsupported "
-               "intervals held as STANDs); measured at 1.2: 174 unfixed faults, the ZMP up "
+               "intervals held as STANDs); measured at 1.2: 382 unfixed faults (208 of them "
+               "stance soles sliding on the floor, faults since 2026-12-25 late), the ZMP up "
                "to 1.18 m outside in 130 frames (1.51 m in 111 before the swings lifted "
                "before they travel, 2026-12-25 late; 0.31 m in 57 before that day's kink "
                "fixes (eased swing tilt, rounded pelvis yaw, smoothed TALOS arms, STEPs "
