@@ -292,6 +292,7 @@ def tempo_table(generation, chor=None, tempo: float | None = None) -> TempoTable
         "velocity_bound": float(report.get("velocity_bound", np.nan)),
         "zmp_min_margin_m": float(report.get("zmp_min_margin_m", np.nan)),
         "min_leg_distance_m": float(report.get("min_leg_distance_m", np.nan)),
+        "max_sole_slide_mps": float(report.get("max_sole_slide_mps", np.nan)),
         "zmp_filter_passes": len(zmp_hist),
         "zmp_filter_rms_m": zmp_hist,
         "iterations": int(report.get("iterations", 0)),
@@ -536,6 +537,8 @@ def render_markdown(tables: list[TempoTable], figure: str | None, joint: str | N
         ["ZMP min margin in the support polygon (mm)"]
         + [_f(1000 * t.summary["zmp_min_margin_m"], 2) for t in tables],
         ["min leg capsule distance (cm)"] + [_cm(t.summary["min_leg_distance_m"]) for t in tables],
+        ["fastest sole flat within 5 mm of the floor (m/s; 0.05 is a slide)"]
+        + [_f(t.summary["max_sole_slide_mps"], 3) for t in tables],
         ["keypose timing error (frames)"] + [_f(t.summary["keypose_error_frames"], 2) for t in tables],
         ["upper-body keypose posture vs tempo " + f"{ref.tempo:.1f}" + " (rad RMS)"]
         + [_f(keypose_rms_rad(t, ref), 3) for t in tables],
