@@ -222,7 +222,7 @@ def _foot_values(j, side, contact, pelvis_forward, scale_xy, leg_scale, measures
 # of the floor (its highest corner above it): it lifts before it moves and stops
 # before it comes down flat, as the scaled swings do
 # (temporal.lower.TOUCHDOWN_CLEARANCE_M). A performer's foot comes down at a shallow
-# angle (the sample's soles at 0.3-0.4 m/s within 5 mm of the floor on TALOS), which a
+# angle (the sample's soles at 0.28-0.34 m/s within 2-5 mm of the floor on TALOS), which a
 # sole on a real floor scuffs and a check counting a sole that near the floor as
 # standing reads as a slide. 0: the performer's timing.
 SWING_CLEARANCE_M = 0.01

@@ -25,10 +25,11 @@ from stylemotion.temporal.kinematics import rot_z
 
 # A sole lifts straight up and lands straight down: its travel and turn start once it is
 # this high above where it stood and are over before it comes down through this height
-# again. Eq. 3.11's one spline brings height and travel to rest together, so a sole a few
-# millimetres above the floor still moved at 0.1-0.26 m/s (the sample at 0.5-2.0, both
-# robots): a slide to any check that counts a sole that close to the floor as standing,
-# and a scuff on a real floor. 0: the travel spans the whole swing, as eq. 3.11 is written.
+# again. Eq. 3.11's one spline brings height and travel to rest together, so a sole
+# still moved at 0.04-0.14 m/s within 2 mm of the floor, 0.09-0.37 m/s within 1 cm (the
+# sample at 0.5-2.0, both robots): a slide to any check that counts a sole that close to
+# the floor as standing, and a scuff on a real floor. 0: the travel spans the whole
+# swing, as eq. 3.11 is written.
 TOUCHDOWN_CLEARANCE_M = 0.01
 # ... but the travel keeps at least this share of each half of the swing (lift-off to
 # the middle point, middle point to landing): a STEP too low to clear the height travels
@@ -89,11 +90,11 @@ class StepPlan:
         height (eq. 3.11's clamped spline through r0, r1, rf) being TOUCHDOWN_CLEARANCE_M
         above the lift-off and the landing point then."""
         t0, tf = self.t0, self.tf
+        if TOUCHDOWN_CLEARANCE_M <= 0.0:
+            return t0, tf
         t1 = min(max(t1, t0 + 1e-6), tf - 1e-6)     # as swing_trajectory
         ta_max = t0 + (1.0 - TRAVEL_SHARE_MIN) * (t1 - t0)
         tb_min = tf - (1.0 - TRAVEL_SHARE_MIN) * (tf - t1)
-        if TOUCHDOWN_CLEARANCE_M <= 0.0:
-            return t0, tf
         z = CubicSpline([t0, t1, tf], [r0[2], r1[2], rf[2]], bc_type="clamped")
         up = z.solve(r0[2] + TOUCHDOWN_CLEARANCE_M, extrapolate=False)
         down = z.solve(rf[2] + TOUCHDOWN_CLEARANCE_M, extrapolate=False)

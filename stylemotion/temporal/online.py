@@ -77,8 +77,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from stylemotion.errors import StylemotionError
-from stylemotion.motion import RobotMotion
 from stylemotion.faults import sole_slides
+from stylemotion.motion import RobotMotion
 from stylemotion.robot.limits import AngleLimit, SpeedLimit
 
 # Pollard filter: final stiffness (1/s), frames over which it ramps up, safety band

@@ -1643,8 +1643,9 @@ def _sliding(kin, robot, motion, feet, lowest) -> np.ndarray:
     """(F, 2) how fast each exported sole slides (m/s): its fastest corner's horizontal
     speed into or out of a frame where it touches the floor (``lowest`` (F, 2), lowest
     corner within ZMP_TOUCH_M) while the plan has it standing or already up in the air;
-    0 elsewhere. (Where the plan's own swing still skims the floor, at a lift-off or a
-    landing, the sole moves as planned: not a miss of the legs.)"""
+    0 elsewhere. (A plan's swing travels only once its sole is lower.TOUCHDOWN_CLEARANCE_M
+    up; where a low one still skims the floor, the sole moves as planned: not a miss of
+    the legs.)"""
     from stylemotion.faults import foot_poses
     out = np.zeros((motion.n_frames, 2))
     local = robot.sole_corners_local
