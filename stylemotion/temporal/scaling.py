@@ -33,6 +33,7 @@ from scipy.ndimage import (distance_transform_edt, gaussian_filter1d, maximum_fi
 from scipy.spatial.transform import Rotation, Slerp
 
 from stylemotion import balance, defaults
+from stylemotion.easing import minimum_jerk
 from stylemotion.errors import Cancelled, StylemotionError
 from stylemotion.motion import Fault, RobotMotion
 from stylemotion.robot.limits import AngleLimit, SpeedLimit, soft_clip
@@ -670,7 +671,7 @@ class _Plan:
             if reach and miss[:, s].any():
                 gap = distance_transform_edt(~miss[:, s])
                 u = np.clip(1.0 - gap / (reach + 1), 0.0, 1.0)
-                ease[:, s] = np.where(contact[:, s], 0.0, u ** 3 * (10 - 15 * u + 6 * u ** 2))
+                ease[:, s] = np.where(contact[:, s], 0.0, minimum_jerk(u))
         frames = np.flatnonzero((ease > 0).any(axis=1))
         weight = np.ones((len(frames), 2))
         for s, side in enumerate(("left", "right")):
@@ -1613,20 +1614,21 @@ class _Soles(NamedTuple):
     lowest: np.ndarray
 
 
-def _exported_soles(kin, robot, motion, contact) -> _Soles:
+def _exported_soles(kin, robot, motion, contact, poses=None) -> _Soles:
+    """The soles where ``motion`` puts them (``poses``: faults.foot_poses of it, if
+    already computed)."""
     from stylemotion.faults import foot_poses, lowest_sole_corner
-    poses = foot_poses(kin, robot, motion)
+    poses = foot_poses(kin, robot, motion) if poses is None else poses
     return _Soles({side: pf for side, (_, pf) in poses.items()},
                   {side: yaw_of(Rf) for side, (Rf, _) in poses.items()}, contact,
                   np.column_stack([lowest_sole_corner(robot, *poses[side])
                                    for side in ("left", "right")]))
 
 
-def _sole_slides(kin, robot, motion) -> dict:
-    """faults.sole_slides by the loop's own batched kinematics."""
-    from stylemotion.faults import foot_poses, sole_slide
-    return {side: sole_slide(robot, Rf, pf, motion.rate_hz)
-            for side, (Rf, pf) in foot_poses(kin, robot, motion).items()}
+def _sole_slides(robot, motion, poses) -> dict:
+    """faults.sole_slides from the foot poses _report has computed."""
+    from stylemotion.faults import sole_slide
+    return {side: sole_slide(robot, Rf, pf, motion.rate_hz) for side, (Rf, pf) in poses.items()}
 
 
 def _stance_z(feet, s: int, side: str) -> float | None:
@@ -1674,7 +1676,9 @@ def _report(chor, robot, motion, feet, warp, tempo, method, mods, iterations, st
     supported = feet.contact.any(axis=1)
     from stylemotion.faults import CollisionLimit, FloorLimit
     kin, _, caps = tools(robot)
-    soles = _exported_soles(kin, robot, motion, feet.contact)
+    from stylemotion.faults import foot_poses
+    poses = foot_poses(kin, robot, motion)
+    soles = _exported_soles(kin, robot, motion, feet.contact, poses)
     # the support polygon of the soles where the exported motion puts them (a foot
     # that misses its plan moves its polygon), as any check of the CSV sees it
     margins = support_margins(np.where(finite[:, None], zmp, 0.0), soles, robot,
@@ -1747,7 +1751,7 @@ def _report(chor, robot, motion, feet, warp, tempo, method, mods, iterations, st
     # STANCE_SLIP_MPS slides, however little the legs miss its pose (a G1 heel-toe
     # dance's stance sole at 0.16 m/s over four frames, each within 2 mm of its plan).
     # (A sole that skims the floor at a lift-off or a landing is in max_sole_slide_mps.)
-    slides = _sole_slides(kin, robot, motion)
+    slides = _sole_slides(robot, motion, poses)
     for s, side in enumerate(("left", "right")):
         standing = feet.contact[:, s].copy()
         standing[1:] &= feet.contact[:-1, s]
