@@ -270,13 +270,15 @@ def _as_the_retries_were_built(monkeypatch):
     floor. STEPs that overlap one that keeps its timing re-timed in the group before
     (timeline.OVERLAPS_KEEP_TIMING), TALOS's arms not smoothed (robot.toml [temporal]
     upper_accel_limit) and a swing foot's tilt switched on at a miss, not eased in
-    (scaling.SWING_TILT_EASE_S); and the swings as they were built then
-    (_swings_as_built)."""
+    (scaling.SWING_TILT_EASE_S), a stance foot whose miss creeps under 2 mm not
+    counted as missed (scaling.STANCE_CREEP_MPS); and the swings as they were built
+    then (_swings_as_built)."""
     from stylemotion.robot import model as robot_model
     from stylemotion.temporal import scaling, timeline
     _swings_as_built(monkeypatch)
     monkeypatch.setattr(timeline, "OVERLAPS_KEEP_TIMING", False)
     monkeypatch.setattr(scaling, "SWING_TILT_EASE_S", 0.0)
+    monkeypatch.setattr(scaling, "STANCE_CREEP_MPS", 0.0)
     load_config = robot_model.load_config
 
     def arms_not_smoothed(*args, **kwargs):
@@ -396,13 +398,12 @@ def test_g1_levels_its_pelvis_where_a_hip_roll_band_holds_a_foot(style, monkeypa
     pytest.param("g1", marks=pytest.mark.xfail(
         strict=True, reason="issue 5: a human walk's pace (1.2 m/s) is past both robots' "
         "leg speeds; its shrunk, re-timed steps still leave G1's ZMP outside the soles on "
-        "walk_normal: 2.04 m out over 13 frames, measured against the soles where the "
-        "motion puts them (2.6 cm over 36 before the swings lifted before they travel, "
-        "2026-12-25 late; 2.1 cm over 30 before that day's kink fixes; a sole pushed 5.9 "
-        "cm into the floor, 2.8 cm before; 1.4 m in 16 runs before the leg IK's frames "
-        "lost in another basin were solved again: G1's walks change chaotically with any "
-        "change of plan), its feet missing their plans in 7 runs (6 before); strict, so "
-        "it is promoted when it passes"))])
+        "walk_normal: 10.2 cm out over 16 frames, measured against the soles where the "
+        "motion puts them (2.04 m over 13 before a stance foot whose miss creeps was "
+        "refined, 2026-12-25 night; 2.6 cm over 36 before the swings lifted before they "
+        "travel: G1's walks change chaotically with any change of plan), a sole 2.4 cm "
+        "into the floor, its feet missing their plans in 9 runs; strict, so it is "
+        "promoted when it passes"))])
 def test_a_walks_zmp_stays_inside_the_support_polygon(name):
     # TALOS: 0.98 m out at first, 4.9 cm with the ZMP retries, inside since Phase 3a's
     # re-timing leaves other STEPs the swing their balance can carry (_swing_floor)

@@ -365,22 +365,14 @@ def test_proportional_baseline_exceeds_speed_bound_on_talos(setup, tempo):
 BANDAI_TEMPI = (1.2,)
 BANDAI_OPEN = ("issue 5 open: the Bandai dance is a floor/breakdance routine (pelvis tilted "
                "60-130 deg, spins at 600 deg/s, base down to 0.2 m, 31 unsupported "
-               "intervals held as STANDs); measured at 1.2: 382 unfixed faults (208 of them "
-               "stance soles sliding on the floor, faults since 2026-12-25 late), the ZMP up "
-               "to 1.18 m outside in 130 frames (1.51 m in 111 before the swings lifted "
-               "before they travel, 2026-12-25 late; 0.31 m in 57 before that day's kink "
-               "fixes (eased swing tilt, rounded pelvis yaw, smoothed TALOS arms, STEPs "
-               "overlapping a fixed one kept, the loop's ZMP by 3-point differences), each "
-               "of which changed the dance chaotically; 0.13 m before consecutive SQUATs "
-               "met at the top; "
-               "0.32 m before legs that miss "
-               "their feet were smoothed where they jumped, 0.73 m before long STANDs "
-               "rested the waist between wide feet, 1.8 m before the floor retries, 198 m "
-               "before the pelvis turned no faster than its hip yaws) where deep SQUATs and "
-               "crouches put the feet beyond the legs' reach (feet up to 0.23 m off their "
-               "plans, soles up to 4.3 cm under the floor in 55 runs; the loop ends on its "
-               "12-pass budget); every such fault is in the report, unfixed; strict, so it "
-               "is promoted when it passes")
+               "intervals held as STANDs); measured at 1.2: 162 unfixed faults (102 of them "
+               "stance soles sliding on the floor), the ZMP up to 1.07 m outside in 63 "
+               "frames (1.18 m in 130 before a stance foot whose miss creeps was refined, "
+               "2026-12-25 night; every change of plan moves it chaotically, the history is "
+               "in docs/measurements.md) where deep SQUATs and crouches put the feet beyond "
+               "the legs' reach (feet up to 0.12 m off their plans, soles up to 2.3 cm under "
+               "the floor in 20 runs; the loop ends on its 12-pass budget); every such fault "
+               "is in the report, unfixed; strict, so it is promoted when it passes")
 
 
 @pytest.fixture(scope="module", params=BANDAI_TEMPI)
@@ -476,11 +468,10 @@ def _exported_zmp_margins(gen, back):
     return margins[contact.any(axis=1)]
 
 
-@pytest.mark.xfail(strict=True, reason="issue 5: since 2026-12-25 consecutive SQUATs meet "
-                   "at the top: at 1.2 the exported ZMP is 1.18 m outside the soles in 130 "
-                   "frames (1.51 m in 111 before the swings lifted before they travel, "
-                   "0.31 m in 57 before the kink fixes, 0.13 m in 10 before the SQUATs "
-                   "met; BANDAI_OPEN); strict, so it is promoted when it passes")
+@pytest.mark.xfail(strict=True, reason="issue 5: at 1.2 the exported ZMP is 1.07 m outside "
+                   "the soles in 63 frames (1.18 m in 130 before a stance foot whose miss "
+                   "creeps was refined, 0.13 m in 10 before that day's SQUAT, kink and swing "
+                   "changes; BANDAI_OPEN); strict, so it is promoted when it passes")
 def test_bandai_legs_that_miss_their_feet_do_not_jump_between_solutions(bandai):
     # Where a leg cannot reach its foot, its IK solution jumped from frame to frame as
     # the joints at their band edges changed (a hip pitch at 343 rad/s^2 for one frame
@@ -540,23 +531,16 @@ def test_g1_keeps_its_zmp_inside_the_support_polygon(g1_choreography, tempo, tmp
 # stands over the stance foot, and G1's ankle roll (+-0.21 rad band) then cannot keep
 # a sole level under a leg tilted that far out: a stance foot 5 mm off its plan, too
 # close to its hip (the loop shrank the STEP that landed last ten times, with no
-# effect, where raising the waist meets it). At 0.7-0.8 a lift-off still misses by
-# 3 mm (a sole sliding at up to 0.1 m/s): refused, rightly. Since a stance sole that
-# slides is a fault however little the legs miss it (2026-12-25 late), 0.5 is refused
-# too: the same lift-off slide, within 2 mm of the plan.
-G1_SLOW_OPEN = {0.5: "issue 5: G1 at 0.5 on the bundled sample, a stance sole slides at "
-                "0.052 m/s for two frames just before a lift-off (26.35 s; pressed 0.2 mm "
-                "into the floor, within 2 mm of its plan), a slide fault since stance "
-                "slides are (the G1 lift-off slide refused at 0.7-0.8); strict, so it is "
-                "promoted when it passes"}
-
-
-@pytest.mark.parametrize("tempo", [0.5, 0.6])
-def test_g1_dances_the_bundled_sample_at_slow_tempos(tempo, tmp_path, request):
+# effect, where raising the waist meets it). At 0.5, 0.7 and 0.8 a lift-off then still
+# slid: as the waist shifts onto the other foot the leaving leg's ankle roll reaches
+# its band and the leg gives up its foot's place by 0.4-0.5 mm a frame, within the
+# 2 mm the loop counted as reached, so nothing was refined and the report's slide
+# fault refused the export (0.052 / 0.08 / 0.10 m/s). The loop now counts a stance foot
+# whose miss grows faster than STANCE_CREEP_MPS as missed (scaling._inspect).
+@pytest.mark.parametrize("tempo", [0.5, 0.6, 0.7, 0.8])
+def test_g1_dances_the_bundled_sample_at_slow_tempos(tempo, tmp_path):
     from pathlib import Path
     from stylemotion import pipeline
-    if tempo in G1_SLOW_OPEN:
-        request.applymarker(pytest.mark.xfail(strict=True, reason=G1_SLOW_OPEN[tempo]))
     project = Path(__file__).resolve().parents[1] / "projects" / "folk_dance.smproj"
     gen = pipeline.generate(pipeline.project_from_input(project, robot="g1"), tempo=tempo,
                             robot="g1")
@@ -573,6 +557,13 @@ def test_g1_dances_the_bundled_sample_at_slow_tempos(tempo, tmp_path, request):
     out = np.array(gen.report["keyposes_output_s"])
     src = np.array(gen.report["keyposes_source_s"])
     assert np.abs(out - src / tempo).max() <= 1.0 / back.rate_hz + 1e-9
+    # from the file alone: a sole flat on the floor (every corner within 2 mm) where
+    # the plan has its foot standing moves no faster than issue 3's 0.05 m/s
+    poses = foot_poses(BatchKinematics(robot), robot, back)
+    for k, side in enumerate(("left", "right")):
+        slide = sole_slide(robot, *poses[side], back.rate_hz, on_floor_m=0.002)
+        standing = contact[1:, k] & contact[:-1, k]
+        assert slide[1:][standing].max() <= 0.05, (side, slide[1:][standing].max())
 
 
 # ----------------------------------------------------------------- guards

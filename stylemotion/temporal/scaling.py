@@ -50,6 +50,10 @@ log = logging.getLogger(__name__)
 FAULT_RATIO = 0.985      # inside the loop a speed above this x bound is a fault
 REACH_TOL_M = 0.002      # a foot the leg IK misses by more than this is a fault
 ZMP_TOUCH_M = 0.005      # a sole whose lowest corner is this close to the floor touches it
+# a stance foot whose miss (however small) grows faster than this is missed: the sole
+# slides (G1's lift-offs, the leaving leg's ankle roll at its band: 0.4-0.5 mm a frame,
+# within REACH_TOL_M, 0.05-0.1 m/s); below STANCE_SLIP_MPS to leave a margin (0: off)
+STANCE_CREEP_MPS = 0.04
 STANCE_SLIP_MPS = 0.05   # a sole on the floor moving faster than this slides (issue 3)
 SLIDE_LEAD_S = 0.05      # a miss's slide is looked for this long before and after it
 # A swing foot that cannot be placed level may tilt, less the nearer it is to the floor
@@ -780,12 +784,22 @@ class _Inspection:
                     or self.collision_frames.any())
 
 
-def _inspect(plan: _Plan, base_pos, base_rot, q, resid) -> _Inspection:
+def _inspect(plan: _Plan, base_pos, base_rot, q, resid, contact) -> _Inspection:
     ratio = _speed_ratio(q, plan.rate, plan.vbound)
     R, p, _ = plan.kin.joint_poses_cl(base_pos, base_rot, q, joints=plan.caps.joints)
     d = plan.caps.distances_cl(R, p)
     speed = ratio[:, plan.leg_cols].max(axis=1) > FAULT_RATIO
     reach = resid.max(axis=1) > REACH_TOL_M
+    if STANCE_CREEP_MPS > 0:
+        # (F, 2) ``contact``, the plan's: a foot standing in two frames whose miss
+        # changes by more than STANCE_CREEP_MPS between them is a reach fault in both,
+        # so _refine moves the waist or the STEP for it. (The miss's size only: a
+        # lower bound of the sole's slide, which the report checks in full.)
+        both = contact[1:] & contact[:-1]
+        creep = ((np.abs(np.diff(resid, axis=0)) * plan.rate > STANCE_CREEP_MPS)
+                 & both).any(axis=1)
+        reach[1:] |= creep
+        reach[:-1] |= creep
     coll = d.min(axis=1) < defaults.LEG_CLEARANCE_M
     return _Inspection(ratio, resid, d, speed, reach, coll)
 
@@ -991,7 +1005,7 @@ def scale(choreography, robot, tempo, method: str = "styles", progress=None,
         else:
             waist = plan.initial_waist(feet)
         base_pos, base_rot, q, resid = plan.solve(feet, waist)
-        ins = _inspect(plan, base_pos, base_rot, q, resid)
+        ins = _inspect(plan, base_pos, base_rot, q, resid, feet.contact)
         if log.isEnabledFor(logging.DEBUG):
             log.debug("pass %d (ZMP filter %s): speed faults in %d frames, feet missed in %d, "
                       "legs colliding in %d; leg speed ratio %.3f, worst miss %.4f m",
@@ -1215,7 +1229,8 @@ def _balanced_pass(plan, zmp_delta, mask=None) -> _Candidate:
     feet = plan.feet()
     waist, history, _ = _balanced_waist(plan, feet, zmp_delta)
     base_pos, base_rot, q, resid = plan.solve(feet, waist)
-    return _Candidate(feet, base_pos, base_rot, q, _inspect(plan, base_pos, base_rot, q, resid),
+    return _Candidate(feet, base_pos, base_rot, q,
+                      _inspect(plan, base_pos, base_rot, q, resid, feet.contact),
                       history, mask, plan.mods, getattr(plan, "reach_lowering_m", 0.0),
                       steps=_step_state(plan))
 
@@ -1388,7 +1403,7 @@ def _collision_retry(plan, result: _Candidate) -> list[_Candidate]:
         q[idx], resid[idx] = qi, ri
         out.append(result._replace(
             feet=feet, q=q, mods=plan.mods, steps=_step_state(plan),
-            ins=_inspect(plan, result.base_pos, result.base_rot, q, resid)))
+            ins=_inspect(plan, result.base_pos, result.base_rot, q, resid, feet.contact)))
         return out
     finally:
         plan.mods = saved[0]
@@ -1486,7 +1501,8 @@ def _kink_retry(plan, result: _Candidate) -> list[_Candidate]:
                      "by": round(float(np.abs(q[:, k] - result.q[:, k]).max()), 4),
                      "frames": [int(on[0]), int(on[-1])]})
     return [result._replace(q=q, mods=mods, ins=_inspect(plan, result.base_pos,
-                                                           result.base_rot, q, resid))]
+                                                           result.base_rot, q, resid,
+                                                           result.feet.contact))]
 
 
 def _exported_margins(plan, feet, base_pos, base_rot, q, rows: slice = slice(None)
