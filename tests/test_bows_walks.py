@@ -367,9 +367,11 @@ def test_g1_levels_its_pelvis_where_a_hip_roll_band_holds_a_foot(style, monkeypa
     # on the swing side, so the stance hip sits at its band and the foot is missed
     # (walk_old: ZMP 11.9 cm out, walk_sad 25.4 cm): a retry levels the pelvis there
     # (walk_old 5.0 cm over 2 frames, walk_sad inside the bound)
-    # (on the swings as the retry was built: _swings_as_built)
+    # (on the swings as the retry was built: _swings_as_built, and the feet near the
+    # floor whose miss creeps not counted as missed, scaling.STANCE_CREEP_MPS)
     from stylemotion.temporal import scaling
     _swings_as_built(monkeypatch)
+    monkeypatch.setattr(scaling, "STANCE_CREEP_MPS", 0.0)
     path = need_shared(BANDAI / f"dataset-1_walk_{style}_001.bvh")
     fresh = pipeline.Pipeline()
     gen = fresh.generate(pipeline.project_from_input(path, robot="g1"), tempo=1.0,
@@ -398,12 +400,12 @@ def test_g1_levels_its_pelvis_where_a_hip_roll_band_holds_a_foot(style, monkeypa
     pytest.param("g1", marks=pytest.mark.xfail(
         strict=True, reason="issue 5: a human walk's pace (1.2 m/s) is past both robots' "
         "leg speeds; its shrunk, re-timed steps still leave G1's ZMP outside the soles on "
-        "walk_normal: 10.2 cm out over 16 frames, measured against the soles where the "
-        "motion puts them (2.04 m over 13 before a stance foot whose miss creeps was "
-        "refined, 2026-12-25 night; 2.6 cm over 36 before the swings lifted before they "
-        "travel: G1's walks change chaotically with any change of plan), a sole 2.4 cm "
-        "into the floor, its feet missing their plans in 9 runs; strict, so it is "
-        "promoted when it passes"))])
+        "walk_normal: 1.12 m out over 97 frames and 10 frames with no ZMP (the floor would "
+        "have to pull), measured against the soles where the motion puts them (2.04 m over "
+        "13 before feet on or near the floor whose miss creeps were refined, 2026-12-25 "
+        "night; 2.6 cm over 36 before the swings lifted before they travel: G1's walks "
+        "change chaotically with any change of plan), a sole 10.1 cm into the floor, its "
+        "feet missing their plans in 14 runs; strict, so it is promoted when it passes"))])
 def test_a_walks_zmp_stays_inside_the_support_polygon(name):
     # TALOS: 0.98 m out at first, 4.9 cm with the ZMP retries, inside since Phase 3a's
     # re-timing leaves other STEPs the swing their balance can carry (_swing_floor)
@@ -596,7 +598,12 @@ def test_a_walks_report_measures_the_zmp_and_the_floor_where_the_csv_puts_the_fe
     else:
         assert not zmp_faults
     for f in np.flatnonzero(down & (outside > 0.01 + 1e-3)):
-        assert any(z["start_frame"] <= f <= z["end_frame"] for z in zmp_faults), f
+        if np.isfinite(zmp[f]).all():
+            assert any(z["start_frame"] <= f <= z["end_frame"] for z in zmp_faults), f
+        else:    # no ZMP with a foot down: the floor would have to pull
+            assert any(z["kind"] == "zmp" and z["subject"] == "floor force"
+                       and z["start_frame"] <= f <= z["end_frame"]
+                       for z in report["faults"]), f
     # the floor: every frame with a sole corner more than 5 mm below z = 0 is in a fault
     lowest = support.corners[..., 2].min(axis=2)
     assert report["lowest_sole_point_m"] == pytest.approx(lowest.min(), abs=1e-6)

@@ -281,19 +281,16 @@ def test_zmp_inside_by_the_three_point_second_difference_too(setup, results, tem
 # and travel to rest together, so the sample's soles still moved at 0.1-0.4 m/s a few
 # millimetres above the floor at every tempo, at each lift-off and landing; now the
 # travel and turn wait until the sole is 1 cm up (lower.TOUCHDOWN_CLEARANCE_M).
-SLIDE_OPEN = {("g1", 0.85): "issue 5: G1 at 0.85, the last frame of a landing moves the "
-              "sole 0.5 mm sideways 0.7 mm above the floor (0.059 m/s), where the leg IK "
-              "trades a level sole for its place (its ankle roll at the band); strict, so "
-              "it is promoted when it passes"}
+# G1 at 0.85 still slid for one frame at a lift-off (0.5 mm sideways 7 mm above the
+# floor, 0.057 m/s) where the leg IK traded the foot's place for a level sole, its
+# ankle roll at the band: the loop now counts a foot within 1 cm of the floor whose miss
+# grows that fast as missed (scaling.STANCE_CREEP_MPS, CREEP_CLEARANCE_M).
 
 
 @pytest.mark.parametrize("tempo", TEMPI)
-def test_a_sole_near_the_floor_does_not_slide(setup, results, tempo, request):
+def test_a_sole_near_the_floor_does_not_slide(setup, results, tempo):
     robot, chor = setup
     res, motion = results[tempo]
-    if (robot.name, tempo) in SLIDE_OPEN:
-        request.applymarker(pytest.mark.xfail(strict=True,
-                                              reason=SLIDE_OPEN[robot.name, tempo]))
     poses = foot_poses(BatchKinematics(robot), robot, motion)
     for near in (0.002, 0.005, 0.01):
         for side, (Rf, pf) in poses.items():
@@ -365,14 +362,15 @@ def test_proportional_baseline_exceeds_speed_bound_on_talos(setup, tempo):
 BANDAI_TEMPI = (1.2,)
 BANDAI_OPEN = ("issue 5 open: the Bandai dance is a floor/breakdance routine (pelvis tilted "
                "60-130 deg, spins at 600 deg/s, base down to 0.2 m, 31 unsupported "
-               "intervals held as STANDs); measured at 1.2: 162 unfixed faults (102 of them "
-               "stance soles sliding on the floor), the ZMP up to 1.07 m outside in 63 "
-               "frames (1.18 m in 130 before a stance foot whose miss creeps was refined, "
-               "2026-12-25 night; every change of plan moves it chaotically, the history is "
-               "in docs/measurements.md) where deep SQUATs and crouches put the feet beyond "
-               "the legs' reach (feet up to 0.12 m off their plans, soles up to 2.3 cm under "
-               "the floor in 20 runs; the loop ends on its 12-pass budget); every such fault "
-               "is in the report, unfixed; strict, so it is promoted when it passes")
+               "intervals held as STANDs); measured at 1.2: 389 unfixed faults (202 of them "
+               "stance soles sliding on the floor), the ZMP up to 5.9 m outside in 169 "
+               "frames (1.18 m in 130 before feet on or near the floor whose miss creeps "
+               "were refined, 2026-12-25 night; every change of plan moves it chaotically, "
+               "the history is in docs/measurements.md) where deep SQUATs and crouches put "
+               "the feet beyond the legs' reach (feet up to 0.31 m off their plans, soles "
+               "up to 7.9 cm under the floor in 53 runs; the loop ends on its 12-pass "
+               "budget); every such fault is in the report, unfixed; strict, so it is "
+               "promoted when it passes")
 
 
 @pytest.fixture(scope="module", params=BANDAI_TEMPI)
@@ -468,10 +466,11 @@ def _exported_zmp_margins(gen, back):
     return margins[contact.any(axis=1)]
 
 
-@pytest.mark.xfail(strict=True, reason="issue 5: at 1.2 the exported ZMP is 1.07 m outside "
-                   "the soles in 63 frames (1.18 m in 130 before a stance foot whose miss "
-                   "creeps was refined, 0.13 m in 10 before that day's SQUAT, kink and swing "
-                   "changes; BANDAI_OPEN); strict, so it is promoted when it passes")
+@pytest.mark.xfail(strict=True, reason="issue 5: at 1.2 the exported ZMP is 5.9 m outside "
+                   "the soles in 169 frames (1.18 m in 130 before feet on or near the floor "
+                   "whose miss creeps were refined, 0.13 m in 10 before that day's SQUAT, "
+                   "kink and swing changes; BANDAI_OPEN); strict, so it is promoted when it "
+                   "passes")
 def test_bandai_legs_that_miss_their_feet_do_not_jump_between_solutions(bandai):
     # Where a leg cannot reach its foot, its IK solution jumped from frame to frame as
     # the joints at their band edges changed (a hip pitch at 343 rad/s^2 for one frame

@@ -50,10 +50,13 @@ log = logging.getLogger(__name__)
 FAULT_RATIO = 0.985      # inside the loop a speed above this x bound is a fault
 REACH_TOL_M = 0.002      # a foot the leg IK misses by more than this is a fault
 ZMP_TOUCH_M = 0.005      # a sole whose lowest corner is this close to the floor touches it
-# a stance foot whose miss (however small) grows faster than this is missed: the sole
-# slides (G1's lift-offs, the leaving leg's ankle roll at its band: 0.4-0.5 mm a frame,
-# within REACH_TOL_M, 0.05-0.1 m/s); below STANCE_SLIP_MPS to leave a margin (0: off)
+# A foot on or near the floor whose miss (however small) grows faster than this is
+# missed: its sole slides (G1's lift-offs, the leaving leg's ankle roll at its band:
+# 0.4-0.5 mm a frame, within REACH_TOL_M, 0.05-0.1 m/s); below STANCE_SLIP_MPS for a
+# margin (0: off). "Near": within this of its stance height, as a check of the file may
+# count a sole 1 cm up as standing (lower.TOUCHDOWN_CLEARANCE_M's reason).
 STANCE_CREEP_MPS = 0.04
+CREEP_CLEARANCE_M = 0.01
 STANCE_SLIP_MPS = 0.05   # a sole on the floor moving faster than this slides (issue 3)
 SLIDE_LEAD_S = 0.05      # a miss's slide is looked for this long before and after it
 # A swing foot that cannot be placed level may tilt, less the nearer it is to the floor
@@ -784,24 +787,33 @@ class _Inspection:
                     or self.collision_frames.any())
 
 
-def _inspect(plan: _Plan, base_pos, base_rot, q, resid, contact) -> _Inspection:
+def _inspect(plan: _Plan, base_pos, base_rot, q, resid, feet) -> _Inspection:
     ratio = _speed_ratio(q, plan.rate, plan.vbound)
     R, p, _ = plan.kin.joint_poses_cl(base_pos, base_rot, q, joints=plan.caps.joints)
     d = plan.caps.distances_cl(R, p)
     speed = ratio[:, plan.leg_cols].max(axis=1) > FAULT_RATIO
     reach = resid.max(axis=1) > REACH_TOL_M
     if STANCE_CREEP_MPS > 0:
-        # (F, 2) ``contact``, the plan's: a foot standing in two frames whose miss
-        # changes by more than STANCE_CREEP_MPS between them is a reach fault in both,
-        # so _refine moves the waist or the STEP for it. (The miss's size only: a
-        # lower bound of the sole's slide, which the report checks in full.)
-        both = contact[1:] & contact[:-1]
-        creep = ((np.abs(np.diff(resid, axis=0)) * plan.rate > STANCE_CREEP_MPS)
-                 & both).any(axis=1)
+        creep = _creeping(plan, feet, resid)
         reach[1:] |= creep
         reach[:-1] |= creep
     coll = d.min(axis=1) < defaults.LEG_CLEARANCE_M
     return _Inspection(ratio, resid, d, speed, reach, coll)
+
+
+def _creeping(plan: _Plan, feet, resid) -> np.ndarray:
+    """(F - 1,) between frames f and f + 1: a foot planned down, or within
+    CREEP_CLEARANCE_M of its stance height, in both, whose miss changes by more than
+    STANCE_CREEP_MPS. Such a foot slides on the floor however small its miss (the size
+    only: a lower bound of the sole's slide, which the report checks in full), so
+    _refine moves the waist or the STEP for it as for a miss beyond REACH_TOL_M."""
+    near = feet.contact.copy()
+    for k, side in enumerate(("left", "right")):
+        z = _stance_z(feet, k, side)
+        if z is not None:
+            near[:, k] |= feet.pos[side][:, 2] - z < CREEP_CLEARANCE_M
+    growing = np.abs(np.diff(resid, axis=0)) * plan.rate > STANCE_CREEP_MPS
+    return (growing & near[1:] & near[:-1]).any(axis=1)
 
 
 # ------------------------------------------------------------------ refinement
@@ -1005,7 +1017,7 @@ def scale(choreography, robot, tempo, method: str = "styles", progress=None,
         else:
             waist = plan.initial_waist(feet)
         base_pos, base_rot, q, resid = plan.solve(feet, waist)
-        ins = _inspect(plan, base_pos, base_rot, q, resid, feet.contact)
+        ins = _inspect(plan, base_pos, base_rot, q, resid, feet)
         if log.isEnabledFor(logging.DEBUG):
             log.debug("pass %d (ZMP filter %s): speed faults in %d frames, feet missed in %d, "
                       "legs colliding in %d; leg speed ratio %.3f, worst miss %.4f m",
@@ -1230,7 +1242,7 @@ def _balanced_pass(plan, zmp_delta, mask=None) -> _Candidate:
     waist, history, _ = _balanced_waist(plan, feet, zmp_delta)
     base_pos, base_rot, q, resid = plan.solve(feet, waist)
     return _Candidate(feet, base_pos, base_rot, q,
-                      _inspect(plan, base_pos, base_rot, q, resid, feet.contact),
+                      _inspect(plan, base_pos, base_rot, q, resid, feet),
                       history, mask, plan.mods, getattr(plan, "reach_lowering_m", 0.0),
                       steps=_step_state(plan))
 
@@ -1403,7 +1415,7 @@ def _collision_retry(plan, result: _Candidate) -> list[_Candidate]:
         q[idx], resid[idx] = qi, ri
         out.append(result._replace(
             feet=feet, q=q, mods=plan.mods, steps=_step_state(plan),
-            ins=_inspect(plan, result.base_pos, result.base_rot, q, resid, feet.contact)))
+            ins=_inspect(plan, result.base_pos, result.base_rot, q, resid, feet)))
         return out
     finally:
         plan.mods = saved[0]
@@ -1502,7 +1514,7 @@ def _kink_retry(plan, result: _Candidate) -> list[_Candidate]:
                      "frames": [int(on[0]), int(on[-1])]})
     return [result._replace(q=q, mods=mods, ins=_inspect(plan, result.base_pos,
                                                            result.base_rot, q, resid,
-                                                           result.feet.contact))]
+                                                           result.feet))]
 
 
 def _exported_margins(plan, feet, base_pos, base_rot, q, rows: slice = slice(None)
