@@ -114,16 +114,20 @@ def foot_poses(kin, robot, motion: RobotMotion) -> dict:
 _KINEMATICS: dict = {}
 
 
-def sole_slides(motion: RobotMotion, robot,
-                on_floor_m: float = defaults.SOLE_ON_FLOOR_M) -> dict[str, np.ndarray]:
-    """{"left" | "right": (F,) sole_slide} over a motion, by batched kinematics (cached
-    per robot model)."""
+def batch_kinematics(robot):
+    """The robot's temporal.kinematics.BatchKinematics, built once per robot model."""
     from stylemotion.temporal.kinematics import BatchKinematics
     kin = _KINEMATICS.get(id(robot))
     if kin is None or kin.robot is not robot:
         kin = _KINEMATICS[id(robot)] = BatchKinematics(robot)
+    return kin
+
+
+def sole_slides(motion: RobotMotion, robot,
+                on_floor_m: float = defaults.SOLE_ON_FLOOR_M) -> dict[str, np.ndarray]:
+    """{"left" | "right": (F,) sole_slide} over a motion, by batched kinematics."""
     return {side: sole_slide(robot, Rf, pf, motion.rate_hz, on_floor_m)
-            for side, (Rf, pf) in foot_poses(kin, robot, motion).items()}
+            for side, (Rf, pf) in foot_poses(batch_kinematics(robot), robot, motion).items()}
 
 
 class FloorLimit:

@@ -197,6 +197,31 @@ def test_folk_dance_hands_within_5cm_where_reachable(name, folk_runs, robots):
 
 
 @pytest.mark.parametrize("name", ROBOTS)
+def test_frame_tracks_match_pinocchio_frame_by_frame(name, robots):
+    # quality.frame_tracks (the report's tracking errors, slip and soles) is batched;
+    # pinocchio's framesForwardKinematics, one frame at a time, is the reference
+    import pinocchio as pin
+    from stylemotion.motion import RobotMotion
+    robot = robots[name]
+    rng = np.random.default_rng(7)
+    n = 40
+    quat = rng.normal(size=(n, 4))
+    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+    motion = RobotMotion(rate_hz=120.0, base_pos=rng.uniform(-1, 1, (n, 3)), base_quat=quat,
+                         joint_names=robot.joint_names,
+                         q=rng.uniform(robot.safe_lower, robot.safe_upper, (n, robot.n_joints)))
+    frames = [robot.role_frame(r) for r in ("left_foot", "right_foot", "left_hand",
+                                            "right_hand", "chest")]
+    pos, rot = quality.frame_tracks(motion, robot, frames)
+    for k, qfull in enumerate(robot.motion_configurations(motion)):
+        pin.framesForwardKinematics(robot.model, robot.data, qfull)
+        for i, f in enumerate(frames):
+            placement = robot.data.oMf[robot.frame_id(f)]
+            np.testing.assert_allclose(pos[i, k], placement.translation, atol=1e-12)
+            np.testing.assert_allclose(rot[i, k], placement.rotation, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
 def test_arm_chain_kinematics_match_pinocchio(name, robots):
     import pinocchio as pin
     from stylemotion.retarget.arms import ArmChain, _jac

@@ -3,23 +3,25 @@ angle and speed ratios — for the report, the tests and the fault notes."""
 from __future__ import annotations
 
 import numpy as np
-import pinocchio as pin
 
 from stylemotion.motion import RobotMotion
 from stylemotion.robot.limits import AngleLimit, SpeedLimit
 
 
 def frame_tracks(motion: RobotMotion, robot, frames) -> tuple[np.ndarray, np.ndarray]:
-    """World positions (K,F,3) and rotations (K,F,3,3) of ``frames`` over the motion."""
-    ids = [robot.frame_id(f) for f in frames]
-    pos = np.empty((len(ids), motion.n_frames, 3))
-    rot = np.empty((len(ids), motion.n_frames, 3, 3))
-    data = robot.data
-    for k, qfull in enumerate(robot.motion_configurations(motion)):
-        pin.framesForwardKinematics(robot.model, data, qfull)
-        for i, fid in enumerate(ids):
-            pos[i, k] = data.oMf[fid].translation
-            rot[i, k] = data.oMf[fid].rotation
+    """World positions (K,F,3) and rotations (K,F,3,3) of ``frames`` over the motion, by
+    batched kinematics (pinocchio frame by frame took 0.3-0.5 s of the 63 s dance's
+    retargeting, a tenth of it; the same placements to 1e-12 m: tests/test_retarget.py)."""
+    from stylemotion.faults import batch_kinematics
+    from stylemotion.temporal.kinematics import quat_to_matrix
+    robot.check_joint_names(motion.joint_names)
+    kin = batch_kinematics(robot)
+    R, p = kin.joint_poses(motion.base_pos, quat_to_matrix(motion.base_quat), motion.q,
+                           joints=sorted({kin.frame(f)[0] for f in frames}))
+    pos = np.empty((len(frames), motion.n_frames, 3))
+    rot = np.empty((len(frames), motion.n_frames, 3, 3))
+    for i, f in enumerate(frames):
+        rot[i], pos[i] = kin.frame_poses(R, p, f)
     return pos, rot
 
 
