@@ -535,7 +535,7 @@ def test_g1_keeps_its_zmp_inside_the_support_polygon(g1_choreography, tempo, tmp
 # its band and the leg gives up its foot's place by 0.4-0.5 mm a frame, within the
 # 2 mm the loop counted as reached, so nothing was refined and the report's slide
 # fault refused the export (0.052 / 0.08 / 0.10 m/s). The loop now counts a stance foot
-# whose miss grows faster than STANCE_CREEP_MPS as missed (scaling._inspect).
+# whose miss grows faster than STANCE_CREEP_MPS as missed (scaling._creeping).
 @pytest.mark.parametrize("tempo", [0.5, 0.6, 0.7, 0.8])
 def test_g1_dances_the_bundled_sample_at_slow_tempos(tempo, tmp_path):
     from pathlib import Path

@@ -10,8 +10,9 @@ from stylemotion.robot.limits import AngleLimit, SpeedLimit
 
 def frame_tracks(motion: RobotMotion, robot, frames) -> tuple[np.ndarray, np.ndarray]:
     """World positions (K,F,3) and rotations (K,F,3,3) of ``frames`` over the motion, by
-    batched kinematics (pinocchio frame by frame took 0.3-0.5 s of the 63 s dance's
-    retargeting, a tenth of it; the same placements to 1e-12 m: tests/test_retarget.py)."""
+    batched kinematics: pinocchio frame by frame took 0.29 s CPU of the 63 s dance's
+    retargeting (11 frames tracked), this 0.06 s, the same placements to 1e-12 m
+    (tests/test_retarget.py)."""
     from stylemotion.faults import batch_kinematics
     from stylemotion.temporal.kinematics import quat_to_matrix
     robot.check_joint_names(motion.joint_names)
