@@ -17,6 +17,7 @@ SPEED_PLAN_MARGIN = 0.97           # plans aim at this fraction of the speed bou
 LEG_CLEARANCE_M = 0.005            # capsule pairs closer than this count as a collision
 FLOOR_TOLERANCE_M = 0.005          # a sole point deeper below the floor is a fault
 SOLE_ON_FLOOR_M = 0.005            # a sole with every corner this near the floor stands
+SOLE_SLIDE_MPS = 0.05             # ... and slides moving faster than this (issue 3's slip)
 ZMP_PLAN_MARGIN_M = 0.04           # the desired ZMP keeps this far inside a sole
 INSPECTOR_ITERATIONS = 25          # cap of the fault inspector loop
 

@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from stylemotion import defaults
 from stylemotion.capture.normalise import performer_scale
 from stylemotion.motion import Fault, RobotMotion
 from stylemotion.retarget import contacts, ik, quality, targets as target_mod
@@ -27,7 +28,7 @@ WHAT = {"foot": "foot placement", "pelvis": "pelvis height", "chest": "torso lea
         "hand": "reach", "elbow": "elbow placement",
         "forearm": "forearm direction", "head": "head orientation"}
 MERGE_GAP_S = 0.25
-SLIDE_MPS = 0.05      # a sole flat on the floor moving faster than this slides (issue 3)
+SLIDE_MPS = defaults.SOLE_SLIDE_MPS   # a sole flat on the floor moving faster slides
 
 
 class Retargeting:

@@ -57,7 +57,7 @@ ZMP_TOUCH_M = 0.005      # a sole whose lowest corner is this close to the floor
 # count a sole 1 cm up as standing (lower.TOUCHDOWN_CLEARANCE_M's reason).
 STANCE_CREEP_MPS = 0.04
 CREEP_CLEARANCE_M = 0.01
-STANCE_SLIP_MPS = 0.05   # a sole on the floor moving faster than this slides (issue 3)
+STANCE_SLIP_MPS = defaults.SOLE_SLIDE_MPS   # a sole on the floor moving faster slides
 SLIDE_LEAD_S = 0.05      # a miss's slide is looked for this long before and after it
 # A swing foot that cannot be placed level may tilt, less the nearer it is to the floor
 SWING_TILT_CLEARANCE_M = 0.01
