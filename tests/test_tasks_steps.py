@@ -195,3 +195,49 @@ def test_a_plie_that_never_stands_still_gives_squats_that_meet(samples):
         # the two profiles give the same depth where they meet
         assert squat_depth_profile(a, np.array([a.end_s]))[0] == pytest.approx(
             squat_depth_profile(b, np.array([b.start_s]))[0], abs=1e-4)
+
+
+def _march(samples, lift_m=0.30, swing_s=0.4, every_s=0.5):
+    """The sample's first frame held, with knee lifts shaped as a sine (fast off the
+    floor and back onto it, as a performer's feet are): a foot down at every frame,
+    (every_s - swing_s) of double support between the steps."""
+    cap = samples[(100, 1)].capture
+    rate = cap.rate_hz
+    n = int(8 * rate)
+    pos = np.repeat(cap.positions[:1], n, axis=0)
+    t = np.arange(n) / rate
+    names = cap.joint_names
+    swings = []
+    for k, t0 in enumerate(np.arange(1.0, 7.0, every_s)):
+        side = "left" if k % 2 == 0 else "right"
+        u = (t - t0) / swing_s
+        lift = np.where((u > 0) & (u < 1), lift_m * np.sin(np.pi * np.clip(u, 0, 1)), 0.0)
+        for joint in ("ankle", "toe", "knee"):
+            pos[:, names.index(f"{side}_{joint}"), 2] += lift
+        swings.append((side, t0, t0 + swing_s))
+    return Capture(pos, rate), swings
+
+
+def test_a_march_with_fast_lifts_keeps_a_foot_down_between_its_steps(samples, monkeypatch):
+    # Each swing's minimum-jerk fit put its lift-off 0.15 s early (the whole refine
+    # window), into the other foot's swing: the plan had a 0.2 s flight at every step
+    # that the performer never made (both soles up, the ZMP under a foot in the air;
+    # a march on the spot was refused on both robots). The fitted edges stay, but
+    # not across the other foot's landing (steps._keep_support).
+    cap, swings = _march(samples)
+    lower = ST.detect_steps(cap)
+    assert not lower.unsupported
+    assert [s.foot for s in sorted(lower.steps, key=lambda s: s.start_s)] == \
+        [side for side, _, _ in swings]
+    by_time = sorted(lower.steps, key=lambda s: s.start_s)
+    for (before, after), (_, _, land), (_, lift, _) in zip(zip(by_time, by_time[1:]),
+                                                         swings, swings[1:]):
+        # a STAND between them, inside the performer's double support (0.1 s; the
+        # measured edges are up to two frames inside it)
+        assert land - 2 * FRAME <= before.end_s and after.start_s <= lift + 2 * FRAME
+        assert after.start_s - before.end_s >= 0.1 - 4 * FRAME - 1e-9
+    # the fit alone crosses them (what the check above would have caught)
+    monkeypatch.setattr(ST, "KEEP_SUPPORT", False)
+    alone = sorted(ST.detect_steps(cap).steps, key=lambda s: s.start_s)
+    assert max(a.end_s - b.start_s for a, b in zip(alone, alone[1:])) > 0.1
+

@@ -362,13 +362,13 @@ def test_proportional_baseline_exceeds_speed_bound_on_talos(setup, tempo):
 BANDAI_TEMPI = (1.2,)
 BANDAI_OPEN = ("issue 5 open: the Bandai dance is a floor/breakdance routine (pelvis tilted "
                "60-130 deg, spins at 600 deg/s, base down to 0.2 m, 31 unsupported "
-               "intervals held as STANDs); measured at 1.2: 389 unfixed faults (202 of them "
-               "stance soles sliding on the floor), the ZMP up to 5.9 m outside in 169 "
-               "frames (1.18 m in 130 before feet on or near the floor whose miss creeps "
-               "were refined, 2026-12-25 night; every change of plan moves it chaotically, "
+               "intervals held as STANDs); measured at 1.2: 431 unfixed faults (208 of them "
+               "stance soles sliding on the floor), the ZMP up to 5.2 m outside in 202 "
+               "frames (5.9 m in 169 before STEPs kept a foot down where the performer "
+               "did, 2026-12-25; every change of plan moves it chaotically, "
                "the history is in docs/measurements.md) where deep SQUATs and crouches put "
-               "the feet beyond the legs' reach (feet up to 0.31 m off their plans, soles "
-               "up to 7.9 cm under the floor in 53 runs; the loop ends on its 12-pass "
+               "the feet beyond the legs' reach (feet up to 0.34 m off their plans, soles "
+               "up to 7.7 cm under the floor in 68 runs; the loop ends on its 12-pass "
                "budget); every such fault is in the report, unfixed; strict, so it is "
                "promoted when it passes")
 
@@ -466,8 +466,9 @@ def _exported_zmp_margins(gen, back):
     return margins[contact.any(axis=1)]
 
 
-@pytest.mark.xfail(strict=True, reason="issue 5: at 1.2 the exported ZMP is 5.9 m outside "
-                   "the soles in 169 frames (1.18 m in 130 before feet on or near the floor "
+@pytest.mark.xfail(strict=True, reason="issue 5: at 1.2 the exported ZMP is 5.2 m outside "
+                   "the soles in 202 frames (5.9 m in 169 before STEPs kept a foot down "
+                   "where the performer did, 1.18 m in 130 before feet on or near the floor "
                    "whose miss creeps were refined, 0.13 m in 10 before that day's SQUAT, "
                    "kink and swing changes; BANDAI_OPEN); strict, so it is promoted when it "
                    "passes")

@@ -33,6 +33,9 @@ FEET = ("left", "right")
 # Thesis values that are not in stylemotion.defaults yet (the lead may move them there).
 NORMAL_STEP_HEIGHT_M = getattr(defaults, "NORMAL_STEP_HEIGHT_M", None)
 STYLISTIC_STEP_THRESHOLD_M = getattr(defaults, "STYLISTIC_STEP_THRESHOLD_M", 0.03)
+# A fitted lift-off never crosses the other foot's landing where the capture has a
+# foot down (_keep_support); False is the fit alone, as the walks' retry tests were built.
+KEEP_SUPPORT = True
 
 
 @dataclass
@@ -274,6 +277,8 @@ def foot_contact(capture, params: StepParams | None = None) -> FootContact:
                             p.supported_gap_max_s, p.flight_accel_mps2)
     for foot in FEET:
         swings[foot] = _swing_times(down[foot], pts[foot, "ankle"], p, rate)
+    if KEEP_SUPPORT:
+        _keep_support(swings, rate, max(1, int(round(p.min_flight_s * rate))))
     noise = float(np.median(residuals)) if residuals else 0.0
     return FootContact(down=down, ankle_rest_m=ankle_rest, toe_rest_m=toe_rest,
                        clearance=clearance, noise_m=noise, swings=swings)
@@ -354,6 +359,33 @@ def _swing_times(down, ankle, p: StepParams, rate):
             s1 = min((a1 - 1) / rate, max(s1, mid))
             out[k], out[k + 1] = (a0, b0, s0, e0), (a1, b1, s1, e1)
     return out
+
+
+def _keep_support(swings: dict, rate: float, min_flight: int) -> None:
+    """A landing and the other foot's next lift-off, as the minimum-jerk fit of each
+    swing places them, never cross where the capture has a foot down between them, or
+    has both up for fewer than ``min_flight`` frames (contact-edge noise, not a flight).
+    The fit extrapolates an edge up to refine_window_s into the foot's own contact, and
+    feet that leave and reach the floor fast are not minimum-jerk: on the Bandai walks
+    nearly every edge went the whole 0.15 s, and a march with sine-shaped knee lifts
+    had its lift-offs 0.15 s early, into the other foot's swing: the plans had flights
+    at every step (1.1-2.8 s a walk) that the performers never made. Crossing edges are
+    moved back to the measured ones (the last frame down before the lift, the first
+    frame down after the landing), or to the middle when those touch. In place."""
+    for first, second in (("left", "right"), ("right", "left")):
+        for i, (a1, b1, lift1, land1) in enumerate(swings[first]):
+            for j, (a2, b2, lift2, land2) in enumerate(swings[second]):
+                # the first foot lands (frame b1 down) before the second lifts (frame
+                # a2 away), or within noise of it: the capture is not in the air there
+                if not (a1 < a2 and b1 - a2 < min_flight and land1 > lift2):
+                    continue
+                land = min(land1, b1 / rate)
+                lift = max(lift2, (a2 - 1) / rate)
+                if land > lift:          # no frame with both feet down: they meet
+                    land = lift = 0.5 * (b1 + a2 - 1) / rate
+                swings[first][i] = (a1, b1, lift1, land)
+                swings[second][j] = (a2, b2, lift, land2)
+                land1 = land
 
 
 # --------------------------------------------------------------- other parts on floor
