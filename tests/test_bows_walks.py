@@ -256,19 +256,19 @@ def test_a_walk_keeps_its_legs_apart_inside_the_bounds(walk, tmp_path):
 # 1.0-1.2 m strides (0.65-0.76 s before, each edge 0.15 s into a flight the performer
 # never made): at 1.0 their velocity excess reaches E = 10, past what Phase 3b's
 # shrinking keeps.
-WALK_TOO_FAST = ("issue 5: at the performer's pace (tempo 1.0) walk_normal's own swings "
-                 "(0.35-0.48 s for 1.0-1.2 m strides) are past the legs' speed bound")
+def _too_fast(name, figures):
+    """walk_normal at 1.0 on one robot, a strict xfail with its figures."""
+    return pytest.param(name, marks=pytest.mark.xfail(strict=True, reason=(
+        "issue 5: at the performer's pace (tempo 1.0) walk_normal's own swings (0.35-0.48 s "
+        "for 1.0-1.2 m strides) are past the legs' speed bound: " + figures
+        + "; strict, so it is promoted when it passes")))
 
 
 @pytest.mark.parametrize("name", [
-    pytest.param("talos", marks=pytest.mark.xfail(strict=True, reason=(
-        WALK_TOO_FAST + ": Phase 3b removes 4 of TALOS's 11 steps (E 2.4-10.2) and it "
-        "travels 0.63 m (0 removed and 1.17 m while the plans had flights); at 0.8 it "
-        "keeps them (test_talos_walks_the_normal_walk_at_0_8_on_every_step); strict, so it is "
-        "promoted when it passes"))),
-    pytest.param("g1", marks=pytest.mark.xfail(strict=True, reason=(
-        WALK_TOO_FAST + ": Phase 3b removes 3 of G1's 11 steps and it travels 0.79 m; "
-        "strict, so it is promoted when it passes")))])
+    _too_fast("talos", "Phase 3b removes 4 of TALOS's 11 steps (E 2.4-10.2) and it travels "
+              "0.63 m (0 removed and 1.17 m while the plans had flights); at 0.8 it keeps "
+              "them (test_talos_walks_the_normal_walk_at_0_8_on_every_step)"),
+    _too_fast("g1", "Phase 3b removes 3 of G1's 11 steps and it travels 0.79 m")])
 def test_a_walk_keeps_its_steps(name):
     # At the performer's pace the strides shrink (Phase 3b) but the steps stay: 9 of 11
     # were removed while the waist copied the retargeting's flung pelvis and a swinging
@@ -462,19 +462,16 @@ def test_g1_levels_its_pelvis_where_a_hip_roll_band_holds_a_foot(style, monkeypa
 
 
 @pytest.mark.parametrize("name", [
-    pytest.param("talos", marks=pytest.mark.xfail(strict=True, reason=(
-        WALK_TOO_FAST + ": with 4 of its 11 steps removed TALOS's ZMP is 19.8 cm outside "
-        "the soles in 5 frames (inside while the plans had flights the performer never "
-        "made; inside at 0.8: test_talos_walks_the_normal_walk_at_0_8_on_every_step); "
-        "strict, so it is promoted when it passes"))),
-    pytest.param("g1", marks=pytest.mark.xfail(
-        strict=True, reason=WALK_TOO_FAST + ": its shrunk, re-timed steps still leave "
-        "G1's ZMP outside the soles on walk_normal: 1.57 m out over 51 frames and 2 frames "
-        "with no ZMP (the floor would have to pull), measured against the soles where the "
-        "motion puts them (1.12 m over 97 and 10 while the plans had flights, 2.04 m over "
-        "13 before feet on or near the floor whose miss creeps were refined; G1's walks "
-        "change chaotically with any change of plan), a sole 2.1 cm into the floor, its "
-        "feet missing their plans in 16 runs; strict, so it is promoted when it passes"))])
+    _too_fast("talos", "with 4 of its 11 steps removed TALOS's ZMP is 19.8 cm outside the "
+              "soles in 5 frames (inside while the plans had flights the performer never "
+              "made; inside at 0.8: test_talos_walks_the_normal_walk_at_0_8_on_every_step)"),
+    _too_fast("g1", "its shrunk, re-timed steps still leave G1's ZMP outside the soles: "
+              "1.57 m out over 51 frames and 2 frames with no ZMP (the floor would have to "
+              "pull), measured against the soles where the motion puts them (1.12 m over 97 "
+              "and 10 while the plans had flights, 2.04 m over 13 before feet on or near the "
+              "floor whose miss creeps were refined; G1's walks change chaotically with any "
+              "change of plan), a sole 2.1 cm into the floor, its feet missing their plans in "
+              "16 runs")])
 def test_a_walks_zmp_stays_inside_the_support_polygon(name):
     # TALOS: 0.98 m out at first, 4.9 cm with the ZMP retries, inside since Phase 3a's
     # re-timing leaves other STEPs the swing their balance can carry (_swing_floor)
