@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "simulate",
     "batch",
     "generate",
+    "tempos",
     "live",
     "show",
 )

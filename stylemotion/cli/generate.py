@@ -135,6 +135,8 @@ def run(args) -> int:
         write_report(report, args.report)
     if refusal:
         print(f"stylemotion: {refusal}", file=sys.stderr)
+        print(f"stylemotion: hint: `stylemotion tempos {args.input} --robot "
+              f"{result.robot.name}` lists the tempos this dance exports at", file=sys.stderr)
         return 1
     stem = output_stem(args.output)
     written = export(motion, result.robot, stem, formats, rate_hz=args.rate)
