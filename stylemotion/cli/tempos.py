@@ -57,9 +57,13 @@ def parse_tempi(text: str) -> list[float]:
 
 
 def tempo_row(tempo: float, report: dict, compute_s: float) -> dict:
-    """What `generate` would do at ``tempo``, from its report."""
+    """What `generate` would do at ``tempo``, from its report (export's own safety rule,
+    check_faults)."""
+    from stylemotion.export.report import check_faults
+
+    exports = check_faults(dict(report), allow_faults=False) is None
     remaining = [f for f in report.get("faults", []) if not f.get("fixed", False)]
-    return {"tempo": tempo, "exports": not remaining, "faults_remaining": len(remaining),
+    return {"tempo": tempo, "exports": exports, "faults_remaining": len(remaining),
             "fault_kinds": dict(sorted(Counter(f.get("kind", "?") for f in remaining).items())),
             "max_angle_ratio": report.get("max_angle_ratio"),
             "max_velocity_ratio": report.get("max_velocity_ratio"),
