@@ -197,10 +197,10 @@ def test_a_plie_that_never_stands_still_gives_squats_that_meet(samples):
             squat_depth_profile(b, np.array([b.start_s]))[0], abs=1e-4)
 
 
-def _march(samples, lift_m=0.30, swing_s=0.4, every_s=0.5):
-    """The sample's first frame held, with knee lifts shaped as a sine (fast off the
-    floor and back onto it, as a performer's feet are): a foot down at every frame,
-    (every_s - swing_s) of double support between the steps."""
+def _march(samples):
+    """The sample's first frame held, with 30 cm knee lifts shaped as a sine (fast off
+    the floor and back onto it, as a performer's feet are): 0.4 s swings every 0.5 s, a
+    foot down at every frame, 0.1 s of double support between the steps."""
     cap = samples[(100, 1)].capture
     rate = cap.rate_hz
     n = int(8 * rate)
@@ -208,13 +208,13 @@ def _march(samples, lift_m=0.30, swing_s=0.4, every_s=0.5):
     t = np.arange(n) / rate
     names = cap.joint_names
     swings = []
-    for k, t0 in enumerate(np.arange(1.0, 7.0, every_s)):
+    for k, t0 in enumerate(np.arange(1.0, 7.0, 0.5)):
         side = "left" if k % 2 == 0 else "right"
-        u = (t - t0) / swing_s
-        lift = np.where((u > 0) & (u < 1), lift_m * np.sin(np.pi * np.clip(u, 0, 1)), 0.0)
+        u = (t - t0) / 0.4
+        lift = np.where((u > 0) & (u < 1), 0.30 * np.sin(np.pi * np.clip(u, 0, 1)), 0.0)
         for joint in ("ankle", "toe", "knee"):
             pos[:, names.index(f"{side}_{joint}"), 2] += lift
-        swings.append((side, t0, t0 + swing_s))
+        swings.append((side, t0, t0 + 0.4))
     return Capture(pos, rate), swings
 
 
@@ -227,9 +227,8 @@ def test_a_march_with_fast_lifts_keeps_a_foot_down_between_its_steps(samples, mo
     cap, swings = _march(samples)
     lower = ST.detect_steps(cap)
     assert not lower.unsupported
-    assert [s.foot for s in sorted(lower.steps, key=lambda s: s.start_s)] == \
-        [side for side, _, _ in swings]
     by_time = sorted(lower.steps, key=lambda s: s.start_s)
+    assert [s.foot for s in by_time] == [side for side, _, _ in swings]
     for (before, after), (_, _, land), (_, lift, _) in zip(zip(by_time, by_time[1:]),
                                                          swings, swings[1:]):
         # a STAND between them, inside the performer's double support (0.1 s; the
